@@ -1,0 +1,282 @@
+"""Small pieces shared by the agents: replay buffer, MLP builder, evaluation, seeding, checkpoints,
+and a collector that turns any Gymnasium policy into a demonstration set.
+
+Demonstration set (the format every agent here accepts): a dict of numpy arrays, one row per
+transition ``(o, a, r, o', d)``::
+
+    obs         (N, *obs_shape) float   observation o
+    action      (N, act_dim)    float   action a, in the env's own units (as passed to env.step)
+    reward      (N,)            float   reward r
+    next_obs    (N, *obs_shape) float   next observation o'
+    terminated  (N,)            bool    d: o' is terminal (no bootstrapping from it)
+    truncated   (N,)            bool    the episode was cut by a time limit after this step
+    episode_id  (N,)            int     episode index, 0 .. E-1
+    episode_lap_time (E,)       float   optional: the episode's lap time in seconds, indexed by
+                                        episode id; NaN where no lap was completed
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+DEMO_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episode_id")
+
+# Transition labels stored in ReplayBuffer.label.
+AGENT, DEMO, PROMOTED = 0, 1, 2
+
+
+# ----------------------------------------------------------------------------------------------
+# Replay buffer
+# ----------------------------------------------------------------------------------------------
+class ReplayBuffer:
+    """Preallocated numpy store of transitions ``(o, a, r, o', d)`` with an episode id and a label.
+
+    Two partitions share the arrays:
+    - the *demonstration partition*, slots ``[0, demo_capacity)``: written once by
+      `add_demonstrations(..., fixed=True)` and never overwritten;
+    - the *main partition*, the ``capacity`` slots after it: a ring filled by `add` (and by
+      `add_demonstrations(..., fixed=False)`) that overwrites its oldest transition when full.
+
+    Labels: ``AGENT`` (the agent's own experience), ``DEMO`` (a demonstration), ``PROMOTED``
+    (agent experience relabelled as a positive, see `label_episode`). The *positive* set is the
+    demonstration partition plus every main slot whose label is not ``AGENT``.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, demo_capacity: int = 0, seed: int | None = None):
+        if capacity < 1 or demo_capacity < 0:
+            raise ValueError(f"capacity must be >= 1 and demo_capacity >= 0, got {capacity}, {demo_capacity}")
+        n = demo_capacity + capacity
+        self.obs = np.zeros((n, obs_dim), np.float32)
+        self.action = np.zeros((n, act_dim), np.float32)
+        self.reward = np.zeros(n, np.float32)
+        self.next_obs = np.zeros((n, obs_dim), np.float32)
+        self.terminated = np.zeros(n, np.float32)
+        self.episode = np.full(n, -1, np.int64)
+        self.label = np.zeros(n, np.int8)
+        self.capacity, self.demo_capacity = capacity, demo_capacity
+        self.n_demo = 0  # filled slots of the demonstration partition
+        self.n_main = 0  # filled slots of the main partition
+        self._next = 0  # next main slot to write, relative to demo_capacity
+        self._positives: np.ndarray | None = None  # cached `positive_slots()`
+        self.rng = np.random.default_rng(seed)
+
+    def add(self, obs, action, reward, next_obs, terminated, episode: int = -1, label: int = AGENT) -> int:
+        """Store one transition in the main partition; returns its slot index."""
+        i = self.demo_capacity + self._next
+        if self.label[i] != AGENT or label != AGENT:
+            self._positives = None
+        self.obs[i] = np.ravel(obs)
+        self.action[i] = np.ravel(action)
+        self.reward[i] = reward
+        self.next_obs[i] = np.ravel(next_obs)
+        self.terminated[i] = terminated
+        self.episode[i] = episode
+        self.label[i] = label
+        self._next = (self._next + 1) % self.capacity
+        self.n_main = min(self.n_main + 1, self.capacity)
+        return i
+
+    def add_demonstrations(self, demos: dict, fixed: bool, normalize_action: Callable = lambda a: a) -> None:
+        """Store a demonstration set (module docstring format) with label ``DEMO``.
+
+        ``fixed=True`` writes it to the demonstration partition (it must fit); ``fixed=False``
+        adds it to the main ring like ordinary experience, to be overwritten when the ring is full.
+        ``normalize_action`` maps the env's action units to the agent's.
+        """
+        action = normalize_action(np.asarray(demos["action"], np.float32).reshape(len(demos["action"]), -1))
+        n = len(action)
+        if fixed:
+            if n > self.demo_capacity - self.n_demo:
+                raise ValueError(f"{n} demonstrations do not fit the demonstration partition "
+                                 f"({self.demo_capacity - self.n_demo} free slots)")
+            rows = np.arange(self.n_demo, self.n_demo + n)
+            self.n_demo += n
+            self._positives = None
+        else:
+            keep = min(n, self.capacity)  # a ring smaller than the set keeps its last `capacity` rows
+            rows = self.demo_capacity + (self._next + np.arange(keep)) % self.capacity
+            action, demos = action[n - keep:], {k: np.asarray(demos[k])[n - keep:] for k in DEMO_KEYS}
+            self._next = (self._next + keep) % self.capacity
+            self.n_main = min(self.n_main + keep, self.capacity)
+            self._positives = None
+        m = len(rows)
+        self.obs[rows] = np.asarray(demos["obs"], np.float32).reshape(m, -1)
+        self.action[rows] = action
+        self.reward[rows] = np.asarray(demos["reward"], np.float32)
+        self.next_obs[rows] = np.asarray(demos["next_obs"], np.float32).reshape(m, -1)
+        self.terminated[rows] = np.asarray(demos["terminated"], np.float32)
+        self.episode[rows] = np.asarray(demos["episode_id"], np.int64)
+        self.label[rows] = DEMO
+
+    def label_episode(self, episode: int, label: int = PROMOTED) -> int:
+        """Relabel the main partition's agent transitions of ``episode``; returns how many."""
+        main = slice(self.demo_capacity, self.demo_capacity + self.n_main)
+        hit = (self.episode[main] == episode) & (self.label[main] == AGENT)
+        self.label[main][hit] = label
+        self._positives = None
+        return int(hit.sum())
+
+    def positive_slots(self) -> np.ndarray:
+        """Slot indices of the positive set: the demonstration partition plus every main slot
+        whose label is not ``AGENT`` (cached until a label changes)."""
+        if self._positives is None:
+            main = self.label[self.demo_capacity:self.demo_capacity + self.n_main]
+            self._positives = np.concatenate([np.arange(self.n_demo),
+                                              self.demo_capacity + np.flatnonzero(main != AGENT)])
+        return self._positives
+
+    @property
+    def n_positive(self) -> int:
+        return len(self.positive_slots())
+
+    def sample(self, batch_size: int, source: str = "main") -> dict[str, torch.Tensor]:
+        """A uniform batch (with replacement) from ``source``: "main", "demo" or "positive"."""
+        if source == "main":
+            n, offset = self.n_main, self.demo_capacity
+        elif source == "demo":
+            n, offset = self.n_demo, 0
+        elif source == "positive":
+            n = self.n_positive
+        else:
+            raise ValueError(f"unknown source {source!r}: use 'main', 'demo' or 'positive'")
+        if n == 0:
+            raise ValueError(f"cannot sample from the empty {source!r} part of the replay buffer")
+        pick = self.rng.integers(0, n, batch_size)
+        rows = self.positive_slots()[pick] if source == "positive" else offset + pick
+        return {k: torch.from_numpy(getattr(self, k)[rows]) for k in ("obs", "action", "reward", "next_obs", "terminated")}
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks, seeding, evaluation
+# ----------------------------------------------------------------------------------------------
+def mlp(sizes, activation=nn.ReLU, output_activation=nn.Identity) -> nn.Sequential:
+    """Linear layers ``sizes[0] -> sizes[1] -> ... -> sizes[-1]``, ``activation`` between them."""
+    layers = []
+    for j in range(len(sizes) - 1):
+        layers += [nn.Linear(sizes[j], sizes[j + 1]), activation() if j < len(sizes) - 2 else output_activation()]
+    return nn.Sequential(*layers)
+
+
+def flat_dim(space: gym.Space) -> int:
+    """Length of a Box space's flattened vector."""
+    return int(math.prod(space.shape))
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    """Seed torch's global generator and return a numpy Generator for everything else."""
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+def evaluate(policy: Callable, env: gym.Env, episodes: int = 10, seed: int = 0) -> list[float]:
+    """Undiscounted return of each of ``episodes`` episodes of ``policy(obs) -> action``.
+
+    Episode ``i`` starts from ``env.reset(seed=seed + i)``, so results do not depend on how many
+    episodes were run before.
+    """
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+def first_lap_time(info: dict) -> float | None:
+    """The first completed lap time in ``info["lap_times"]`` (racelab envs), else None."""
+    laps = info.get("lap_times")
+    return float(laps[0]) if laps else None
+
+
+def collect_demonstrations(policy: Callable, env: gym.Env, episodes: int, seed: int = 0) -> dict:
+    """Run ``policy(obs) -> action`` for ``episodes`` episodes into a demonstration set."""
+    rows = {k: [] for k in DEMO_KEYS}
+    lap_time = np.full(episodes, np.nan)
+    for e in range(episodes):
+        obs, _ = env.reset(seed=seed + e)
+        done = False
+        while not done:
+            action = np.asarray(policy(obs), np.float32)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            for k, v in zip(DEMO_KEYS, (obs, action, reward, next_obs, terminated, truncated, e)):
+                rows[k].append(v)
+            obs, done = next_obs, terminated or truncated
+        lap = first_lap_time(info)
+        lap_time[e] = np.nan if lap is None else lap
+    demos = {k: np.asarray(v) for k, v in rows.items()}
+    demos["episode_lap_time"] = lap_time
+    return demos
+
+
+def check_demonstrations(demos: dict) -> int:
+    """Raise ValueError unless ``demos`` follows the module's format; returns the row count."""
+    missing = [k for k in DEMO_KEYS if k not in demos]
+    if missing:
+        raise ValueError(f"demonstrations lack the key(s) {missing}; expected {list(DEMO_KEYS)}")
+    n = len(demos["obs"])
+    bad = [k for k in DEMO_KEYS if len(demos[k]) != n]
+    if bad or n == 0:
+        raise ValueError(f"demonstration arrays must be non-empty and all of length {n}; {bad} differ")
+    return n
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints
+# ----------------------------------------------------------------------------------------------
+FORMAT = "racelab-checkpoint"
+
+
+def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: dict | None = None, **extra) -> Path:
+    """``torch.save`` a dict {format, kind, config, state_dicts, metadata, **extra} to ``path``.
+
+    ``metadata`` must be JSON-like (str, numbers, bools, None, lists, dicts); it is checked here,
+    so a checkpoint never fails to load because of it. The write goes through a temporary file,
+    so an interrupted save leaves any previous checkpoint intact.
+    """
+    path = Path(path)
+    metadata = json.loads(json.dumps(metadata or {}, allow_nan=True))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
+                "metadata": metadata, **extra}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path, kind: str, keys=(), state_dicts=()) -> dict:
+    """Load a checkpoint written by `save_checkpoint` and check it before anyone uses it.
+
+    Raises FileNotFoundError for a missing file, and ValueError naming the file for an unreadable
+    (truncated, corrupt) file, a file that is not a racelab checkpoint, a checkpoint of another
+    ``kind``, or one that lacks a top-level key in ``keys`` or a state dict named in ``state_dicts``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a damaged file
+        raise ValueError(f"checkpoint {path} cannot be read (truncated or corrupt?): {err}") from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a racelab checkpoint (no 'format': {FORMAT!r} entry)")
+    if ckpt.get("kind") != kind:
+        raise ValueError(f"{path} holds a {ckpt.get('kind')!r} checkpoint, expected {kind!r}")
+    for key in ("config", "state_dicts", "metadata", *keys):
+        if key not in ckpt:
+            raise ValueError(f"checkpoint {path} is missing the key {key!r}")
+    for name in state_dicts:
+        if name not in ckpt["state_dicts"]:
+            raise ValueError(f"checkpoint {path} is missing the key 'state_dicts.{name}'")
+    return ckpt

@@ -1,0 +1,465 @@
+"""Soft Actor-Critic and its learning-from-demonstration variants SACfD, SACBC and SAC(λ).
+
+One agent, one update; the variant (``SACConfig.variant``) only adds terms:
+
+- ``"sac"``: SAC (Haarnoja et al. 2018) with twin Q critics, Polyak-averaged target critics, a
+  reparameterised tanh-Gaussian actor and a fixed or learned temperature α (target entropy
+  −|A|). Paper 000's "SAC-d" is this agent on a dense-reward env; it has no code of its own.
+- ``"sacfd"``: the replay buffer starts out holding the demonstrations, which are overwritten
+  like any other transition once the buffer is full (paper 000, Table II note).
+- ``"sacbc"``: the actor loss gains a behaviour-cloning term on a demonstration batch,
+  ``bc_weight · mean ‖tanh(μ_θ(o_D)) − a_D‖²`` (the deterministic action against the demo's).
+- ``"sac_lambda"``: SAC(λ) of paper 000 (Lee et al.). A discriminator D_w(o, a, log π_θ(a|o))
+  augments the critics, Q̃ = Q − λ·log(1 − D) (eq. 4), in both the critic target and the actor
+  loss (Sec. IV-C); D is trained with the positive-unlabeled objective of eq. (5), demonstrations
+  being the positives and the agent's experience the unlabeled data; the positive set and the
+  class prior η adapt as the agent beats the demonstrations' lap time (Sec. IV-B).
+
+Where each equation of paper 000 lives:
+
+- eq. (4), augmented critic Q̃ ............ `SAC.augmented_q`
+- eq. (5), PU discriminator objective L_D .. `pu_objective` (used by `SAC.discriminator_loss`)
+- Sec. IV-C step 2, critic loss L_Q, ỹ .... `SAC.critic_loss`
+- Sec. IV-C step 3, actor loss L_π ........ `SAC.actor_loss`
+- Sec. IV-B, adaptive prior ............... `SAC.end_episode` (promotion), `SAC.update_prior` (η)
+- Algorithm 1, one gradient step ......... `SAC.update`; the outer loop is `train`
+
+Spaces: any Gymnasium env with a Box observation (flattened) and a bounded Box action. The
+actor acts in [-1, 1]^|A|; `SAC.act` rescales to the env's bounds, and the replay buffer stores
+the [-1, 1] action.
+
+Demonstrations: a dict of numpy arrays, one row per transition (see `racelab.agents.common`)::
+
+    obs (N, *obs_shape), action (N, |A|) in env units, reward (N,), next_obs (N, *obs_shape),
+    terminated (N,) bool, truncated (N,) bool, episode_id (N,) int,
+    and optionally episode_lap_time (E,) float, indexed by episode id, NaN if no lap was completed.
+
+`racelab.agents.common.collect_demonstrations(policy, env, episodes)` writes this format.
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm.auto import tqdm
+
+from racelab.agents.common import (PROMOTED, ReplayBuffer, check_demonstrations, first_lap_time, flat_dim,
+                                   load_checkpoint, mlp, save_checkpoint, seed_everything)
+
+VARIANTS = ("sac", "sacfd", "sacbc", "sac_lambda")
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+ATANH_EPS = 1e-3  # |a| <= 1 - eps before atanh, so log π of a saturated action stays finite
+CSV_COLUMNS = ("env_step", "episode", "return", "length", "lap_completed", "lap_time_s", "wall_s")
+
+
+@dataclass
+class SACConfig:
+    """All hyper-parameters. Defaults are scaled for a 2-core CPU; paper 000's values (Table II
+    and Appendix A) are given in the comments where they differ."""
+
+    variant: str = "sac"  # one of VARIANTS
+    hidden: tuple[int, ...] = (256, 256)  # actor and critics; paper: [2048, 2048, 1024, 512]
+    disc_hidden: tuple[int, ...] = (256, 256)  # discriminator; paper: [1024, 512, 128, 64]
+    gamma: float = 0.99  # paper: 1.00
+    polyak: float = 0.995  # ρ in target ← ρ·target + (1 − ρ)·online; paper: 0.995
+    alpha: float = 0.2  # temperature α: fixed, or the initial value when autotune; paper: 0.01
+    autotune: bool = True  # learn α towards the target entropy −|A|
+    lr_actor: float = 3e-4  # paper: 1e-3
+    lr_critic: float = 3e-4  # paper: 1e-3
+    lr_alpha: float = 3e-4  # paper: 1e-4
+    lr_disc: float = 3e-4  # paper: 1e-4
+    batch_size: int = 256  # paper: 1024
+    buffer_size: int = 1_000_000  # paper: 1e6
+    learning_starts: int = 1000  # env steps of uniform random actions before the first update
+    update_every: int = 1  # env steps between rounds of updates; paper: 2000
+    gradient_steps: int = 1  # gradient steps per round; paper: 300
+    bc_weight: float = 1.0  # sacbc: weight of the behaviour-cloning term
+    lam: float = 0.1  # sac_lambda: λ of eq. (4); paper: 0.1
+    disc_every: int = 1  # sac_lambda: a discriminator step every k gradient steps; paper: 100 per 300 → 3
+    eta: float = 0.5  # sac_lambda: class prior η of eq. (5); the initial value when adaptive_prior
+    adaptive_prior: bool = True  # sac_lambda: promote fast agent episodes, recompute η (Sec. IV-B)
+    lap_time_threshold: float | None = None  # promotion threshold (s); None: the demos' mean lap time
+    pu_nonnegative: bool = False  # Kiryo et al.'s clamp of the negative-class risk; NOT in eq. (5)
+
+
+# ----------------------------------------------------------------------------------------------
+# Networks
+# ----------------------------------------------------------------------------------------------
+def tanh_gaussian_log_prob(mu: torch.Tensor, log_std: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """log π(a|o) of a = tanh(u), u ~ N(μ, σ²), summed over action dimensions.
+
+    Change of variables: log π(a|o) = log N(u; μ, σ) − Σ log(1 − tanh²(u)), with the stable form
+    log(1 − tanh²(u)) = 2·(log 2 − u − softplus(−2u)).
+    """
+    gauss = -0.5 * ((u - mu) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    return (gauss - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+
+
+class Actor(nn.Module):
+    """Tanh-Gaussian policy: â_θ(o) = tanh(μ_θ(o) + σ_θ(o) ⊙ ξ), ξ ~ N(0, I) (paper 000, eq. (1))."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden):
+        super().__init__()
+        self.trunk = mlp([obs_dim, *hidden], output_activation=nn.ReLU)
+        self.mu = nn.Linear(hidden[-1], act_dim)
+        self.log_std = nn.Linear(hidden[-1], act_dim)
+
+    def _dist(self, obs):
+        h = self.trunk(obs)
+        return self.mu(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = False):
+        """(â, log π(â|o)); reparameterised, so both carry gradients to θ. Deterministic: tanh(μ)."""
+        mu, log_std = self._dist(obs)
+        u = mu if deterministic else mu + log_std.exp() * torch.randn_like(mu)
+        return torch.tanh(u), tanh_gaussian_log_prob(mu, log_std, u)
+
+    def log_prob(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """log π(a|o) of a given action a in [-1, 1] (e.g. a demonstration's)."""
+        mu, log_std = self._dist(obs)
+        return tanh_gaussian_log_prob(mu, log_std, torch.atanh(action.clamp(-1 + ATANH_EPS, 1 - ATANH_EPS)))
+
+
+class QNet(nn.Module):
+    """Q_φ(o, a)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden):
+        super().__init__()
+        self.net = mlp([obs_dim + act_dim, *hidden, 1])
+
+    def forward(self, obs, action):
+        return self.net(torch.cat([obs, action], -1)).squeeze(-1)
+
+
+class Discriminator(nn.Module):
+    """The logit U_w(o, a, log π(a|o)); D_w = sigmoid(U_w) (paper 000, eq. (3) and (5))."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden):
+        super().__init__()
+        self.net = mlp([obs_dim + act_dim + 1, *hidden, 1])
+
+    def forward(self, obs, action, logp):
+        return self.net(torch.cat([obs, action, logp.unsqueeze(-1)], -1)).squeeze(-1)
+
+
+def pu_objective(logit_pos: torch.Tensor, logit_unl: torch.Tensor, eta: float, nonnegative: bool = False):
+    """Eq. (5), the discriminator's objective, to be MAXIMISED over w:
+
+        L_D = η·E_D[log D] + E_B[log(1 − D)] − η·E_D[log(1 − D)]
+
+    with D = sigmoid(U) on the positives (``logit_pos``, from the positive set D) and on the
+    unlabeled data (``logit_unl``, from the agent's buffer B); log D = logsigmoid(U) and
+    log(1 − D) = logsigmoid(−U). This is the unbiased PU estimator exactly as eq. (5) writes it.
+    ``nonnegative=True`` is an option outside the paper (Kiryo et al. 2017): the negative-class
+    part E_B[log(1 − D)] − η·E_D[log(1 − D)], which estimates (1 − η)·E_neg[log(1 − D)] ≤ 0, is
+    clamped at 0 from above.
+    """
+    negative_part = F.logsigmoid(-logit_unl).mean() - eta * F.logsigmoid(-logit_pos).mean()
+    if nonnegative:
+        negative_part = negative_part.clamp(max=0.0)
+    return eta * F.logsigmoid(logit_pos).mean() + negative_part
+
+
+# ----------------------------------------------------------------------------------------------
+# Agent
+# ----------------------------------------------------------------------------------------------
+class SAC:
+    """SAC and its demonstration variants; see the module docstring.
+
+    ``demonstrations`` (module docstring format) are needed for every variant but "sac" when
+    training; an agent built without them (e.g. by `SAC.load`) can still act.
+    """
+
+    kind = "sac"
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: SACConfig | None = None,
+                 demonstrations: dict | None = None, seed: int | None = None):
+        for name, space in (("observation", observation_space), ("action", action_space)):
+            if not isinstance(space, gym.spaces.Box):
+                raise ValueError(f"SAC needs a Box {name} space, got {space}")
+        if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+            raise ValueError(f"SAC needs a bounded action space, got {action_space}")
+        self.config = c = config or SACConfig()
+        if c.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {c.variant!r}; choose one of {VARIANTS}")
+        self.observation_space, self.action_space = observation_space, action_space
+        obs_dim, act_dim = flat_dim(observation_space), flat_dim(action_space)
+        self.act_low = action_space.low.astype(np.float32).ravel()
+        self.act_high = action_space.high.astype(np.float32).ravel()
+
+        self.actor = Actor(obs_dim, act_dim, c.hidden)
+        self.q1, self.q2 = QNet(obs_dim, act_dim, c.hidden), QNet(obs_dim, act_dim, c.hidden)
+        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
+        for p in (*self.q1_target.parameters(), *self.q2_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.lr_actor)
+        self.critic_opt = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=c.lr_critic)
+        self.log_alpha = torch.tensor(math.log(c.alpha), requires_grad=c.autotune)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.lr_alpha) if c.autotune else None
+        self.target_entropy = -float(act_dim)
+        self.disc = self.disc_opt = None
+        if c.variant == "sac_lambda":
+            self.disc = Discriminator(obs_dim, act_dim, c.disc_hidden)
+            self.disc_opt = torch.optim.Adam(self.disc.parameters(), lr=c.lr_disc)
+        self.eta = c.eta
+        self.n_updates = 0
+
+        # The demonstrations: in the main ring for sacfd, in the fixed partition for sacbc / sac_lambda.
+        n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
+        fixed = c.variant in ("sacbc", "sac_lambda")
+        self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if fixed else 0, seed=seed)
+        self.lap_time_threshold = c.lap_time_threshold
+        if demonstrations is not None and c.variant != "sac":
+            self.buffer.add_demonstrations(demonstrations, fixed=fixed, normalize_action=self.normalize_action)
+            laps = np.asarray(demonstrations.get("episode_lap_time", []), float)
+            if self.lap_time_threshold is None and np.isfinite(laps).any():
+                self.lap_time_threshold = float(np.nanmean(laps))
+
+    # --- acting -------------------------------------------------------------------------------
+    def normalize_action(self, action: np.ndarray) -> np.ndarray:
+        """Env units -> [-1, 1] (clipped)."""
+        return np.clip(2 * (action - self.act_low) / (self.act_high - self.act_low) - 1, -1, 1).astype(np.float32)
+
+    def to_env_action(self, action: np.ndarray) -> np.ndarray:
+        """[-1, 1] -> env units."""
+        return (self.act_low + (action + 1) * 0.5 * (self.act_high - self.act_low)).reshape(self.action_space.shape)
+
+    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+        """An action for one observation, in the env's units; deterministic uses tanh(μ)."""
+        with torch.no_grad():
+            a, _ = self.actor(torch.as_tensor(np.ravel(obs), dtype=torch.float32), deterministic)
+        return self.to_env_action(a.numpy())
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    # --- losses -------------------------------------------------------------------------------
+    def augmented_q(self, q: torch.Tensor, obs, action, logp) -> torch.Tensor:
+        """Eq. (4): Q̃(o, a) = Q(o, a) − λ·log(1 − D_w(o, a, log π(a|o))), written with the
+        logit as Q + λ·softplus(U_w), which is smooth: its gradient reaches a and log π (hence θ).
+        Plain Q for every variant but sac_lambda."""
+        if self.disc is None:
+            return q
+        return q - self.config.lam * F.logsigmoid(-self.disc(obs, action, logp))
+
+    def discriminator_loss(self, batch: dict, positives: dict) -> torch.Tensor:
+        """−L_D of eq. (5): positives from the positive set, unlabeled from the agent's buffer;
+        the log π input is computed with θ fixed."""
+        with torch.no_grad():
+            logp_pos = self.actor.log_prob(positives["obs"], positives["action"])
+            logp_unl = self.actor.log_prob(batch["obs"], batch["action"])
+        logit_pos = self.disc(positives["obs"], positives["action"], logp_pos)
+        logit_unl = self.disc(batch["obs"], batch["action"], logp_unl)
+        return -pu_objective(logit_pos, logit_unl, self.eta, self.config.pu_nonnegative)
+
+    def critic_loss(self, batch: dict) -> torch.Tensor:
+        """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2), with the target
+        ỹ = r + γ(1 − d)·[min_i Q̃_φ̄i(o', â') − α·log π(â'|o')], â' ~ π_θ(·|o').
+        With D fixed, Q̃ − Q is a constant shift of each regression target. For SAC, Q̃ = Q."""
+        obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        with torch.no_grad():
+            next_action, next_logp = self.actor(next_obs)
+            q_next = torch.min(self.q1_target(next_obs, next_action), self.q2_target(next_obs, next_action))
+            q_next = self.augmented_q(q_next, next_obs, next_action, next_logp)
+            y = batch["reward"] + self.config.gamma * (1 - batch["terminated"]) * (q_next - self.alpha * next_logp)
+            shift = self.augmented_q(torch.zeros_like(y), obs, action, self.actor.log_prob(obs, action))
+        return F.mse_loss(self.q1(obs, action) + shift, y) + F.mse_loss(self.q2(obs, action) + shift, y)
+
+    def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
+        """L_π = E_B[α·log π(â|o) − min_i Q̃_φi(o, â)] (Sec. IV-C step 3; eq. (4) without its last
+        term, which the practical algorithm drops), plus for sacbc the behaviour-cloning term
+        bc_weight·E_D[‖tanh(μ_θ(o)) − a‖²]. Returns (loss, log π(â|o), bc term or None)."""
+        action, logp = self.actor(obs)
+        q = torch.min(self.q1(obs, action), self.q2(obs, action))
+        loss = (self.alpha * logp - self.augmented_q(q, obs, action, logp)).mean()
+        bc = None
+        if self.config.variant == "sacbc":
+            bc = F.mse_loss(self.actor(demo["obs"], deterministic=True)[0], demo["action"])
+            loss = loss + self.config.bc_weight * bc
+        return loss, logp, bc
+
+    # --- one gradient step (Algorithm 1, inner loop) ------------------------------------------
+    def sample_batches(self) -> tuple[dict, dict | None]:
+        """(agent batch from the main partition, demonstration batch or None): positives for
+        sac_lambda, the demonstration partition for sacbc."""
+        batch = self.buffer.sample(self.config.batch_size, "main")
+        source = {"sacbc": "demo", "sac_lambda": "positive"}.get(self.config.variant)
+        return batch, self.buffer.sample(self.config.batch_size, source) if source else None
+
+    def update(self, batch: dict, demo: dict | None = None) -> dict[str, float]:
+        """One gradient step in Algorithm 1's order: discriminator (sac_lambda, every disc_every
+        steps), critics, actor, temperature α, target critics, class prior η."""
+        c, info = self.config, {}
+        if self.disc is not None and self.n_updates % c.disc_every == 0:
+            loss_d = self.discriminator_loss(batch, demo)
+            self.disc_opt.zero_grad()
+            loss_d.backward()
+            self.disc_opt.step()
+            info["loss_disc"] = loss_d.item()
+
+        loss_q = self.critic_loss(batch)
+        self.critic_opt.zero_grad()
+        loss_q.backward()
+        self.critic_opt.step()
+
+        loss_pi, logp, bc = self.actor_loss(batch["obs"], demo)
+        self.actor_opt.zero_grad()
+        loss_pi.backward()
+        self.actor_opt.step()
+
+        if self.alpha_opt is not None:  # J(α) = E[−α·(log π + target entropy)], minimised in log α
+            loss_alpha = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad()
+            loss_alpha.backward()
+            self.alpha_opt.step()
+
+        with torch.no_grad():  # φ̄ ← ρ·φ̄ + (1 − ρ)·φ
+            for net, target in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
+                for p, p_target in zip(net.parameters(), target.parameters()):
+                    p_target.lerp_(p, 1 - c.polyak)
+        self.update_prior()
+        self.n_updates += 1
+        info.update(loss_q=loss_q.item(), loss_pi=loss_pi.item(), alpha=self.alpha.item())
+        if bc is not None:
+            info["loss_bc"] = bc.item()
+        return info
+
+    # --- adaptive prior (Sec. IV-B) -------------------------------------------------------------
+    def end_episode(self, episode: int, lap_time: float | None) -> int:
+        """Promote the agent's transitions of ``episode`` to positives when its lap time beat the
+        threshold (sac_lambda with adaptive_prior); returns how many were promoted."""
+        if (self.disc is None or not self.config.adaptive_prior or self.lap_time_threshold is None
+                or lap_time is None or not lap_time < self.lap_time_threshold):
+            return 0
+        return self.buffer.label_episode(episode, PROMOTED)
+
+    def update_prior(self) -> None:
+        """η ← the positives' share of all the data the discriminator sees:
+        (demonstrations + promoted agent transitions) / (demonstrations + agent transitions)."""
+        if self.disc is not None and self.config.adaptive_prior:
+            b = self.buffer
+            self.eta = b.n_positive / (b.n_demo + b.n_main)
+
+    # --- checkpoints --------------------------------------------------------------------------
+    MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
+
+    def save(self, path, metadata: dict | None = None) -> Path:
+        """Save config, networks, optimisers, α, η and spaces (not the replay buffer)."""
+        names = self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
+        spaces = {name: {"low": s.low.tolist(), "high": s.high.tolist(), "dtype": str(s.dtype)}
+                  for name, s in (("observation", self.observation_space), ("action", self.action_space))}
+        return save_checkpoint(path, self.kind, asdict(self.config), {n: getattr(self, n).state_dict() for n in names},
+                               metadata, spaces=spaces, log_alpha=self.log_alpha.detach(), eta=self.eta,
+                               n_updates=self.n_updates, lap_time_threshold=self.lap_time_threshold)
+
+    @classmethod
+    def load(cls, path) -> "SAC":
+        """Rebuild an agent saved by `save`; errors name the file and what is wrong."""
+        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", "log_alpha", "eta", "n_updates", "lap_time_threshold"),
+                               state_dicts=cls.MODULES)
+        known = {f.name for f in fields(SACConfig)}
+        if not set(ckpt["config"]) <= known:
+            raise ValueError(f"checkpoint {path} has unknown config keys {sorted(set(ckpt['config']) - known)}")
+        config = SACConfig(**ckpt["config"])
+        spaces = {k: gym.spaces.Box(np.array(v["low"], v["dtype"]), np.array(v["high"], v["dtype"]), dtype=v["dtype"])
+                  for k, v in ckpt["spaces"].items()}
+        agent = cls(spaces["observation"], spaces["action"], config)
+        for name, state in ckpt["state_dicts"].items():
+            try:
+                getattr(agent, name).load_state_dict(state)
+            except (AttributeError, RuntimeError, ValueError, KeyError) as err:
+                raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
+        with torch.no_grad():
+            agent.log_alpha.copy_(ckpt["log_alpha"])
+        agent.eta, agent.n_updates, agent.lap_time_threshold = ckpt["eta"], ckpt["n_updates"], ckpt["lap_time_threshold"]
+        agent.metadata = ckpt["metadata"]
+        return agent
+
+
+# ----------------------------------------------------------------------------------------------
+# Training loop
+# ----------------------------------------------------------------------------------------------
+def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_000, seed: int = 0,
+          demonstrations: dict | None = None, log_csv=None, progress: bool = True,
+          callback: Callable | None = None, threads: int | None = 1):
+    """Train a SAC agent on ``env`` for ``total_steps`` env steps (Algorithm 1's outer loop).
+
+    The first ``learning_starts`` steps use uniform random actions; afterwards, every
+    ``update_every`` steps, ``gradient_steps`` calls of `SAC.update`. At each episode's end the
+    episode is logged and handed to `SAC.end_episode` with its lap time (the first entry of
+    ``info["lap_times"]`` when the env reports laps), which may promote it to the positives.
+
+    ``log_csv``: path of a CSV log, one row per finished episode (`CSV_COLUMNS`); the lap columns
+    are empty when the env does not report ``lap_times``. ``callback(agent, row)`` is called after
+    each episode; returning True stops training. ``threads``: torch threads during training
+    (restored afterwards); None leaves torch's setting alone.
+
+    Deterministic given ``seed``: torch's generator, the numpy generator of the warm-up actions,
+    the replay buffer's sampler and the first ``env.reset`` are all seeded from it.
+    Returns (agent, history), history being the list of logged rows.
+    """
+    config = config or SACConfig()
+    if config.variant != "sac" and demonstrations is None:
+        raise ValueError(f"variant {config.variant!r} needs demonstrations")
+    previous_threads = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    log_file = None
+    try:
+        rng = seed_everything(seed)
+        agent = SAC(env.observation_space, env.action_space, config, demonstrations, seed=seed)
+        if log_csv is not None:
+            Path(log_csv).parent.mkdir(parents=True, exist_ok=True)
+            log_file = open(log_csv, "w", newline="")
+            writer = csv.DictWriter(log_file, CSV_COLUMNS)
+            writer.writeheader()
+        history, episode, ep_return, ep_length, start = [], 0, 0.0, 0, time.perf_counter()
+        act_dim = flat_dim(env.action_space)
+        obs, _ = env.reset(seed=seed)
+        bar = tqdm(range(1, total_steps + 1), disable=not progress, desc=f"{config.variant} seed {seed}")
+        for step in bar:
+            if step <= config.learning_starts:
+                action = agent.to_env_action(rng.uniform(-1, 1, act_dim).astype(np.float32))
+            else:
+                action = agent.act(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            agent.buffer.add(obs, agent.normalize_action(np.ravel(action)), reward, next_obs, terminated, episode)
+            obs, ep_return, ep_length = next_obs, ep_return + float(reward), ep_length + 1
+
+            if step > config.learning_starts and step % config.update_every == 0:
+                for _ in range(config.gradient_steps):
+                    agent.update(*agent.sample_batches())
+
+            if terminated or truncated:
+                lap_time = first_lap_time(info)
+                reports_laps = "lap_times" in info
+                row = {"env_step": step, "episode": episode, "return": ep_return, "length": ep_length,
+                       "lap_completed": int(lap_time is not None) if reports_laps else "",
+                       "lap_time_s": lap_time if lap_time is not None else "",
+                       "wall_s": round(time.perf_counter() - start, 3)}
+                agent.end_episode(episode, lap_time)
+                history.append(row)
+                if log_file is not None:
+                    writer.writerow(row)
+                    log_file.flush()
+                bar.set_postfix(episode=episode, ret=f"{ep_return:.1f}")
+                if callback is not None and callback(agent, row):
+                    break
+                obs, _ = env.reset()
+                episode, ep_return, ep_length = episode + 1, 0.0, 0
+        return agent, history
+    finally:
+        if log_file is not None:
+            log_file.close()
+        torch.set_num_threads(previous_threads)

@@ -1,0 +1,86 @@
+"""The papers' setups as `RaceEnv` presets, registered as Gymnasium ids (see racelab/__init__.py).
+
+Each `make_*` takes keyword overrides of the preset, so ``gymnasium.make("racelab/F1Tenth-v0",
+track="austria")`` changes only the track.
+"""
+from __future__ import annotations
+
+from gymnasium.wrappers import FrameStackObservation
+
+from racelab.env import RaceEnv
+from racelab.track import load_track
+from racelab.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions
+
+# Paper 001: F1TENTH car, 1080-beam 270 deg lidar over 0.06-10 m as the only observation,
+# [motor, steering] actions, 0.01 s physics step, walls (contact ends the episode).
+F1TENTH = dict(track="columbia", car="f1tenth", sensors=("lidar",), obs_format="flat", lidar_rays=1080,
+               lidar_fov_deg=270.0, lidar_range=(0.06, 10.0), reward="progress", physics_dt=0.01, action_repeat=1,
+               boundary="walls", runoff_m=0.0, terminate_on=("crash", "laps"), max_time_s=60.0)
+
+# Paper 000: 25 Hz control (four 0.01 s physics steps), o_t = [v, dv, e_psi, C, m (21 rays over
+# +/-100 deg), kappa (30 points ahead), delta_{t-1}], the sparse reward, painted lines with
+# per-tire off-track detection, walls 1 m beyond them, random spawn with a rolling start.
+# Scaled to the 1:40 tracks: the rangefinder reaches 10 m and the preview looks 6 m ahead
+# (0.2 m apart) instead of 100 m and 60 m (2 m apart) at full scale.
+SPARSE = dict(track="silverstone1967", car="f1tenth",
+              sensors=("velocity", "acceleration", "yaw_error", "contact", "lidar", "curvature_preview",
+                       "previous_steering"),
+              obs_format="flat", lidar_rays=21, lidar_fov_deg=200.0, lidar_range=(0.0, 10.0), lidar_sees="lines",
+              preview_points=30, preview_spacing_m=0.2, reward="sparse", n_checkpoints=10, physics_dt=0.01,
+              action_repeat=4, boundary="lines", runoff_m=1.0, spawn="random", rolling_start_mps=(1.0, 3.0),
+              terminate_on=("laps", "standstill"), standstill_s=3.0, max_tires_off=2)
+# t_standard (paper: 160 s for S67, 200 s for MNZ, about 1.35 x its demonstrations' lap time) for our
+# scaled tracks: about 1.35 x a 2.5 m/s average lap.
+SPARSE_T_STANDARD_MPS = 2.5 / 1.35
+
+# Paper 002: deepracer car, camera image of the road ahead + 64-beam 360 deg lidar, shaped reward,
+# off-track (all four wheels) or a crash ends the episode; ~15 Hz control.
+DEEPRACER = dict(track="reinvent2019_wide", car="deepracer", sensors=("camera", "lidar"), obs_format="dict",
+                 lidar_rays=64, lidar_fov_deg=360.0, lidar_range=(0.15, 12.0), camera_size=(120, 160),
+                 camera_view_m=2.4, camera_car_row=0.95, reward="deepracer",
+                 physics_dt=0.01, action_repeat=6, boundary="lines", runoff_m=0.3,
+                 terminate_on=("crash", "off_track", "laps", "standstill"), max_tires_off=3, standstill_s=2.0,
+                 max_time_s=180.0, bot_speed_mps=0.4)
+DEEPRACER_MODES = {"time_trial": dict(obstacles=0, bots=0), "obstacles": dict(obstacles=6, bots=0),
+                   "head_to_bot": dict(obstacles=0, bots=3)}
+
+# Paper 003: CarRacing-style top-down grayscale 96x96 camera, tile reward, 50 frames/s, 1000 frames.
+TILES = dict(track="carracing", car="f1tenth", sensors=("camera",), obs_format="flat", camera_size=(96, 96),
+             camera_view_m=6.0, camera_car_row=0.75, reward="tiles", physics_dt=0.01,
+             action_repeat=2, boundary="lines", runoff_m=2.0, terminate_on=("laps",), max_time_s=20.0)
+TILE_LENGTH_M = 0.5
+
+
+def make_race(**kwargs) -> RaceEnv:
+    return RaceEnv(**kwargs)
+
+
+def make_f1tenth(**kwargs) -> RaceEnv:
+    return RaceEnv(**{**F1TENTH, **kwargs})
+
+
+def make_sparse(**kwargs) -> RaceEnv:
+    config = {**SPARSE, **kwargs}
+    track = load_track(config["track"])
+    params = {"t_standard": round(track.length / SPARSE_T_STANDARD_MPS, 1), **config.get("reward_params", {})}
+    config.update(track=track, reward_params=params)
+    config.setdefault("max_time_s", 2.0 * params["t_standard"])
+    return RaceEnv(**config)
+
+
+def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **kwargs):
+    if mode not in DEEPRACER_MODES:
+        raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
+    env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
+    return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
+
+
+def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, **kwargs):
+    config = {**TILES, **kwargs}
+    track = load_track(config["track"])
+    config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
+    env = RaceEnv(**config)
+    if discrete_actions:
+        env = DiscreteActions(env, CARRACING_ACTIONS)
+    return FrameStackObservation(env, frame_stack) if frame_stack > 1 else env
+

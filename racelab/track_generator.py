@@ -1,0 +1,96 @@
+"""Seeded random closed tracks, CarRacing-style, for evaluation on tracks a policy has never seen.
+
+Method (after Gymnasium's CarRacing track generator): ``n_corners`` control points are placed
+around a circle, point k at the jittered angle ``2*pi*(k + U(-0.3, 0.3)) / n_corners`` and a
+random radius ``U(0.35, 1)``; the radii are smoothed with a circular [1/4, 1/2, 1/4] average so
+neighbouring corners do not fight each other. Track's periodic cubic spline smooths the polygon,
+the loop is scaled uniformly so its centerline is exactly ``length_m`` long, and it gets the
+constant width ``width_m``. A draw is kept only if it passes every Track check (no self-crossing,
+no boundary fold) and is comfortably drivable: a centerline radius of at least 1.5 half widths
+everywhere, and clear ground between parts of the loop that are not neighbours along it.
+Otherwise the next draw is taken from the same generator, so a seed always gives the same track.
+
+    python -m racelab.track_generator --seed 7 --length 120 --width 2.2 --out /tmp/random7.csv
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from racelab.track import Track, TrackFileError
+
+MAX_DRAWS = 1000
+MIN_RADIUS_HALF_WIDTHS = 1.5   # tightest centerline radius, in half widths
+CLEARANCE = 0.95               # non-neighbouring parts keep >= this * 2 * min radius apart
+
+
+def fit_length(xy, length_m: float, w_right, w_left, name: str = "track") -> Track:
+    """A Track of the closed centerline `xy` scaled uniformly (about its first point) to `length_m`.
+
+    The spline of a uniformly scaled polygon is the scaled spline, so its length scales linearly
+    and one correction from a first measurement is exact (to rounding).
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    xy = xy - xy[0]
+    extent = float(np.ptp(xy, axis=0).max())
+    probe = Track(xy, np.full(len(xy), 1e-6 * extent), np.full(len(xy), 1e-6 * extent), name=name)
+    xy = xy * (length_m / probe.length)
+    w_right = np.broadcast_to(np.asarray(w_right, dtype=np.float64), (len(xy),))
+    w_left = np.broadcast_to(np.asarray(w_left, dtype=np.float64), (len(xy),))
+    return Track(xy, w_right, w_left, name=name)
+
+
+def drivability_problem(track: Track, half_width: float) -> str | None:
+    """Why a track is not comfortably drivable (tight radius, parts too close), or None."""
+    r_min = MIN_RADIUS_HALF_WIDTHS * half_width
+    radius = 1.0 / max(float(np.abs(track.curvature).max()), 1e-12)
+    if radius < r_min:
+        return f"centerline radius {radius:.2f} m is below {r_min:.2f} m"
+    pairs = cKDTree(track.xy).query_pairs(CLEARANCE * 2.0 * r_min, output_type="ndarray")
+    if len(pairs):
+        gap = np.abs(track.s[pairs[:, 0]] - track.s[pairs[:, 1]])
+        arc = np.minimum(gap, track.length - gap)
+        if np.any(arc > math.pi * r_min):
+            return "two parts of the loop come too close to each other"
+    return None
+
+
+def random_track(seed: int, length_m: float = 60.0, width_m: float = 2.0, n_corners: int = 12,
+                 name: str | None = None) -> Track:
+    """A random closed track of `length_m` metres and constant width `width_m`; same seed, same track."""
+    rng = np.random.default_rng(seed)
+    name = name or f"random_{seed}"
+    k = np.arange(n_corners)
+    for _ in range(MAX_DRAWS):
+        angles = 2.0 * np.pi * (k + rng.uniform(-0.3, 0.3, n_corners)) / n_corners
+        radii = rng.uniform(0.35, 1.0, n_corners)
+        radii = 0.25 * np.roll(radii, 1) + 0.5 * radii + 0.25 * np.roll(radii, -1)
+        xy = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
+        try:
+            track = fit_length(xy, length_m, width_m / 2, width_m / 2, name=name)
+        except TrackFileError:
+            continue
+        if drivability_problem(track, width_m / 2) is None:
+            return track
+    raise RuntimeError(f"no drivable track in {MAX_DRAWS} draws for seed {seed} "
+                       f"(length {length_m} m, width {width_m} m, {n_corners} corners)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="Write a seeded random track as a centerline CSV.")
+    parser.add_argument("--seed", type=int, required=True)
+    parser.add_argument("--length", type=float, default=60.0, help="centerline length in metres")
+    parser.add_argument("--width", type=float, default=2.0, help="track width in metres")
+    parser.add_argument("--corners", type=int, default=12)
+    parser.add_argument("--out", required=True, help="CSV path to write")
+    args = parser.parse_args(argv)
+    track = random_track(args.seed, args.length, args.width, args.corners)
+    track.to_csv(args.out)
+    print(f"{args.out}: {track!r}")
+
+
+if __name__ == "__main__":
+    main()
