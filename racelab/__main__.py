@@ -1,4 +1,4 @@
-"""Command line: ``python -m racelab {quickstart,tracks,bench} ...`` (``--help`` on each)."""
+"""Command line: ``python -m racelab {quickstart,tracks,drive,baseline,demos,grade,bench} ...`` (``--help`` on each)."""
 from __future__ import annotations
 
 import argparse
@@ -47,6 +47,51 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_drive(args) -> int:
+    from racelab.drive import drive, summarise
+    from racelab.track import load_track
+
+    track = load_track(args.track)
+    runs = drive(args.controller, track, line=args.line, episodes=args.episodes, seed=args.seed, spawn=args.spawn,
+                 car=args.car)
+    result = summarise(track.name, args.controller, args.line, runs)
+    if args.plot:
+        from racelab.plots import plot_trajectories
+
+        plot_trajectories(track, [(f"{args.controller} on {track.name}", runs)], args.plot)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        lap = result["mean_lap_time_s"]
+        print(f"{track.name}: {args.controller}: completed {100 * result['completion_rate']:.0f} % of "
+              f"{args.episodes} episode(s), mean lap time {'-' if lap is None else f'{lap:.2f} s'}")
+    return 0
+
+
+def cmd_baseline(args) -> int:
+    from racelab.baseline import baseline_table, markdown_table
+
+    rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed)
+    print(json.dumps(rows, indent=2) if args.json else markdown_table(rows))
+    return 0
+
+
+def cmd_demos(args) -> int:
+    from racelab.demos import collect_demonstrations, lap_time_stats, save_demonstrations
+
+    data = collect_demonstrations(args.track, episodes=args.episodes, seed=args.seed)
+    data["meta"]["command"] = " ".join(["python -m racelab", *sys.argv[1:]])
+    save_demonstrations(data, args.out)
+    print(json.dumps({"out": args.out, **lap_time_stats(data)}, indent=2))
+    return 0
+
+
+def cmd_grade(args) -> int:
+    from racelab.course.report import print_report
+
+    return print_report(args.chapter, args.notebook)
+
+
 def cmd_quickstart(args) -> int:
     from racelab.quickstart import quickstart
 
@@ -67,6 +112,37 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.add_argument("--check", nargs="+", metavar="PATH", help="check track CSV files; exit 1 if any is broken")
     p.set_defaults(func=cmd_tracks)
+
+    p = sub.add_parser("drive", help="drive a track with a classical controller")
+    p.add_argument("--controller", required=True, help="ftg, pure_pursuit or mpc")
+    p.add_argument("--track", default="default", help="track name or CSV path")
+    p.add_argument("--line", default="center", help="reference line for pure_pursuit/mpc: center or race")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spawn", default="start", help="start (the start line) or random")
+    p.add_argument("--car", default=None, help="f1tenth or deepracer (default: the track's own car)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="OUT.png", help="draw the trajectories coloured by speed")
+    p.set_defaults(func=cmd_drive)
+
+    p = sub.add_parser("baseline", help="every controller on paper 001's four tracks")
+    p.add_argument("--tracks", nargs="+", default=None, help="default: columbia austria treitlstrasse ciirc")
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_baseline)
+
+    p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")
+    p.add_argument("--track", required=True)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .npz file")
+    p.set_defaults(func=cmd_demos)
+
+    p = sub.add_parser("grade", help="grade a chapter's exercises")
+    p.add_argument("chapter", type=int, help="chapter number, e.g. 1")
+    p.add_argument("--notebook", help="the saved notebook to grade (default: racelab's reference solutions)")
+    p.set_defaults(func=cmd_grade)
 
     p = sub.add_parser("bench", help="environment steps per second")
     p.add_argument("cases", nargs="*", help="benchmarks to run (default: all)")

@@ -14,17 +14,24 @@ import numpy as np
 import racelab  # noqa: F401  (registers the ids)
 from racelab.control import (MPC, CONTROLLERS, FollowTheGap, PurePursuit, SpeedLimits, centerline,
                              minimum_curvature_line, to_action)
+from racelab.path import ClosedPath
 from racelab.rollout import Episode, rollout
+from racelab.track import load_track
 from racelab.vehicle import G, VehicleParams
 
 LINES = ("center", "race")
-SAFETY_MARGIN_M = 0.15  # racing line: clearance beyond half the car's width
+DEEPRACER_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
+SAFETY_MARGIN_M = 0.3  # racing line: clearance beyond half the car's width
+MPC_MIN_DT_S = 0.04
 
 
 def speed_limits(car: VehicleParams) -> SpeedLimits:
-    """A speed profile the car can follow with grip to spare (60 % of mu g in corners)."""
+    """A speed profile the car can follow with grip to spare: half of mu g in corners.
+
+    The controllers plan with a kinematic model; the simulated tires slip (about 0.1 rad at
+    half of mu g), so a kinematic tracker runs wide when asked for more."""
     grip = car.mu * G
-    return SpeedLimits(v_max=min(car.v_max, 10.0), a_lat_max=0.6 * grip, a_long_max=0.4 * grip,
+    return SpeedLimits(v_max=min(car.v_max, 10.0), a_lat_max=0.5 * grip, a_long_max=0.4 * grip,
                        a_brake_max=0.6 * grip)
 
 
@@ -34,15 +41,31 @@ def reference_line(track, car: VehicleParams, line: str = "center"):
     limits = speed_limits(car)
     if line == "center":
         return centerline(track, limits)
-    return minimum_curvature_line(track, margin=0.5 * car.width + SAFETY_MARGIN_M, limits=limits)
+    # Clearance beyond the car's half width: SAFETY_MARGIN_M, or half the free room on narrow tracks.
+    free = 0.5 * (track.min_width - car.width)
+    return minimum_curvature_line(track, margin=0.5 * car.width + min(SAFETY_MARGIN_M, 0.5 * free), limits=limits)
 
 
 def controller_policy(name: str, env: gym.Env, line: str = "center"):
-    """A `policy(obs, info) -> action` that drives `env` with controller `name`."""
+    """A `policy(obs, info) -> action` that drives `env` with controller `name`, and the line it follows.
+
+    The line is None for Follow the Gap (it follows no line)."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(CONTROLLERS)}")
     base = env.unwrapped
     car = base.car_params
+    limits = speed_limits(car)
+    # MPC plans in steps of at least 0.04 s (25 Hz, paper 000); its target speed is one such step
+    # ahead, so the speed servo gets the gain that reaches it within that step.
+    mpc_dt = max(base.dt, MPC_MIN_DT_S)
+    gain = 1.0 / (limits.a_long_max * mpc_dt) if name == "mpc" else 1.0
+
+    def command(target_speed, steering, speed):
+        if car.speed_command:  # the car's motor takes a target speed itself (DeepRacer)
+            return np.array([np.clip(target_speed / car.v_max, -1, 1), np.clip(steering / car.max_steer, -1, 1)],
+                            dtype=np.float32)
+        return to_action(target_speed, steering, speed, car.max_steer, gain)
+
     if name == "ftg":
         if "lidar" not in base.sensors:
             raise ValueError("Follow the Gap needs the 'lidar' sensor in the observation")
@@ -53,16 +76,15 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
         def policy(obs, info):
             scan = obs["lidar"] if isinstance(obs, dict) else obs
             target, steering = ftg.action(np.asarray(scan) * scale)
-            return to_action(target, steering, info["speed"], car.max_steer)
-        return policy
+            return command(target, steering, info["speed"])
+        return policy, None
 
     ref = reference_line(base.track, car, line)
     if name == "pure_pursuit":
         controller = PurePursuit(ref.xy, ref.vx, wheelbase=car.wheelbase, max_steer=car.max_steer)
     else:
         controller = MPC(ref, wheelbase=car.wheelbase, max_steer=car.max_steer, max_steer_rate=car.max_steer_rate,
-                         a_min=-speed_limits(car).a_brake_max, a_max=speed_limits(car).a_long_max,
-                         v_max=speed_limits(car).v_max, dt=base.dt)
+                         a_min=-limits.a_brake_max, a_max=limits.a_long_max, v_max=limits.v_max, dt=mpc_dt)
 
     def policy(obs, info):
         x, y, yaw = info["pose"]
@@ -74,8 +96,8 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
             target, steering = controller.action(rear_x, rear_y, yaw, info["speed"])
         else:
             target, steering = controller.action(rear_x, rear_y, yaw, info["speed"], info["steering"])
-        return to_action(target, steering, info["speed"], car.max_steer)
-    return policy
+        return command(target, steering, info["speed"])
+    return policy, ref
 
 
 def make_drive_env(track, env_id: str = "racelab/F1Tenth-v0", **kwargs) -> gym.Env:
@@ -83,13 +105,32 @@ def make_drive_env(track, env_id: str = "racelab/F1Tenth-v0", **kwargs) -> gym.E
     return gym.make(env_id, track=track, max_time_s=kwargs.pop("max_time_s", 180.0), **kwargs)
 
 
-def drive(controller: str, track, line: str = "center", episodes: int = 1, seed: int = 0,
-          env_id: str = "racelab/F1Tenth-v0", **env_kwargs) -> list[Episode]:
-    env = make_drive_env(track, env_id, **env_kwargs)
-    policy = controller_policy(controller, env, line)
-    runs = [rollout(env, policy, seed=seed + k) for k in range(episodes)]
+def drive(controller: str, track, line: str = "center", episodes: int = 1, seed: int = 0, spawn: str = "start",
+          car: str | None = None, env_id: str = "racelab/F1Tenth-v0", **env_kwargs) -> list[Episode]:
+    """Run `episodes` laps. Each starts at rest on the controller's own line (the centerline for
+    Follow the Gap), at the start line or, with spawn="random", at a random place drawn from `seed`."""
+    if spawn not in ("start", "random"):
+        raise ValueError(f"spawn must be 'start' or 'random', got {spawn!r}")
+    track = load_track(track)
+    env = make_drive_env(track, env_id, car=car or default_car(track), **env_kwargs)
+    policy, ref = controller_policy(controller, env, line)
+    rng = np.random.default_rng(seed)
+    line_path = ClosedPath(ref.xy) if ref is not None else None
+    runs = []
+    for k in range(episodes):
+        s0 = float(rng.uniform(0.0, track.length)) if spawn == "random" else 0.0
+        d0 = 0.0
+        if line_path is not None:  # the line's lateral offset from the centerline there
+            x, y, _ = track.pose_at(s0)
+            d0 = track.project(*line_path.point_at(line_path.project(x, y)[0]))[1]
+        runs.append(rollout(env, policy, seed=seed + k, options={"s": s0, "d": d0, "speed": 0.0}))
     env.close()
     return runs
+
+
+def default_car(track) -> str:
+    """The car a track was made for: the DeepRacer for paper 002's tracks, the F1TENTH car otherwise."""
+    return "deepracer" if track.name in DEEPRACER_TRACKS else "f1tenth"
 
 
 def summarise(track_name: str, controller: str, line: str, runs: list[Episode]) -> dict:

@@ -9,6 +9,9 @@ Observation: the sensors named in ``sensors`` (see `SENSORS`), as a ``Dict`` spa
 ``obs_format="flat"`` one float32 vector in the order given (a single sensor keeps its own
 shape, e.g. the camera image).
 
+Reset: ``reset(seed=..., options={"s": m, "d": m, "speed": m/s})`` may pin the spawn (any of
+the three); otherwise ``spawn`` decides.
+
 Episode: ``terminated`` when an event in ``terminate_on`` happens (``"crash"``: any contact;
 ``"off_track"``: more than ``max_tires_off`` tires off; ``"laps"``: ``n_laps`` laps done;
 ``"standstill"``: standing still for longer than ``standstill_s``); ``truncated`` after
@@ -76,6 +79,7 @@ class RaceEnv(gym.Env):
         boundary: str = "walls",
         runoff_m: float | None = 0.0,
         spawn: str = "start",
+        spawn_lateral: float = 0.5,
         rolling_start_mps: tuple[float, float] = (0.0, 0.0),
         terminate_on=("crash", "laps"),
         n_laps: int = 1,
@@ -118,7 +122,9 @@ class RaceEnv(gym.Env):
             raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
         if boundary == "walls" and runoff_m is None:
             raise ValueError("boundary='walls' needs walls: give runoff_m (0 puts them on the boundary lines)")
-        self.obs_format, self.boundary, self.spawn = obs_format, boundary, spawn
+        if not 0.0 <= spawn_lateral <= 1.0:
+            raise ValueError(f"spawn_lateral must be in [0, 1] (the share of the free width used), got {spawn_lateral}")
+        self.obs_format, self.boundary, self.spawn, self.spawn_lateral = obs_format, boundary, spawn, spawn_lateral
         self.physics_dt, self.action_repeat = float(physics_dt), int(action_repeat)
         self.dt = self.physics_dt * self.action_repeat
         self.rolling_start_mps = rolling_start_mps
@@ -247,13 +253,23 @@ class RaceEnv(gym.Env):
         if self.spawn == "random":
             s0 = float(rng.uniform(0.0, track.length))
             i = int(track.index_at(s0))
-            room = 0.5 * min(track.w_left[i], track.w_right[i]) - 0.5 * params.width
-            d0 = float(rng.uniform(-1.0, 1.0)) * max(room, 0.0)
+            room = min(track.w_left[i], track.w_right[i]) - 0.5 * params.width
+            d0 = float(rng.uniform(-1.0, 1.0)) * max(room, 0.0) * self.spawn_lateral
         else:
             s0, d0 = 0.0, 0.0
-        x, y, psi = track.pose_at(s0, d0)
         lo, hi = self.rolling_start_mps
-        self.car.place(x, y, psi, float(rng.uniform(lo, hi)) if hi > 0 else 0.0)
+        speed = float(rng.uniform(lo, hi)) if hi > 0 else 0.0
+        # options may pin the spawn: {"s": progress m, "d": lateral offset m, "speed": m/s}
+        options = dict(options or {})
+        unknown = sorted(set(options) - {"s", "d", "speed"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; known: 's', 'd', 'speed'")
+        s0, d0, speed = (float(options.get(k, v)) for k, v in (("s", s0), ("d", d0), ("speed", speed)))
+        i = int(track.index_at(s0))
+        if not (math.isfinite(s0) and -track.w_right[i] < d0 < track.w_left[i] and math.isfinite(speed)):
+            raise ValueError(f"reset options put the car off the track: s={s0}, d={d0}, speed={speed}")
+        x, y, psi = track.pose_at(s0, d0)
+        self.car.place(x, y, psi, speed)
         self._place_obstacles_and_bots(rng, s0)
 
         self._s, self._d, self._index = track.project(x, y)

@@ -23,6 +23,15 @@ class LapEvents:
     lap_time: float  # s, the lap just completed (nan if none)
 
 
+def progress_delta(s_new: float, s_old: float, length: float) -> float:
+    """Progress from Frenet coordinate s_old to s_new on a loop of `length`: the shorter way round.
+
+    Wrapping to [-L/2, L/2) makes crossing the start line forwards (s from near L to near 0)
+    a small positive step instead of a jump of -L."""
+    half = 0.5 * length
+    return (s_new - s_old + half) % length - half
+
+
 class LapCounter:
     def __init__(self, length: float, n_checkpoints: int, s0: float, time: float = 0.0):
         if n_checkpoints < 1:
@@ -49,8 +58,7 @@ class LapCounter:
 
     def update(self, s: float, time: float, dt: float) -> LapEvents:
         """Advance to the car's new Frenet progress s at simulated `time`; dt is the step length."""
-        half = 0.5 * self.length
-        delta = (s - self.s + half) % self.length - half
+        delta = progress_delta(s, self.s, self.length)
         self.s = s
         self.progress += delta
         self.furthest = max(self.furthest, self.progress)

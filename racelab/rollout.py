@@ -34,9 +34,10 @@ class Episode:
 Policy = Callable[[object, dict], np.ndarray]
 
 
-def rollout(env, policy: Policy, seed: int | None = None, max_steps: int | None = None) -> Episode:
+def rollout(env, policy: Policy, seed: int | None = None, max_steps: int | None = None,
+            options: dict | None = None) -> Episode:
     """Play `policy(observation, info) -> action` in a Gymnasium env until the episode ends."""
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=options)
     xy, speed = [info["pose"][:2]], [info["speed"]]
     total, steps = 0.0, 0
     terminated = truncated = False

@@ -15,8 +15,9 @@ it at equal arc-length steps ``ds`` and derive, per resampled point i:
   (positive for a left turn);
 - left / right boundaries ``c_i +/- w_i * n_i`` with the unit left normal ``n_i = (-sin psi_i, cos psi_i)``.
 
-The Frenet projection of a point p returns the progress ``s`` of its nearest centerline
-point and the signed lateral offset ``d`` (positive to the left of the driving direction).
+The Frenet projection of a point p (racelab.path) returns the progress ``s`` of its nearest
+centerline point and the signed lateral offset ``d`` (positive to the left of the driving
+direction).
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ import numpy as np
 from numba import njit
 from scipy.interpolate import CubicSpline
 
+from racelab.path import ClosedPath, nearest_segment
 from racelab.paths import TRACKS_DIR
 
 MIN_POINTS = 5
@@ -85,38 +87,7 @@ def _is_float(text: str) -> bool:
     return True
 
 
-# ----------------------------------------------------------------------------- Frenet projection
-
-@njit(cache=True)
-def _project(xy, seg_len, spacing, px, py, start, count):
-    """Nearest point on the closed polyline xy to (px, py), searching `count` segments from `start`.
-
-    Returns (s, d, i): progress along the loop, signed lateral offset (+ left), segment index.
-    """
-    n = xy.shape[0]
-    best_d2 = np.inf
-    best_i = 0
-    best_t = 0.0
-    for k in range(count):
-        i = (start + k) % n
-        j = (i + 1) % n
-        ax, ay = xy[i, 0], xy[i, 1]
-        ex, ey = xy[j, 0] - ax, xy[j, 1] - ay
-        t = ((px - ax) * ex + (py - ay) * ey) / (seg_len[i] * seg_len[i])
-        t = min(1.0, max(0.0, t))
-        qx, qy = ax + t * ex - px, ay + t * ey - py
-        d2 = qx * qx + qy * qy
-        if d2 < best_d2:
-            best_d2, best_i, best_t = d2, i, t
-    j = (best_i + 1) % n
-    ex = (xy[j, 0] - xy[best_i, 0]) / seg_len[best_i]
-    ey = (xy[j, 1] - xy[best_i, 1]) / seg_len[best_i]
-    rx = px - (xy[best_i, 0] + best_t * ex * seg_len[best_i])
-    ry = py - (xy[best_i, 1] + best_t * ey * seg_len[best_i])
-    d = ex * ry - ey * rx
-    s = (best_i + best_t) * spacing
-    return s, d, best_i
-
+# ----------------------------------------------------------------------------- fast queries
 
 @njit(cache=True)
 def _interpolate_uniform(values, spacing, s):
@@ -132,14 +103,14 @@ def _interpolate_uniform(values, spacing, s):
 
 
 @njit(cache=True)
-def _count_outside(xy, seg_len, spacing, w_left, w_right, x, y, yaw, body_points, hint, window):
+def _count_outside(xy, seg_len, s_points, w_left, w_right, x, y, yaw, body_points, hint, window):
     """How many body-frame `body_points` of a body at (x, y, yaw) lie outside the boundary lines."""
     c, s = np.cos(yaw), np.sin(yaw)
     outside = 0
     for k in range(body_points.shape[0]):
         px = x + c * body_points[k, 0] - s * body_points[k, 1]
         py = y + s * body_points[k, 0] + c * body_points[k, 1]
-        _, d, i = _project(xy, seg_len, spacing, px, py, hint - window, 2 * window + 1)
+        _, d, i = nearest_segment(xy, seg_len, s_points, px, py, hint - window, 2 * window + 1)
         if d > w_left[i] or d < -w_right[i]:
             outside += 1
     return outside
@@ -218,10 +189,13 @@ class Track:
         s = np.arange(n) * (length / n)
         ui = np.interp(s, dense_s, dense_u)
         d1, d2 = spline(ui, 1), spline(ui, 2)
-        self.length = length
-        self.spacing = length / n
-        self.s = s
         self.xy = np.ascontiguousarray(spline(ui))
+        # Progress is measured along this polyline (its chords are 0.1 m, so the spline's own arc
+        # length differs by about 1e-6 of the lap).
+        self.path = ClosedPath(self.xy)
+        self.length = self.path.length
+        self.spacing = self.length / n
+        self.s = self.path.s
         self.heading = np.arctan2(d1[:, 1], d1[:, 0])
         self.curvature = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.hypot(d1[:, 0], d1[:, 1]) ** 3
         self.w_right = np.interp(ui, u, np.append(w_right, w_right[0]))
@@ -229,14 +203,11 @@ class Track:
         self.normal = np.stack([-np.sin(self.heading), np.cos(self.heading)], axis=1)
         self.left = self.xy + self.normal * self.w_left[:, None]
         self.right = self.xy - self.normal * self.w_right[:, None]
-        self._seg_len = np.hypot(*(np.roll(self.xy, -1, axis=0) - self.xy).T)
         self._input_u = u[:-1]
         self._resampled_u = ui
         # Signed area (shoelace) < 0 means the loop runs clockwise.
         x, y = xy[:, 0], xy[:, 1]
         self.clockwise = bool(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y) < 0)
-        # Local Frenet searches look this many points either side of the last known index.
-        self._window = int(math.ceil(3.0 / self.spacing)) + 2
 
     def _check_simple(self):
         import shapely
@@ -274,12 +245,8 @@ class Track:
         return float((self.w_left + self.w_right).max())
 
     def project(self, x: float, y: float, hint: int = -1) -> tuple[float, float, int]:
-        """Frenet projection (s, d, index) of a point; `hint` (a previous index) makes it local and fast."""
-        n = len(self.xy)
-        if hint < 0:
-            return _project(self.xy, self._seg_len, self.spacing, x, y, 0, n)
-        w = self._window
-        return _project(self.xy, self._seg_len, self.spacing, x, y, hint - w, 2 * w + 1)
+        """Frenet coordinates (s, d) of a point and its centerline index; `hint` (a previous index) makes it fast."""
+        return self.path.project(x, y, hint)
 
     def index_at(self, s: np.ndarray | float) -> np.ndarray | int:
         return np.floor(np.mod(s, self.length) / self.spacing).astype(int) % len(self.xy)
@@ -294,8 +261,9 @@ class Track:
         """How many (k, 2) body-frame points (e.g. the tires) of a body at (x, y, yaw) are outside the lines.
 
         `hint` is a nearby centerline index, as in `project`."""
-        return int(_count_outside(self.xy, self._seg_len, self.spacing, self.w_left, self.w_right, x, y, yaw,
-                                  body_points, hint, self._window))
+        path = self.path
+        return int(_count_outside(path.xy, path.segment_length, path.s, self.w_left, self.w_right, x, y, yaw,
+                                  body_points, hint, path.window))
 
     def pose_at(self, s: float, d: float = 0.0) -> tuple[float, float, float]:
         """World (x, y, heading) of the point at progress s and lateral offset d."""

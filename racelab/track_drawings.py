@@ -9,7 +9,6 @@ the published length. The shapes are approximations drawn for this kit, not surv
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Callable, NamedTuple, Sequence
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from racelab.paths import TRACKS_DIR
 from racelab.track import Track
-from racelab.track_generator import fit_length, random_track
+from racelab.track_generator import fit_length, random_track, resample
 
 SPACING_M = 0.5          # distance between the points written to a file
 LENGTH_TOLERANCE = 1e-3  # written track length vs the published one
@@ -32,62 +31,80 @@ class Drawing(NamedTuple):
 
 TRACKS: dict[str, Drawing] = {
     "columbia": Drawing(
-        [(0.0, 0.0), (-4.0, 0.0), (-8.0, 0.0),            # start straight (heading west: clockwise)
-         (-10.5, 0.7), (-12.0, 2.5), (-12.5, 5.0),          # long wide right turn
-         (-12.3, 8.0), (-11.0, 10.5), (-8.5, 11.8),         # ... sweeping on to the back straight
-         (-5.5, 12.0), (-3.0, 11.2), (0.0, 10.6),           # back straight, a gentle bend inwards
-         (3.0, 11.2), (6.0, 12.0), (9.0, 11.6),
-         (11.2, 10.0), (12.3, 7.5), (12.2, 4.5),            # long wide right turn at the east end
-         (11.0, 2.0), (8.5, 0.4), (4.0, 0.0)],
+        [(0, 0), (5.51, 0), (11.01, 0),  # start straight (clockwise)
+         (14.84, -1.02), (16.48, -2.67), (17.09, -4.92), (16.06, -8.75), (15.74, -9.31),  # long wide right turn
+         (14.25, -11.25), (11.78, -12.67), (9.36, -12.99), (6.36, -12.99),  # second wide right
+         (5.25, -13.06), (3.99, -13.4), (2.99, -13.89), (1.99, -14.38), (0.73, -14.72), (-0.38, -14.79),  # gentle S-bend on the back straight
+         (-1.37, -14.79),
+         (-4.24, -14.15), (-5.62, -13.1), (-6.42, -11.56), (-6.54, -8.62), (-5.89, -4.93),  # long right turn
+         (-4.98, -2.44), (-3.98, -1.24), (-2.62, -0.46)],  # last wide right onto the start straight
         3.55, 61.20, "Columbia, F1TENTH race track: long wide turns, clockwise (paper 001, Fig. 6.1)"),
     "austria": Drawing(
-        [(0.0, 0.0), (3.12, -0.83),                          # pit straight
-         (3.92, -0.88), (4.68, -0.61), (5.27, -0.05),        # T1, sharp left
-         (8.33, 4.32), (11.39, 8.69), (14.45, 13.06),        # long uphill straight
-         (14.73, 13.77), (14.68, 14.53), (14.3, 15.19), (13.66, 15.62), (12.91, 15.73),  # T3 hairpin
-         (8.26, 15.32), (3.61, 14.91), (-1.04, 14.5),        # second long straight
-         (-1.79, 14.25), (-2.35, 13.69), (-2.59, 12.93), (-2.46, 12.15), (-1.98, 11.51),  # T4
-         (-0.83, 10.54), (-0.15, 10.17), (0.63, 10.08), (2.62, 10.26),                    # down to T5
-         (3.39, 10.16), (4.05, 9.74), (4.47, 9.08), (4.57, 8.31), (4.33, 7.57),          # T5-T6, right
-         (3.33, 5.83), (2.84, 5.28), (2.16, 4.98), (1.42, 4.97), (0.74, 5.26),            # right
-         (-0.08, 5.83), (-0.76, 6.17), (-1.51, 6.28), (-2.8, 6.28),                       # short straight
-         (-3.7, 6.04), (-4.36, 5.38), (-4.6, 4.48), (-4.6, 2.77),                         # T7, left
-         (-4.41, 1.92), (-3.88, 1.23), (-3.12, 0.83)],                                    # T9 onto the pit straight
+        [(0, 0), (4.33, -1.16),  # pit straight
+         (5.36, -1.27), (5.96, -1.16), (6.49, -0.86), (7.21, -0.12),  # T1, sharp left
+         (10.27, 4.25), (13.33, 8.62), (16.39, 12.99),  # long uphill straight
+         (16.78, 13.76), (16.94, 14.61), (16.84, 15.28), (16.5, 15.86), (15.97, 16.28), (15.15, 16.57),  # T3 hairpin
+         (14.29, 16.62),
+         (9.64, 16.21), (4.99, 15.81), (0.34, 15.4),  # second long straight
+         (-0.48, 15.2), (-1.21, 14.77), (-1.64, 14.27), (-1.84, 13.63), (-1.78, 12.97), (-1.43, 12.2),  # T4
+         (-0.86, 11.57), (0.29, 10.61),
+         (0.84, 10.23), (1.58, 9.99), (2.25, 9.99), (4.24, 10.16),  # down to T5
+         (5.07, 10.12), (5.86, 9.86), (6.38, 9.47), (6.73, 8.92), (6.87, 8.29), (6.77, 7.46),  # T5, right
+         (6.46, 6.69), (5.9, 5.72),
+         (5.06, 4.78), (4.39, 4.48), (3.65, 4.47), (2.49, 4.97), (1.67, 5.54),  # T6, right
+         (1.11, 5.87), (0.39, 6.1), (-0.26, 6.15), (-1.98, 6.15),  # left onto a short straight
+         (-3.15, 5.92), (-3.74, 5.53), (-4.13, 4.94), (-4.36, 3.77), (-4.36, 3.22),  # T7, left
+         (-4.18, 2.13), (-3.87, 1.55), (-3.4, 1.11), (-2.39, 0.65)],  # T9, left onto the pit straight
         1.9, 79.45, "Austria: a scaled Red Bull Ring (mirrored: counter-clockwise), F1TENTH (paper 001, Fig. 6.2)"),
     "treitlstrasse": Drawing(
-        [(0.0, 0.0), (3.5, 0.0), (7.0, 0.0),                 # start straight, widest (1.35 m)
-         (7.65, 0.17), (8.13, 0.65), (8.3, 1.3), (8.3, 4.8), (8.13, 5.45), (7.65, 5.93), (7.0, 6.1),
-         (3.5, 6.1), (2.9, 5.94), (2.46, 5.5), (2.3, 4.9),   # left, then down into the notch
-         (2.3, 3.9), (2.14, 3.3), (1.7, 2.86), (1.1, 2.7),   # right, onto the narrow corridor
-         (-0.4, 2.7), (-0.76, 2.76), (-1.09, 2.92), (-1.46, 3.08), (-1.86, 3.08), (-2.24, 2.92),
-         (-2.56, 2.76), (-2.92, 2.7),                        # narrow chicane (0.90 m)
-         (-4.34, 2.7), (-4.99, 2.53), (-5.47, 2.05), (-5.64, 1.35), (-5.47, 0.65), (-4.99, 0.17), (-4.34, 0.0)],
-        [(0.0, 1.35), (0.35, 1.20), (0.62, 0.90), (0.70, 0.90), (0.88, 1.20)], 51.65,
+        [(0, 0), (4.75, 0), (9.5, 0),  # start straight (widest)
+         (10.54, 0.21), (11.06, 0.55), (11.41, 1.07), (11.61, 2.11), (11.61, 7.61),  # left
+         (11.4, 8.65), (11.06, 9.17), (10.54, 9.52), (9.5, 9.72), (5, 9.72),  # left
+         (4.02, 9.53), (3.54, 9.2), (3.21, 8.71), (3.02, 7.74), (3.02, 7.47),  # left into the side corridor
+         (2.83, 6.5), (2.5, 6.01), (2.01, 5.68), (1.04, 5.49), (-0.96, 5.49),  # right
+         (-1.32, 5.52), (-1.73, 5.65), (-2.04, 5.83), (-2.6, 6.1), (-2.96, 6.16), (-3.32, 6.1),  # narrow chicane (0.90 m)
+         (-3.88, 5.83), (-4.19, 5.65), (-4.6, 5.52), (-4.96, 5.49), (-5.48, 5.49),
+         (-6.52, 5.28), (-7.04, 4.94), (-7.39, 4.42), (-7.59, 3.38), (-7.59, 2.11),  # left
+         (-7.38, 1.07), (-7.04, 0.55), (-6.52, 0.2), (-5.48, 0)],  # left back onto the start straight
+        [(0.0, 1.35), (0.60, 0.90), (0.74, 0.90)], 51.65,
         "Treitlstrasse, TU Wien corridor track, width 1.35 m at the start to 0.90 m (paper 001, Fig. 6.3)"),
     "ciirc": Drawing(
-        [(0.0, 0.0), (4.5, 0.0), (9.0, 0.0), (13.5, 0.0),   # the 15 m start straight
-         (14.98, 0.62), (15.6, 2.1), (14.98, 3.58), (13.5, 4.2),  # wide 180 degree left turn
-         (8.1, 4.2), (2.7, 4.2),                             # back straight
-         (2.02, 4.05), (1.47, 3.63), (1.28, 3.40),           # chicane: left ...
-         (0.73, 2.98), (0.05, 2.83),                         # ... right, straight into
-         (-0.98, 2.43), (-1.40, 1.40), (-0.98, 0.37)],       # the tight left hairpin
+        [(0, 0), (4.15, 0), (8.29, 0), (12.44, 0),  # the start straight
+         (13.37, 0.15), (14.21, 0.57), (14.86, 1.34), (15.09, 2.31), (14.86, 3.29), (14.21, 4.05),  # wide 180 degree left turn
+         (13.37, 4.48), (12.44, 4.63),
+         (7.66, 4.63), (2.88, 4.63),  # back straight
+         (2.51, 4.6), (1.77, 4.3), (1.47, 4.03), (1.17, 3.77), (0.44, 3.47),  # chicane: left, right ...
+         (0.07, 3.44),
+         (-0.62, 3.33), (-1.25, 3.01), (-1.73, 2.44), (-1.91, 1.72), (-1.73, 0.99), (-1.25, 0.42),  # ... straight into the tight left hairpin
+         (-0.62, 0.11)],
         1.9, 38.20, "CIIRC, CTU Prague F1TENTH track (paper 001, Fig. 6.4)"),
     "reinvent2019_wide": Drawing(
-        [(0.0, 0.0), (2.0, -0.1), (3.6, 0.2), (4.6, 1.0), (4.9, 2.2), (4.4, 3.3), (3.2, 3.9),
-         (1.5, 4.0), (0.0, 3.6), (-1.5, 3.9), (-3.0, 4.0), (-4.2, 3.4), (-4.7, 2.2), (-4.3, 0.9), (-2.5, 0.1)],
+        [(0, 0), (1.19, 0.14), (2.19, 0.56), (2.86, 1.17), (3.1, 1.9), (2.86, 2.63),  # an ellipse, 6.4 m x 4.0 m: the gentlest loop (start mid-straight)
+         (2.19, 3.24), (1.19, 3.66), (0, 3.8), (-1.19, 3.66), (-2.19, 3.24), (-2.86, 2.63),
+         (-3.1, 1.9), (-2.86, 1.17), (-2.19, 0.56), (-1.19, 0.14)],
         1.07, 16.64, "AWS DeepRacer A-Z Speedway (reInvent2019_wide), a wide loop (paper 002)"),
     "reinvent2019_track": Drawing(
-        [(0.0, 0.0), (1.5, 0.0), (4.0, 0.67), (5.83, 2.5), (5.97, 2.95), (5.91, 3.43), (5.66, 3.83), (5.25, 4.08),
-         (4.5, 4.36), (4.17, 4.45), (3.82, 4.48), (3.12, 4.67), (2.61, 5.18), (2.29, 5.55), (1.87, 5.79),
-         (-1.94, 7.18), (-5.75, 8.57), (-9.57, 9.96), (-10.15, 10.02), (-10.68, 9.8), (-11.06, 9.36),
-         (-11.18, 8.79), (-11.02, 8.23), (-9.36, 5.36), (-7.71, 2.5), (-5.88, 0.67), (-3.38, 0.0)],
+        [(0, 0), (0.35, 0),  # start, on the smile
+         (1.53, 0.1), (2.84, 0.58), (3.81, 1.26),  # the smile: a long gentle left
+         (4.13, 1.63), (4.33, 2.08), (4.35, 2.46), (4.22, 2.82), (3.96, 3.1), (3.52, 3.32),  # tight left at the east end
+         (3.03, 3.4), (2.63, 3.4),
+         (2.41, 3.39), (2.15, 3.34), (1.94, 3.28), (1.46, 3.17), (0.9, 3.27), (0.49, 3.54),  # the nose: left, right, left
+         (0.22, 3.73), (-0.14, 3.86), (-0.46, 3.89),
+         (-3.61, 3.89),  # back straight
+         (-4.09, 3.82), (-4.53, 3.6), (-4.8, 3.32), (-4.93, 2.96), (-4.91, 2.57), (-4.71, 2.12),  # left at the west end
+         (-4.38, 1.75), (-3.81, 1.27),
+         (-2.84, 0.59), (-1.53, 0.12), (-0.35, 0.01)],  # the smile
         1.07, 23.12, "AWS DeepRacer re:Invent 2019 Smile Speedway (reInvent2019_track) (paper 002)"),
     "new_york": Drawing(
-        [(0.0, 0.0), (1.54, 0.0), (1.94, 0.11), (2.23, 0.4), (2.34, 0.8), (2.34, 2.0), (2.26, 2.34),
-         (2.05, 2.61), (1.84, 2.89), (1.76, 3.23), (1.76, 3.83), (1.66, 4.23), (1.36, 4.52), (0.96, 4.63),
-         (-0.24, 4.63), (-0.59, 4.72), (-0.84, 4.98), (-0.94, 5.33), (-0.94, 5.83), (-1.03, 6.18),
-         (-1.29, 6.43), (-1.64, 6.53), (-1.99, 6.43), (-2.24, 6.18), (-2.34, 5.83), (-2.34, 0.8),
-         (-2.23, 0.4), (-1.94, 0.11), (-1.54, 0.0)],
+        [(0, 0), (1.76, 0),  # start straight
+         (2.28, 0.1), (2.54, 0.28), (2.72, 0.54), (2.82, 1.06), (2.82, 1.86),  # left
+         (2.79, 2.15), (2.64, 2.47), (2.44, 2.68), (2.24, 2.89), (2.09, 3.21), (2.06, 3.5),  # S-bend
+         (2.06, 3.9),
+         (1.96, 4.42), (1.78, 4.68), (1.52, 4.85), (1, 4.96), (0.1, 4.96),  # left
+         (-0.39, 5.06), (-0.63, 5.22), (-0.79, 5.46), (-0.89, 5.95), (-0.89, 6.25),  # right
+         (-0.99, 6.77), (-1.29, 7.21), (-1.65, 7.42), (-2.06, 7.42), (-2.42, 7.21), (-2.71, 6.77),  # hairpin
+         (-2.82, 6.25), (-2.82, 1.06),
+         (-2.72, 0.54), (-2.54, 0.28), (-2.28, 0.1), (-1.76, 0)],  # left back onto the start straight
         0.76, 21.88, "AWS DeepRacer Empire City (New_York_Track), tighter turns (paper 002)"),
     "silverstone1967": Drawing(
         [(0, 0), (3.88, 1.89), (7.76, 3.79),  # pit straight (start line after Woodcote)
@@ -127,11 +144,18 @@ TRACKS: dict[str, Drawing] = {
          (-0.88, -11), (-0.45, -5.5)],  # back to the line
         1.8, 144.83, "Monza GP circuit (5.793 km) scaled 1:40, clockwise (paper 000, Fig. 3)"),
     "default": Drawing(
-        [(0.0, 0.0), (3.22, 0.0)],
+        [(0, 0), (5.01, 0), (10.02, 0),  # start straight
+         (13.92, 0.78), (15.87, 2.08), (17.17, 4.02), (17.94, 7.93), (17.94, 13.17),  # fast left sweeper
+         (17.7, 14.38), (17.02, 15.4), (16.19, 15.87), (15.23, 15.87), (14.4, 15.4), (13.72, 14.38),  # hairpin
+         (13.48, 13.17), (13.48, 12.41),
+         (13.16, 10.79), (12.61, 9.97), (11.8, 9.43), (10.18, 9.11), (8.68, 9.11),  # right
+         (7.69, 9.01), (6.6, 8.56), (5.83, 7.93), (5.06, 7.3), (3.98, 6.85), (2.98, 6.75),  # S-bend
+         (0, 6.75),
+         (-1.83, 6.39), (-3.37, 5.36), (-4.09, 4.1), (-4.09, 2.65), (-3.37, 1.4), (-1.83, 0.36)],  # wide left back to the line
         2.0, 60.0, "the kit's default track: a straight, a fast sweeper, a hairpin and an S-bend"),
     "carracing": Drawing(
-        lambda: random_track(seed=2024, length_m=150.0, width_m=1.7).xy,
-        1.7, 150.0, "a CarRacing-style random loop (track_generator seed 2024), CarRacing scaled ~1:8 (paper 003)"),
+        lambda: random_track(seed=3, length_m=150.0, width_m=1.7).xy,
+        1.7, 150.0, "a CarRacing-style random loop (track_generator seed 3), CarRacing scaled ~1:8 (paper 003)"),
 }
 
 
@@ -152,15 +176,12 @@ def draw(name: str) -> Track:
     resampled every ~SPACING_M metres and rounded as written to a file (4 decimals)."""
     points, width, length, _ = TRACKS[name]
     shape = fit_length(points() if callable(points) else points, length, 1e-3, 1e-3, name=name)
-    n = round(length / SPACING_M)
-    s = np.arange(n) * (shape.length / n)
-    closed_s = np.append(shape.s, shape.length)
-    xy = np.stack([np.interp(s, closed_s, np.append(c, c[0])) for c in shape.xy.T], axis=1)
-    half = _widths(width, s / shape.length) / 2.0
-    half = np.round(half, 4)
-    track = Track(np.round(xy, 4), half, half, name=name)
-    xy = xy * (length / track.length)  # the spline of scaled points is the scaled spline: exact
-    track = Track(np.round(xy, 4), half, half, name=name)
+    xy, _, _, s = resample(shape, SPACING_M)
+    half = np.round(_widths(width, s / shape.length) / 2.0, 4)
+    track = Track(xy, half, half, name=name)
+    # The spline of scaled points is the scaled spline, so one correction fixes the resampling's
+    # and the rounding's small loss of length.
+    track = Track(np.round(xy * (length / track.length), 4), half, half, name=name)
     if abs(track.length / length - 1.0) > LENGTH_TOLERANCE:
         raise RuntimeError(f"{name}: drawn length {track.length:.3f} m, published {length} m")
     return track
@@ -188,7 +209,7 @@ def main() -> None:
         radius = 1.0 / np.maximum(np.abs(t.curvature), 1e-12)
         print(f"{t.name:20s} {t.length:8.2f} m  width {t.min_width:.2f}-{t.max_width:.2f} m  "
               f"{'clockwise' if t.clockwise else 'counter-clockwise':17s}  min radius {radius.min():5.2f} m "
-              f"(inner edge {np.min(radius - inner):5.2f} m)  {len(t._input[0])} points", file=sys.stdout)
+              f"(inner edge {np.min(radius - inner):5.2f} m)")
 
 
 if __name__ == "__main__":

@@ -2,13 +2,13 @@
 
 Method (after Gymnasium's CarRacing track generator): ``n_corners`` control points are placed
 around a circle, point k at the jittered angle ``2*pi*(k + U(-0.3, 0.3)) / n_corners`` and a
-random radius ``U(0.35, 1)``; the radii are smoothed with a circular [1/4, 1/2, 1/4] average so
-neighbouring corners do not fight each other. Track's periodic cubic spline smooths the polygon,
-the loop is scaled uniformly so its centerline is exactly ``length_m`` long, and it gets the
-constant width ``width_m``. A draw is kept only if it passes every Track check (no self-crossing,
-no boundary fold) and is comfortably drivable: a centerline radius of at least 1.5 half widths
-everywhere, and clear ground between parts of the loop that are not neighbours along it.
-Otherwise the next draw is taken from the same generator, so a seed always gives the same track.
+random radius ``U(0.35, 1)`` (``np.random.default_rng(seed)``). Track's periodic cubic spline
+smooths the polygon, the loop is scaled uniformly so its centerline is ``length_m`` long, and it
+gets the constant width ``width_m``. A draw is kept only if it passes every Track check (no
+self-crossing, no boundary fold) and is comfortably drivable: a centerline radius of at least 1.5
+half widths everywhere, and parts of the loop that are not neighbours along it at least ~2 such
+radii apart. Otherwise the next draw is taken from the same generator, so a seed always gives the
+same track, bit for bit. The loops run counter-clockwise and start at the control point at angle ~0.
 
     python -m racelab.track_generator --seed 7 --length 120 --width 2.2 --out /tmp/random7.csv
 """
@@ -30,17 +30,31 @@ CLEARANCE = 0.95               # non-neighbouring parts keep >= this * 2 * min r
 def fit_length(xy, length_m: float, w_right, w_left, name: str = "track") -> Track:
     """A Track of the closed centerline `xy` scaled uniformly (about its first point) to `length_m`.
 
-    The spline of a uniformly scaled polygon is the scaled spline, so its length scales linearly
-    and one correction from a first measurement is exact (to rounding).
+    The spline of a uniformly scaled polygon is the scaled spline, so its length scales linearly:
+    a first measurement (with negligible widths, so only the shape is checked) gives the scale, a
+    second one at the final size (Track measures its 0.1 m resampling) corrects the last 1e-4.
     """
     xy = np.asarray(xy, dtype=np.float64)
     xy = xy - xy[0]
-    extent = float(np.ptp(xy, axis=0).max())
-    probe = Track(xy, np.full(len(xy), 1e-6 * extent), np.full(len(xy), 1e-6 * extent), name=name)
-    xy = xy * (length_m / probe.length)
+    tiny = np.full(len(xy), 1e-6 * float(np.ptp(xy, axis=0).max()))
+    xy = xy * (length_m / Track(xy, tiny, tiny, name=name).length)
     w_right = np.broadcast_to(np.asarray(w_right, dtype=np.float64), (len(xy),))
     w_left = np.broadcast_to(np.asarray(w_left, dtype=np.float64), (len(xy),))
+    xy = xy * (length_m / Track(xy, w_right, w_left, name=name).length)
     return Track(xy, w_right, w_left, name=name)
+
+
+def resample(track: Track, spacing_m: float = 0.5):
+    """(xy, w_right, w_left, s): the track every ~spacing_m metres, rounded to 0.1 mm as in a file."""
+    n = max(20, round(track.length / spacing_m))
+    s = np.arange(n) * (track.length / n)
+    closed_s = np.append(track.s, track.length)
+
+    def at(values):
+        return np.interp(s, closed_s, np.append(values, values[0]))
+
+    xy = np.stack([at(track.xy[:, 0]), at(track.xy[:, 1])], axis=1)
+    return np.round(xy, 4), np.round(at(track.w_right), 4), np.round(at(track.w_left), 4), s
 
 
 def drivability_problem(track: Track, half_width: float) -> str | None:
@@ -67,7 +81,6 @@ def random_track(seed: int, length_m: float = 60.0, width_m: float = 2.0, n_corn
     for _ in range(MAX_DRAWS):
         angles = 2.0 * np.pi * (k + rng.uniform(-0.3, 0.3, n_corners)) / n_corners
         radii = rng.uniform(0.35, 1.0, n_corners)
-        radii = 0.25 * np.roll(radii, 1) + 0.5 * radii + 0.25 * np.roll(radii, -1)
         xy = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
         try:
             track = fit_length(xy, length_m, width_m / 2, width_m / 2, name=name)
@@ -88,8 +101,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True, help="CSV path to write")
     args = parser.parse_args(argv)
     track = random_track(args.seed, args.length, args.width, args.corners)
-    track.to_csv(args.out)
-    print(f"{args.out}: {track!r}")
+    xy, w_right, w_left, _ = resample(track)
+    Track(xy, w_right, w_left, name=track.name).to_csv(args.out)
+    print(f"{args.out}: {Track.from_csv(args.out)!r}")
 
 
 if __name__ == "__main__":

@@ -16,3 +16,8 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+
+
+def pytest_addoption(parser):
+    parser.addoption("--notebook", default=None, metavar="PATH",
+                     help="tests/chapters: grade the exercises of this saved notebook instead of the references")

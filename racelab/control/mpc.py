@@ -50,7 +50,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sparse
 
-from racelab.control.path import ClosedPath, wrap_angle
+from racelab.path import ClosedPath, wrap_angle
 
 NX, NU = 4, 2  # state (x, y, yaw, v), input (a, delta)
 YAW, SPEED = 2, 3
@@ -215,7 +215,7 @@ class MPC:
         N, dt = self.horizon, self.dt
         s = np.empty(N + 1)
         v = np.empty(N + 1)
-        s[0], self._index = self.path.project(x, y, self._index)
+        s[0], _, self._index = self.path.project(x, y, self._index)
         v[0] = max(speed, 0.0)
         for k in range(N):
             s[k + 1] = s[k] + v[k] * dt

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from racelab.control.path import ClosedPath, wrap_angle
+from racelab.path import ClosedPath, wrap_angle
 
 
 def pure_pursuit_steering(alpha: float, lookahead: float, wheelbase: float) -> float:
@@ -44,7 +44,7 @@ class PurePursuit:
     """
 
     def __init__(self, line_xy: np.ndarray, speeds: np.ndarray, wheelbase: float = 0.33,
-                 max_steer: float = 0.35, lookahead_min: float = 0.6, lookahead_gain: float = 0.25,
+                 max_steer: float = 0.35, lookahead_min: float = 0.6, lookahead_gain: float = 0.12,
                  lookahead_max: float = 3.0):
         self.path = ClosedPath(line_xy)
         self.speeds = np.asarray(speeds, dtype=np.float64)
@@ -60,7 +60,7 @@ class PurePursuit:
         self._index = -1
 
     def action(self, x: float, y: float, yaw: float, speed: float) -> tuple[float, float]:
-        s, self._index = self.path.project(x, y, self._index)
+        s, _, self._index = self.path.project(x, y, self._index)
         lookahead = min(max(self.lookahead_min + self.lookahead_gain * speed, self.lookahead_min),
                         self.lookahead_max)
         goal_x, goal_y = self.path.point_at(s + lookahead)

@@ -57,7 +57,7 @@ import osqp
 import scipy.sparse as sparse
 from numba import njit
 
-from racelab.control.path import wrap_angle
+from racelab.path import wrap_angle
 from racelab.track import Track
 
 CSV_HEADER = "s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2"

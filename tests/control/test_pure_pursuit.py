@@ -35,7 +35,7 @@ def test_closed_path_local_search_matches_the_global_one_even_after_a_jump():
     for x, y in rng.uniform(-6, 6, (50, 2)):  # random points: most are jumps
         local = path.project(x, y, hint)
         assert local[0] == pytest.approx(path.project(x, y)[0], abs=1e-9)
-        hint = local[1]
+        hint = local[2]
 
 
 def test_closed_path_interpolates_across_the_seam():
@@ -50,7 +50,8 @@ def test_on_the_line_and_aligned_the_car_follows_the_curvature():
     radius, wheelbase = 5.0, 0.33
     pp = PurePursuit(circle_line(radius), np.full(400, 2.0), wheelbase=wheelbase, max_steer=0.35)
     speed, steering = pp.action(radius, 0.0, math.pi / 2, 2.0)  # on the circle, heading counter-clockwise
-    assert steering == pytest.approx(math.atan(wheelbase / radius), rel=1e-3)
+    # (the line is a 400-point polygon, so the goal sits a hair inside the true circle)
+    assert steering == pytest.approx(math.atan(wheelbase / radius), rel=5e-3)
     assert speed == pytest.approx(2.0)
 
 

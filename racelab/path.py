@@ -1,14 +1,16 @@
-"""A closed reference line as a path: arc length, nearest point, interpolation.
+"""A closed line as a path: arc length, nearest point (Frenet coordinates), interpolation.
 
-Pure pursuit and MPC both follow a closed polyline p_0 ... p_{n-1} (the loop closes from
-p_{n-1} back to p_0), for instance a racing line or the centreline. Both need the same
-two queries, so they live here once:
+The track's centreline, a racing line, any reference that pure pursuit or MPC follows: each
+is a closed polyline p_0 ... p_{n-1} (the loop closes from p_{n-1} back to p_0). They all need
+the same queries, so they live here once:
 
 - **arc length**: s_0 = 0, s_{i+1} = s_i + |p_{i+1} - p_i|; the lap length L adds the
   closing segment |p_0 - p_{n-1}|. Points need not be equally spaced.
 - **nearest point** of the car q: on segment i, with e_i = p_{i+1} - p_i,
   t = clip((q - p_i) . e_i / |e_i|^2, 0, 1) and the foot point p_i + t e_i; the segment
-  with the closest foot point gives the progress s = s_i + t |e_i|.
+  with the closest foot point gives the progress s = s_i + t |e_i| and the signed lateral
+  offset d = (e_i / |e_i|) x (q - foot), positive to the left of the direction of travel:
+  (s, d) are the Frenet coordinates of q.
 - **interpolation** of any per-point quantity (position, speed, ...) at a progress s,
   linearly between the two points around it, wrapping at the end of the lap;
 - **angle wrapping** to [-pi, pi), for headings and differences of headings.
@@ -35,8 +37,8 @@ def wrap_angle(angle):
 
 
 @njit(cache=True)
-def _nearest_segment(xy, seg_len, s, px, py, start, count):
-    """Nearest foot point on `count` segments of the closed polyline from `start`: (progress, segment)."""
+def nearest_segment(xy, seg_len, s, px, py, start, count):
+    """Nearest foot point on `count` segments of the closed polyline from `start`: (s, d, segment)."""
     n = xy.shape[0]
     best_d2 = np.inf
     best_i = 0
@@ -51,7 +53,11 @@ def _nearest_segment(xy, seg_len, s, px, py, start, count):
         d2 = dx * dx + dy * dy
         if d2 < best_d2:
             best_d2, best_i, best_t = d2, i, t
-    return s[best_i] + best_t * seg_len[best_i], best_i
+    j = (best_i + 1) % n
+    ex, ey = (xy[j, 0] - xy[best_i, 0]) / seg_len[best_i], (xy[j, 1] - xy[best_i, 1]) / seg_len[best_i]
+    rx = px - (xy[best_i, 0] + best_t * ex * seg_len[best_i])
+    ry = py - (xy[best_i, 1] + best_t * ey * seg_len[best_i])
+    return s[best_i] + best_t * seg_len[best_i], ex * ry - ey * rx, best_i
 
 
 class ClosedPath:
@@ -66,17 +72,17 @@ class ClosedPath:
             raise ValueError(f"path point {int(np.argmin(self.segment_length))} repeats the next one")
         self.s = np.concatenate([[0.0], np.cumsum(self.segment_length[:-1])])
         self.length = float(self.s[-1] + self.segment_length[-1])
-        self._window = int(math.ceil(SEARCH_WINDOW_M / self.segment_length.min())) + 2
+        self.window = int(math.ceil(SEARCH_WINDOW_M / self.segment_length.min())) + 2  # segments either side
 
-    def project(self, x: float, y: float, hint: int = -1) -> tuple[float, int]:
-        """Progress s of the nearest point and its segment index; `hint` (a previous index) searches locally."""
+    def project(self, x: float, y: float, hint: int = -1) -> tuple[float, float, int]:
+        """Frenet coordinates (s, d) of a point and the segment index; `hint` (a previous index) searches locally."""
         n = len(self.xy)
-        if 0 <= hint and 2 * self._window + 1 < n:
-            start = hint - self._window
-            s, index = _nearest_segment(self.xy, self.segment_length, self.s, x, y, start, 2 * self._window + 1)
-            if index not in (start % n, (start + 2 * self._window) % n):
-                return s, index
-        return _nearest_segment(self.xy, self.segment_length, self.s, x, y, 0, n)
+        if 0 <= hint and 2 * self.window + 1 < n:
+            start = hint - self.window
+            s, d, index = nearest_segment(self.xy, self.segment_length, self.s, x, y, start, 2 * self.window + 1)
+            if index not in (start % n, (start + 2 * self.window) % n):
+                return s, d, index
+        return nearest_segment(self.xy, self.segment_length, self.s, x, y, 0, n)
 
     def interpolate(self, values: np.ndarray, s):
         """`values` (one row per point, shape (n,) or (n, k)) linearly interpolated at progress s (wraps)."""
@@ -91,3 +97,9 @@ class ClosedPath:
     def point_at(self, s):
         """World position(s) (x, y) at progress s."""
         return self.interpolate(self.xy, s)
+
+
+def frenet_coordinates(xy: np.ndarray, x: float, y: float) -> tuple[float, float]:
+    """Frenet coordinates (s, d) of the point (x, y) relative to the closed polyline `xy` (n, 2)."""
+    s, d, _ = ClosedPath(xy).project(float(x), float(y))
+    return s, d

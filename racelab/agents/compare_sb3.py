@@ -1,0 +1,82 @@
+"""Our SAC against Stable-Baselines3's SAC: same env, budget, networks, batch and one torch thread.
+
+    python -m racelab.agents.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
+
+For each implementation and seed: train for ``--steps`` env steps, then report the mean
+undiscounted return of ``--eval-episodes`` deterministic episodes (`common.evaluate`, starting
+from reset seeds 10_000 + i) and the training speed in env steps per second (wall clock of the
+whole training run, warm-up included). The hyper-parameters are mapped one to one: SB3's ``tau``
+is 1 − polyak, ``ent_coef="auto_<alpha>"`` starts its learned temperature where ours starts, and
+``train_freq`` / ``gradient_steps`` are our ``update_every`` / ``gradient_steps``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from racelab.agents.common import evaluate
+from racelab.agents.sac import SACConfig, train
+
+EVAL_SEED = 10_000
+
+
+def run_ours(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[float, list[float]]:
+    start = time.perf_counter()
+    agent, _ = train(gym.make(env_id), config, steps, seed=seed, progress=False, threads=1)
+    seconds = time.perf_counter() - start
+    return steps / seconds, evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
+
+
+def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[float, list[float]]:
+    from stable_baselines3 import SAC as SB3SAC
+
+    torch.set_num_threads(1)
+    model = SB3SAC("MlpPolicy", gym.make(env_id), learning_rate=config.lr_actor, buffer_size=config.buffer_size,
+                   learning_starts=config.learning_starts, batch_size=config.batch_size, tau=1 - config.polyak,
+                   gamma=config.gamma, train_freq=config.update_every, gradient_steps=config.gradient_steps,
+                   ent_coef=f"auto_{config.alpha}" if config.autotune else config.alpha,
+                   policy_kwargs={"net_arch": list(config.hidden)}, seed=seed, device="cpu", verbose=0)
+    start = time.perf_counter()
+    model.learn(steps)
+    seconds = time.perf_counter() - start
+    policy = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731
+    return steps / seconds, evaluate(policy, gym.make(env_id), episodes, EVAL_SEED)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
+    args = parser.parse_args(argv)
+    config = SACConfig(hidden=tuple(args.hidden), batch_size=args.batch_size, lr_actor=args.lr, lr_critic=args.lr,
+                       lr_alpha=args.lr, learning_starts=args.learning_starts)
+    results = {"env": args.env, "steps": args.steps, "eval_episodes": args.eval_episodes,
+               "config": asdict(config), "runs": []}
+    for name, run in (("racelab", run_ours), ("sb3", run_sb3)):
+        for seed in args.seeds:
+            sps, returns = run(args.env, args.steps, seed, config, args.eval_episodes)
+            results["runs"].append({"impl": name, "seed": seed, "mean_return": float(np.mean(returns)),
+                                    "std_return": float(np.std(returns)), "steps_per_s": sps})
+            if not args.json:
+                print(f"{name:8s} seed {seed}: return {np.mean(returns):9.1f} ± {np.std(returns):6.1f}   "
+                      f"{sps:6.1f} env steps/s", flush=True)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""Exercises: which function each one asks for, and how to read a student's answer from a notebook.
+
+Every exercise asks for a function that racelab itself has (same name, same signature): the
+reference. The shipped notebook holds a stub that raises ``NotImplementedError("Exercise N.M")``.
+
+`load_answers` reads the *saved* .ipynb as JSON and runs, in a fresh module, only the cells
+that import things and the cells that define an exercise's function, so a grader never
+runs a training loop or opens a widget. A cell that does not compile or raises is recorded
+against the exercises it defines, with the student's own line, and never stops the grader.
+"""
+from __future__ import annotations
+
+import ast
+import importlib
+import json
+import linecache
+import traceback
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+from racelab.paths import REPO_DIR
+
+NOTEBOOKS_DIR = REPO_DIR / "notebooks"
+
+
+@dataclass(frozen=True)
+class Exercise:
+    number: str  # "1.2": chapter 1, exercise 2
+    name: str  # the function the student writes
+    reference: str  # "module:function" of racelab's own implementation
+
+    def reference_function(self):
+        module, name = self.reference.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+EXERCISES = {
+    0: (Exercise("0.1", "slip_angle", "racelab.vehicle:slip_angle"),
+        Exercise("0.2", "friction_circle", "racelab.vehicle:friction_circle"),
+        Exercise("0.3", "steering_servo", "racelab.vehicle:steering_servo")),
+    1: (Exercise("1.1", "frenet_coordinates", "racelab.path:frenet_coordinates"),
+        Exercise("1.2", "progress_delta", "racelab.laps:progress_delta"),
+        Exercise("1.3", "ray_segment_distance", "racelab.lidar:ray_segment_distance")),
+    2: (Exercise("2.1", "center", "racelab.rewards:center"),
+        Exercise("2.2", "obstacle", "racelab.rewards:obstacle"),
+        Exercise("2.3", "completion_bonus", "racelab.rewards:completion_bonus")),
+    3: (Exercise("3.1", "widest_gap", "racelab.control.follow_the_gap:widest_gap"),
+        Exercise("3.2", "pure_pursuit_steering", "racelab.control.pure_pursuit:pure_pursuit_steering"),
+        Exercise("3.3", "speed_profile", "racelab.control.racing_line:speed_profile")),
+}
+
+
+def chapter_notebook(chapter: int) -> Path:
+    matches = sorted(NOTEBOOKS_DIR.glob(f"{chapter:02d}_*.ipynb"))
+    if not matches:
+        raise ValueError(f"no notebook for chapter {chapter} in {NOTEBOOKS_DIR}")
+    return matches[0]
+
+
+def exercises(chapter: int) -> tuple[Exercise, ...]:
+    if chapter not in EXERCISES:
+        raise ValueError(f"no graded exercises for chapter {chapter}; chapters with exercises: "
+                         f"{', '.join(map(str, EXERCISES))}")
+    return EXERCISES[chapter]
+
+
+@dataclass
+class Answers:
+    """What a notebook defines: the functions found, and the errors met while defining them."""
+    notebook: Path
+    functions: dict
+    errors: dict  # exercise name -> the message (with the student's line) of the cell that broke
+
+
+def _cell_kind(tree: ast.Module, names: set[str]) -> set[str] | None:
+    """The exercise names a cell defines, an empty set for an import-only cell, None for any other cell."""
+    defined = {node.name for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}
+    if defined & names:
+        return defined & names
+    if tree.body and all(isinstance(node, (ast.Import, ast.ImportFrom)) for node in tree.body):
+        return set()
+    return None
+
+
+def load_answers(notebook: str | Path, chapter: int) -> Answers:
+    notebook = Path(notebook)
+    if not notebook.exists():
+        raise FileNotFoundError(f"{notebook}: no such notebook")
+    try:
+        cells = json.loads(notebook.read_text())["cells"]
+    except (json.JSONDecodeError, KeyError) as exc:
+        raise ValueError(f"{notebook}: not a Jupyter notebook ({exc})") from exc
+    names = {e.name for e in exercises(chapter)}
+    module = types.ModuleType(f"student_chapter_{chapter}")
+    errors: dict[str, str] = {}
+    for index, cell in enumerate(cells):
+        if cell.get("cell_type") != "code":
+            continue
+        source = "".join(cell.get("source", []))
+        filename = f"{notebook.name}, cell {index + 1}"
+        try:
+            tree = ast.parse(source, filename)
+        except SyntaxError as exc:
+            # A broken cell counts against the exercise it was meant to define (if we can tell).
+            for name in names:
+                if f"def {name}(" in source:
+                    errors[name] = f"SyntaxError in {filename}, line {exc.lineno}: {exc.msg}\n    {exc.text or ''}"
+            continue
+        kind = _cell_kind(tree, names)
+        if kind is None:
+            continue
+        linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
+        try:
+            exec(compile(tree, filename, "exec"), module.__dict__)
+        except Exception:  # noqa: BLE001 - any error in the student's cell is reported, not raised
+            message = traceback.format_exc(limit=-2)
+            for name in kind or names:
+                errors.setdefault(name, message)
+    functions = {name: module.__dict__[name] for name in names if callable(module.__dict__.get(name))}
+    return Answers(notebook, functions, errors)

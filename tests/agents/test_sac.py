@@ -1,0 +1,216 @@
+"""SAC and its demonstration variants on Pendulum-v1: learning, variants, determinism, logs, checkpoints."""
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from racelab.agents.common import DEMO, PROMOTED, evaluate, save_checkpoint
+from racelab.agents.sac import CSV_COLUMNS, SAC, VARIANTS, SACConfig, train
+
+RANDOM_PENDULUM_RETURN = -1247  # mean of a uniform random policy over 20 episodes (seeds 1000..1019)
+
+
+def params_finite(agent):
+    nets = [agent.actor, agent.q1, agent.q2, agent.q1_target, agent.q2_target] + ([agent.disc] if agent.disc else [])
+    return all(torch.isfinite(p).all() for net in nets for p in net.parameters())
+
+
+def test_sac_learns_pendulum_a_little():
+    # Tuned for speed: with these settings 2,500 steps gave evaluation returns between -631 and -144
+    # over seeds 0-5 (a random policy: about -1250); the bar leaves a margin of about 270.
+    config = SACConfig(hidden=(64, 64), batch_size=128, learning_starts=250, gradient_steps=2, gamma=0.95,
+                       lr_actor=3e-3, lr_critic=3e-3, lr_alpha=3e-3)
+    agent, history = train(gym.make("Pendulum-v1"), config, total_steps=2500, seed=0, progress=False)
+    returns = evaluate(lambda o: agent.act(o, deterministic=True), gym.make("Pendulum-v1"), episodes=5, seed=1000)
+    assert np.mean(returns) > -900, returns
+    assert len(history) == 12  # 2,500 steps of 200-step episodes
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_runs_without_nans(variant, demos, tiny_config):
+    agent, history = train(gym.make("Pendulum-v1"), tiny_config(variant=variant), total_steps=400, seed=1,
+                           demonstrations=demos, progress=False)
+    assert len(history) == 2 and all(np.isfinite(row["return"]) for row in history)
+    assert params_finite(agent)
+    info = agent.update(*agent.sample_batches())
+    assert all(np.isfinite(v) for v in info.values()), info
+    extra = {"sacbc": {"loss_bc"}, "sac_lambda": {"loss_disc"}}.get(variant, set())
+    assert set(info) == {"loss_q", "loss_pi", "alpha"} | extra
+
+
+def test_demonstrations_variant_needs_demos(tiny_config):
+    with pytest.raises(ValueError, match="needs demonstrations"):
+        train(gym.make("Pendulum-v1"), tiny_config(variant="sacbc"), total_steps=10, progress=False)
+
+
+def test_non_box_spaces_and_unknown_variant_are_refused(tiny_config):
+    box = gym.spaces.Box(-1, 1, (2,))
+    with pytest.raises(ValueError, match="Box action space"):
+        SAC(box, gym.spaces.Discrete(3), tiny_config())
+    with pytest.raises(ValueError, match="unknown variant"):
+        SAC(box, box, tiny_config(variant="td3"))
+
+
+def test_actions_are_rescaled_to_the_env_bounds(tiny_config):
+    space = gym.spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 10.0], np.float32))
+    agent = SAC(gym.spaces.Box(-1, 1, (3,)), space, tiny_config())
+    actions = np.array([agent.act(np.random.default_rng(i).normal(size=3)) for i in range(200)])
+    assert space.contains(actions[0].astype(np.float32)) and actions.shape == (200, 2)
+    assert actions[:, 1].max() > 5.5 and actions[:, 1].min() < 4.5  # spread over [0, 10], not [-1, 1]
+    np.testing.assert_allclose(agent.normalize_action(np.array([2.0, 0.0])), [1.0, -1.0])
+    np.testing.assert_allclose(agent.to_env_action(np.array([0.0, 0.5], np.float32)), [0.0, 7.5])
+
+
+def test_sacfd_starts_with_the_demos_in_the_buffer_and_overwrites_them(demos, tiny_config):
+    n = len(demos["obs"])
+    agent = SAC(gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,)), tiny_config(variant="sacfd",
+                buffer_size=n + 50), demonstrations=demos)
+    b = agent.buffer
+    assert b.n_main == n and b.n_demo == 0 and (b.label[:n] == DEMO).all()
+    np.testing.assert_array_equal(b.obs[:n], demos["obs"].astype(np.float32))
+    np.testing.assert_allclose(b.action[:n, 0], demos["action"][:, 0] / 2.0, atol=1e-6)  # stored in [-1, 1]
+    batch, demo_batch = agent.sample_batches()
+    assert demo_batch is None and batch["obs"].shape == (64, 3)
+    for i in range(100):  # the ring has 50 free slots: the 50 oldest demonstrations are then overwritten
+        b.add(np.full(3, 9.0), [0.0], 0.0, np.zeros(3), False, episode=i)
+    assert (b.label[:b.n_main] == DEMO).sum() == n - 50
+
+
+def test_other_variants_keep_the_demos_apart(demos, tiny_config):
+    space_o, space_a = gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,))
+    n = len(demos["obs"])
+    plain = SAC(space_o, space_a, tiny_config(variant="sac"), demonstrations=demos)
+    assert plain.buffer.n_main == 0 and plain.buffer.n_demo == 0
+    for variant in ("sacbc", "sac_lambda"):
+        agent = SAC(space_o, space_a, tiny_config(variant=variant), demonstrations=demos)
+        assert agent.buffer.n_demo == n and agent.buffer.n_main == 0
+
+
+def test_sacbc_loss_decreases_on_a_fixed_demo_batch(demos, tiny_config):
+    def bc_after(bc_weight, updates=80):
+        torch.manual_seed(0)
+        agent = SAC(gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,)),
+                    tiny_config(variant="sacbc", bc_weight=bc_weight, lr_actor=1e-3), demonstrations=demos, seed=0)
+        for i in range(200):
+            agent.buffer.add(np.random.default_rng(i).normal(size=3), [0.3], -1.0, np.zeros(3), False, 0)
+        batch, demo = agent.buffer.sample(64, "main"), agent.buffer.sample(64, "demo")
+        first = agent.update(batch, demo)["loss_bc"]
+        last = [agent.update(batch, demo)["loss_bc"] for _ in range(updates)][-1]
+        return first, last
+
+    first, last = bc_after(1.0)
+    assert last < 0.5 * first, (first, last)
+    assert last < bc_after(0.0)[1]  # the decrease comes from the BC term, not from the SAC losses
+
+
+def test_same_seed_same_run_different_seed_different_run(tiny_config):
+    def run(seed):
+        agent, history = train(gym.make("Pendulum-v1"), tiny_config(learning_starts=200), total_steps=600, seed=seed,
+                               progress=False)
+        return [row["return"] for row in history], torch.cat([p.flatten() for p in agent.actor.parameters()])
+
+    returns_a, params_a = run(3)
+    returns_b, params_b = run(3)
+    returns_c, _ = run(4)
+    assert returns_a == returns_b and torch.equal(params_a, params_b)
+    assert returns_a != returns_c
+
+
+class FakeLaps(gym.Wrapper):
+    """Pendulum that reports a lap time in info at the end of each episode (as racelab envs do)."""
+
+    def __init__(self, env, lap_times):
+        super().__init__(env)
+        self.lap_times, self.episode = list(lap_times), -1
+
+    def reset(self, **kw):
+        self.episode += 1
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        lap = self.lap_times[self.episode]
+        info["lap_times"] = [lap] if (terminated or truncated) and lap is not None else []
+        return obs, reward, terminated, truncated, info
+
+
+def test_csv_log_without_and_with_lap_information(tmp_path, demos, tiny_config):
+    path = tmp_path / "logs" / "sac.csv"
+    _, history = train(gym.make("Pendulum-v1"), tiny_config(), total_steps=450, seed=0, log_csv=path, progress=False)
+    rows = list(csv.DictReader(open(path)))
+    assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 2 == len(history)
+    assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[1]["episode"] == "1"
+    assert rows[0]["lap_completed"] == rows[0]["lap_time_s"] == ""
+    assert float(rows[0]["return"]) == pytest.approx(history[0]["return"])
+
+    env = FakeLaps(gym.make("Pendulum-v1"), [25.0, None, 35.0])  # demos' mean lap time: 30 s
+    agent, history = train(env, tiny_config(variant="sac_lambda"), total_steps=600, seed=0, demonstrations=demos,
+                           log_csv=path, progress=False)
+    rows = list(csv.DictReader(open(path)))
+    assert [(r["lap_completed"], r["lap_time_s"]) for r in rows] == [("1", "25.0"), ("0", ""), ("1", "35.0")]
+    b = agent.buffer
+    assert agent.lap_time_threshold == 30.0
+    assert set(b.episode[b.label == PROMOTED]) == {0} and (b.label == PROMOTED).sum() == 200
+
+
+def test_callback_can_stop_training(tiny_config):
+    seen = []
+    _, history = train(gym.make("Pendulum-v1"), tiny_config(), total_steps=1000, seed=0, progress=False,
+                       callback=lambda agent, row: seen.append(row) or row["episode"] == 1)
+    assert len(history) == 2 and seen == history
+
+
+@pytest.mark.parametrize("variant", ["sac", "sac_lambda"])
+def test_save_load_round_trip_gives_identical_actions(tmp_path, variant, demos, tiny_config):
+    agent, _ = train(gym.make("Pendulum-v1"), tiny_config(variant=variant), total_steps=250, seed=0,
+                     demonstrations=demos, progress=False)
+    path = agent.save(tmp_path / "agent.pt", metadata={"env": "Pendulum-v1", "steps": 250})
+    loaded = SAC.load(path)
+    obs = [np.random.default_rng(i).normal(size=3).astype(np.float32) for i in range(5)]
+    for o in obs:
+        np.testing.assert_array_equal(agent.act(o, deterministic=True), loaded.act(o, deterministic=True))
+        torch.manual_seed(7)
+        a = agent.act(o)
+        torch.manual_seed(7)
+        np.testing.assert_array_equal(a, loaded.act(o))
+    assert loaded.config == agent.config and loaded.metadata == {"env": "Pendulum-v1", "steps": 250}
+    assert loaded.eta == agent.eta and loaded.alpha.item() == agent.alpha.item() and loaded.n_updates == agent.n_updates
+    if variant == "sac_lambda":
+        o, a = torch.as_tensor(np.stack(obs)), torch.zeros(5, 1)
+        lp = torch.zeros(5)
+        assert torch.equal(agent.disc(o, a, lp), loaded.disc(o, a, lp))
+
+
+def test_loading_bad_checkpoints_raises_clear_errors(tmp_path, tiny_config):
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        SAC.load(missing)
+
+    good = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config()).save(tmp_path / "good.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ValueError, match="truncated.pt.*cannot be read"):
+        SAC.load(truncated)
+
+    other = save_checkpoint(tmp_path / "dqn.pt", "dqn", {}, {"q": {}})
+    with pytest.raises(ValueError, match="dqn.pt holds a 'dqn' checkpoint, expected 'sac'"):
+        SAC.load(other)
+
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(ValueError, match="foreign.pt is not a racelab checkpoint"):
+        SAC.load(foreign)
+
+    ckpt = torch.load(good, weights_only=True)
+    del ckpt["state_dicts"]["actor"]
+    torch.save(ckpt, tmp_path / "no_actor.pt")
+    with pytest.raises(ValueError, match=r"no_actor.pt is missing the key 'state_dicts.actor'"):
+        SAC.load(tmp_path / "no_actor.pt")
+
+    ckpt = torch.load(good, weights_only=True)
+    del ckpt["spaces"]
+    torch.save(ckpt, tmp_path / "no_spaces.pt")
+    with pytest.raises(ValueError, match=r"no_spaces.pt is missing the key 'spaces'"):
+        SAC.load(tmp_path / "no_spaces.pt")
