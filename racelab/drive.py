@@ -69,7 +69,8 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
     if name == "ftg":
         if "lidar" not in base.sensors:
             raise ValueError("Follow the Gap needs the 'lidar' sensor in the observation")
-        ftg = FollowTheGap(base.lidar.angles, base.lidar.max_range, bubble_radius_m=car.width,
+        # A bubble of 1.5 car widths keeps Follow the Gap off the inside walls it otherwise clips.
+        ftg = FollowTheGap(base.lidar.angles, base.lidar.max_range, bubble_radius_m=1.5 * car.width,
                            max_steer=car.max_steer)
         scale = base.lidar.max_range if base.lidar_normalize else 1.0
 

@@ -8,9 +8,9 @@ A track file is the F1TENTH / TUM racetrack-database centerline CSV::
 
 (comma or semicolon separated, ``#`` starts a comment). The loop closes from the last
 point back to the first. From the points we build a periodic cubic spline (SciPy), resample
-it at equal arc-length steps ``ds`` and derive, per resampled point i:
+it at equal arc-length steps ``ds`` (about 0.1 m) and derive, per resampled point i:
 
-- arc length ``s_i = i * ds`` and the lap length ``L = n * ds``;
+- arc length ``s_i`` along the resampled polyline (its chords sum to the lap length ``L``);
 - heading ``psi_i = atan2(y', x')`` and curvature ``kappa_i = (x'y'' - y'x'') / (x'^2 + y'^2)^(3/2)``
   (positive for a left turn);
 - left / right boundaries ``c_i +/- w_i * n_i`` with the unit left normal ``n_i = (-sin psi_i, cos psi_i)``.
@@ -160,15 +160,17 @@ class Track:
             if bad.size:
                 self._fail(f"{column} is {values[bad[0]]:g} (widths must be positive)", bad[0])
         lines = list(self._lines)
-        # A file may repeat its first point at the end to show that the loop closes.
-        if len(xy) > 1 and np.hypot(*(xy[-1] - xy[0])) < 1e-9:
-            xy, w_right, w_left, lines = xy[:-1], w_right[:-1], w_left[:-1], lines[:-1]
-        if len(xy) < MIN_POINTS:
-            self._lines = lines
-            self._fail(f"too few points: {len(xy)} (a closed track needs at least {MIN_POINTS})")
         steps = np.hypot(*np.diff(xy, axis=0).T)
+        # Points closer than this are the same point written twice (rounding in the file).
+        same = max(1e-6, 1e-3 * float(np.median(steps))) if steps.size else 1e-6
+        # A file may repeat its first point at the end to show that the loop closes.
+        if len(xy) > 1 and np.hypot(*(xy[-1] - xy[0])) < same:
+            xy, w_right, w_left, lines = xy[:-1], w_right[:-1], w_left[:-1], lines[:-1]
+            steps = steps[:-1]
         self._lines = lines
-        repeated = np.flatnonzero(steps < 1e-9)
+        if len(xy) < MIN_POINTS:
+            self._fail(f"too few points: {len(xy)} (a closed track needs at least {MIN_POINTS})")
+        repeated = np.flatnonzero(steps < same)
         if repeated.size:
             self._fail("point repeats the previous one (zero-length step)", repeated[0] + 1)
         gap = float(np.hypot(*(xy[-1] - xy[0])))
@@ -190,8 +192,8 @@ class Track:
         ui = np.interp(s, dense_s, dense_u)
         d1, d2 = spline(ui, 1), spline(ui, 2)
         self.xy = np.ascontiguousarray(spline(ui))
-        # Progress is measured along this polyline (its chords are 0.1 m, so the spline's own arc
-        # length differs by about 1e-6 of the lap).
+        # Progress is measured along this polyline (with 0.1 m chords it is a hair shorter than
+        # the spline's own arc length: about 1e-6 of the lap).
         self.path = ClosedPath(self.xy)
         self.length = self.path.length
         self.spacing = self.length / n
@@ -262,6 +264,8 @@ class Track:
 
         `hint` is a nearby centerline index, as in `project`."""
         path = self.path
+        if hint < 0:
+            hint = path.project(x, y)[2]
         return int(_count_outside(path.xy, path.segment_length, path.s, self.w_left, self.w_right, x, y, yaw,
                                   body_points, hint, path.window))
 

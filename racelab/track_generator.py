@@ -78,11 +78,15 @@ def random_track(seed: int, length_m: float = 60.0, width_m: float = 2.0, n_corn
     rng = np.random.default_rng(seed)
     name = name or f"random_{seed}"
     k = np.arange(n_corners)
+    r_min = MIN_RADIUS_HALF_WIDTHS * width_m / 2
     for _ in range(MAX_DRAWS):
         angles = 2.0 * np.pi * (k + rng.uniform(-0.3, 0.3, n_corners)) / n_corners
         radii = rng.uniform(0.35, 1.0, n_corners)
         xy = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
         try:
+            shape = Track(xy, np.full(n_corners, 1e-6), np.full(n_corners, 1e-6), name=name)
+            if length_m / shape.length < r_min * np.abs(shape.curvature).max():
+                continue  # too tight once scaled: skip the full-size checks
             track = fit_length(xy, length_m, width_m / 2, width_m / 2, name=name)
         except TrackFileError:
             continue

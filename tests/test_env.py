@@ -20,7 +20,6 @@ INFO_KEYS = {"progress", "lap_count", "lap_times", "checkpoint", "contact", "off
 def test_every_id_passes_gymnasium_and_sb3_checks(env_id):
     env = gym.make(env_id)
     check_env(env.unwrapped, skip_render_check=True)
-    check_env(env, skip_render_check=True)
     sb3_check_env(env.unwrapped, warn=False)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)

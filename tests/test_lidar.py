@@ -146,6 +146,32 @@ def test_beam_through_end_points_and_grid_corners(make_lidar):
         assert reading[0] == 2.0  # the first end point touched, exactly
 
 
+def test_sensor_a_hair_from_an_end_point(make_lidar):
+    # Rounding decides hits here; the fast scan must still test every beam brute force would.
+    rng = np.random.default_rng(17)
+    lidar = make_lidar(1080, 2 * math.pi, 0.01, 10.0)
+    for _ in range(20):
+        start, direction = rng.uniform(-3.0, 3.0, 2), rng.uniform(0.0, 2 * math.pi)
+        end = start + 2.0 * np.array([math.cos(direction), math.sin(direction)])
+        walls = SegmentIndex(np.concatenate([[np.concatenate([start, end])], ring_track()]))
+        offset = direction + rng.normal(0.0, 0.3)  # roughly on the segment's extension
+        x, y = end + 1e-13 * np.array([math.cos(offset), math.sin(offset)])
+        assert_matches_brute_force(lidar, walls, x, y, rng.uniform(-math.pi, math.pi))
+
+
+def test_nearly_full_circle_fov(make_lidar):
+    # The last beam almost coincides with the first: index wrapping must still find it.
+    rng = np.random.default_rng(23)
+    lidar = make_lidar(16, 2 * math.pi * (1 - 1e-9), 0.0, 10.0)
+    for _ in range(60):
+        heading, distance = rng.uniform(-math.pi, math.pi), rng.uniform(1.0, 8.0)
+        edge = heading + lidar.angles[-1]
+        start = distance * np.array([math.cos(edge), math.sin(edge)])
+        side = 1e-3 * distance * np.array([-math.sin(edge), math.cos(edge)])  # tiny, across
+        for segment in ([*start, *(start + side)], [*(start - side), *start]):
+            assert_matches_brute_force(lidar, SegmentIndex(np.array([segment])), 0.0, 0.0, heading)
+
+
 def test_parallel_and_collinear_segments_are_not_hit(make_lidar):
     walls = SegmentIndex(np.array([[2.0, 0.0, 4.0, 0.0],     # collinear with the beam
                                    [1.0, 1.0, 6.0, 1.0],     # parallel, off the beam

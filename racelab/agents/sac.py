@@ -213,6 +213,7 @@ class SAC:
             self.disc_opt = torch.optim.Adam(self.disc.parameters(), lr=c.lr_disc)
         self.eta = c.eta
         self.n_updates = 0
+        self.metadata: dict = {}  # what `save` was given, restored by `load`
 
         # The demonstrations: in the main ring for sacfd, in the fixed partition for sacbc / sac_lambda.
         n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
@@ -301,6 +302,8 @@ class SAC:
         """One gradient step in Algorithm 1's order: discriminator (sac_lambda, every disc_every
         steps), critics, actor, temperature α, target critics, class prior η."""
         c, info = self.config, {}
+        if demo is None and c.variant in ("sacbc", "sac_lambda"):
+            raise ValueError(f"variant {c.variant!r} needs a demonstration batch: update(batch, demo)")
         if self.disc is not None and self.n_updates % c.disc_every == 0:
             loss_d = self.discriminator_loss(batch, demo)
             self.disc_opt.zero_grad()

@@ -4,6 +4,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from racelab.agents.common import collect_demonstrations
 from racelab.agents.sac import SACConfig
@@ -31,3 +32,12 @@ def demos():
 def tiny_config():
     """A SACConfig with tiny networks and batches, for tests that check mechanics, not learning."""
     return lambda **kw: SACConfig(**{**TINY, **kw})
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny networks run fastest on one thread, and two test processes then share 2 cores well."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
