@@ -43,7 +43,11 @@ def cmd_bench(args) -> int:
         print(json.dumps(results, indent=2))
     else:
         for name, r in results.items():
-            print(f"{name:<28}{r['steps_per_s']:>10.0f} steps/s  ({r['us_per_step']:.1f} us/step)")
+            if "steps_per_s" in r:
+                print(f"{name:<28}{r['steps_per_s']:>10.0f} steps/s  ({r['us_per_step']:.1f} us/step)")
+            else:
+                extra = f", median QP solve {r['solve_ms_median']:.2f} ms" if "solve_ms_median" in r else ""
+                print(f"{name:<28}{r['us_per_call_median']:>10.1f} us per call (median){extra}")
     return 0
 
 
@@ -77,12 +81,19 @@ def cmd_baseline(args) -> int:
 
 
 def cmd_demos(args) -> int:
-    from racelab.demos import collect_demonstrations, lap_time_stats, save_demonstrations
+    import time
+    from pathlib import Path
 
+    from racelab.demos import collect_demonstrations, lap_time_stats, save_demonstrations
+    from racelab.provenance import provenance
+
+    start = time.perf_counter()
     data = collect_demonstrations(args.track, episodes=args.episodes, seed=args.seed)
-    data["meta"]["command"] = " ".join(["python -m racelab", *sys.argv[1:]])
+    record = {**lap_time_stats(data), **provenance(time.perf_counter() - start, seed=args.seed)}
+    data["meta"].update(record)
     save_demonstrations(data, args.out)
-    print(json.dumps({"out": args.out, **lap_time_stats(data)}, indent=2))
+    Path(args.out).with_suffix(".json").write_text(json.dumps({**data["meta"], "file": Path(args.out).name}, indent=2))
+    print(json.dumps(record, indent=2))
     return 0
 
 

@@ -59,15 +59,46 @@ def physics_steps_per_second(steps: int, seed: int = 0) -> dict:
     return {"steps_per_s": round(steps / elapsed, 1), "us_per_step": round(1e6 * elapsed / steps, 2), "steps": steps}
 
 
+CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursuit": ("pure_pursuit", "race"),
+                    "controller_mpc": ("mpc", "race")}
+
+
+def controller_cost(controller: str, line: str, steps: int) -> dict:
+    """Time per controller call while it drives the F1Tenth-v0 setup on the default track (the env step excluded)."""
+    from racelab.drive import controller_policy, make_drive_env
+
+    env = make_drive_env("default")
+    policy, _ = controller_policy(controller, env, line)
+    obs, info = env.reset(seed=0)
+    policy(obs, info)  # warm-up (JIT)
+    calls, solves = [], []
+    for _ in range(steps):
+        start = time.perf_counter()
+        action = policy(obs, info)
+        calls.append(time.perf_counter() - start)
+        solves.append(getattr(policy.controller, "last_solve_seconds", np.nan))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            obs, info = env.reset()
+    result = {"us_per_call_median": round(1e6 * float(np.median(calls)), 2),
+              "us_per_call_mean": round(1e6 * float(np.mean(calls)), 2), "calls": steps}
+    if controller == "mpc":
+        result["solve_ms_median"] = round(1e3 * float(np.nanmedian(solves)), 3)
+    return result
+
+
 def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
-    names = cases or [*CASES, "physics_only"]
-    unknown = [n for n in names if n not in CASES and n != "physics_only"]
+    known = [*CASES, "physics_only", *CONTROLLER_CASES]
+    names = cases or known
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(f"unknown benchmark(s) {unknown}; known: {', '.join([*CASES, 'physics_only'])}")
+        raise ValueError(f"unknown benchmark(s) {unknown}; known: {', '.join(known)}")
     results = {}
     for name in names:
         if name == "physics_only":
             results[name] = physics_steps_per_second(steps)
+        elif name in CONTROLLER_CASES:
+            results[name] = controller_cost(*CONTROLLER_CASES[name], steps=min(steps, 3000))
         else:
             env_id, kwargs = CASES[name]
             results[name] = {"env_id": env_id, **env_steps_per_second(env_id, kwargs, steps)}

@@ -78,6 +78,7 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
             scan = obs["lidar"] if isinstance(obs, dict) else obs
             target, steering = ftg.action(np.asarray(scan) * scale)
             return command(target, steering, info["speed"])
+        policy.controller = ftg
         return policy, None
 
     ref = reference_line(base.track, car, line)
@@ -98,6 +99,7 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
         else:
             target, steering = controller.action(rear_x, rear_y, yaw, info["speed"], info["steering"])
         return command(target, steering, info["speed"])
+    policy.controller = controller
     return policy, ref
 
 

@@ -29,9 +29,10 @@ SPARSE = dict(track="silverstone1967", car="f1tenth",
               preview_points=30, preview_spacing_m=0.2, reward="sparse", n_checkpoints=10, physics_dt=0.01,
               action_repeat=4, boundary="lines", runoff_m=1.0, spawn="random", rolling_start_mps=(1.0, 3.0),
               terminate_on=("laps", "standstill"), standstill_s=3.0, max_tires_off=2)
-# t_standard (paper: 160 s for S67, 200 s for MNZ, about 1.35 x its demonstrations' lap time) for our
-# scaled tracks: about 1.35 x a 2.5 m/s average lap.
-SPARSE_T_STANDARD_MPS = 2.5 / 1.35
+# t_standard: the paper's is about 1.36 x its demonstrations' lap time (160 / 117.03 s on S67,
+# 200 / 148.28 s on MNZ). Our MPC demonstrations lap at about 5.8 m/s on average (20.0 s on S67,
+# 25.5 s on MNZ, `python -m racelab demos`), so t_standard = L / 4.2 m/s keeps that ratio.
+SPARSE_T_STANDARD_MPS = 4.2
 
 # Paper 002: deepracer car, camera image of the road ahead + 64-beam 360 deg lidar, shaped reward,
 # off-track (all four wheels) or a crash ends the episode; ~15 Hz control.

@@ -147,15 +147,15 @@ def test_beam_through_end_points_and_grid_corners(make_lidar):
 
 
 def test_sensor_a_hair_from_an_end_point(make_lidar):
-    # Rounding decides hits here; the fast scan must still test every beam brute force would.
+    # Rounding decides these hits; the fast scan must still test every beam that could hit.
     rng = np.random.default_rng(17)
-    lidar = make_lidar(1080, 2 * math.pi, 0.01, 10.0)
-    for _ in range(20):
+    lidar = make_lidar(720, 2 * math.pi, 0.0, 10.0)
+    for _ in range(40):
         start, direction = rng.uniform(-3.0, 3.0, 2), rng.uniform(0.0, 2 * math.pi)
-        end = start + 2.0 * np.array([math.cos(direction), math.sin(direction)])
-        walls = SegmentIndex(np.concatenate([[np.concatenate([start, end])], ring_track()]))
+        end = start + 10.0 ** rng.uniform(-1.0, 1.0) * np.array([math.cos(direction), math.sin(direction)])
+        walls = SegmentIndex(np.array([np.concatenate([start, end])]))
         offset = direction + rng.normal(0.0, 0.3)  # roughly on the segment's extension
-        x, y = end + 1e-13 * np.array([math.cos(offset), math.sin(offset)])
+        x, y = end + 10.0 ** rng.uniform(-16.0, -12.0) * np.array([math.cos(offset), math.sin(offset)])
         assert_matches_brute_force(lidar, walls, x, y, rng.uniform(-math.pi, math.pi))
 
 

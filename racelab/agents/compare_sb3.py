@@ -5,7 +5,8 @@
 For each implementation and seed: train for ``--steps`` env steps, then report the mean
 undiscounted return of ``--eval-episodes`` deterministic episodes (`common.evaluate`, starting
 from reset seeds 10_000 + i) and the training speed in env steps per second (wall clock of the
-whole training run, warm-up included). The hyper-parameters are mapped one to one: SB3's ``tau``
+whole training run, warm-up included; also per CPU second of the process, which a busy machine
+distorts less). The hyper-parameters are mapped one to one: SB3's ``tau``
 is 1 − polyak, ``ent_coef="auto_<alpha>"`` starts its learned temperature where ours starts, and
 ``train_freq`` / ``gradient_steps`` are our ``update_every`` / ``gradient_steps``.
 """
@@ -18,7 +19,9 @@ from dataclasses import asdict
 
 import gymnasium as gym
 import numpy as np
+import stable_baselines3
 import torch
+from stable_baselines3 import SAC as SB3SAC
 
 from racelab.agents.common import evaluate
 from racelab.agents.sac import SACConfig, train
@@ -26,27 +29,37 @@ from racelab.agents.sac import SACConfig, train
 EVAL_SEED = 10_000
 
 
-def run_ours(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[float, list[float]]:
-    start = time.perf_counter()
+class Clock:
+    """Wall-clock and CPU time since creation; CPU time is the fairer figure on a shared machine."""
+
+    def __init__(self):
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def rates(self, steps: int) -> dict:
+        return {"steps_per_s": steps / (time.perf_counter() - self.wall),
+                "steps_per_cpu_s": steps / (time.process_time() - self.cpu)}
+
+
+def run_ours(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
+    clock = Clock()
     agent, _ = train(gym.make(env_id), config, steps, seed=seed, progress=False, threads=1)
-    seconds = time.perf_counter() - start
-    return steps / seconds, evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
+    return clock.rates(steps), evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
 
 
-def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[float, list[float]]:
-    from stable_baselines3 import SAC as SB3SAC
-
+def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
+    previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     model = SB3SAC("MlpPolicy", gym.make(env_id), learning_rate=config.lr_actor, buffer_size=config.buffer_size,
                    learning_starts=config.learning_starts, batch_size=config.batch_size, tau=1 - config.polyak,
                    gamma=config.gamma, train_freq=config.update_every, gradient_steps=config.gradient_steps,
                    ent_coef=f"auto_{config.alpha}" if config.autotune else config.alpha,
                    policy_kwargs={"net_arch": list(config.hidden)}, seed=seed, device="cpu", verbose=0)
-    start = time.perf_counter()
+    clock = Clock()
     model.learn(steps)
-    seconds = time.perf_counter() - start
+    rates = clock.rates(steps)
+    torch.set_num_threads(previous_threads)
     policy = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731
-    return steps / seconds, evaluate(policy, gym.make(env_id), episodes, EVAL_SEED)
+    return rates, evaluate(policy, gym.make(env_id), episodes, EVAL_SEED)
 
 
 def main(argv=None) -> dict:
@@ -63,16 +76,22 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     config = SACConfig(hidden=tuple(args.hidden), batch_size=args.batch_size, lr_actor=args.lr, lr_critic=args.lr,
                        lr_alpha=args.lr, learning_starts=args.learning_starts)
-    results = {"env": args.env, "steps": args.steps, "eval_episodes": args.eval_episodes,
-               "config": asdict(config), "runs": []}
+    results = {"env": args.env, "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
+               "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
+               "runs": []}
     for name, run in (("racelab", run_ours), ("sb3", run_sb3)):
         for seed in args.seeds:
-            sps, returns = run(args.env, args.steps, seed, config, args.eval_episodes)
+            rates, returns = run(args.env, args.steps, seed, config, args.eval_episodes)
             results["runs"].append({"impl": name, "seed": seed, "mean_return": float(np.mean(returns)),
-                                    "std_return": float(np.std(returns)), "steps_per_s": sps})
+                                    "std_return": float(np.std(returns)), **rates})
             if not args.json:
                 print(f"{name:8s} seed {seed}: return {np.mean(returns):9.1f} ± {np.std(returns):6.1f}   "
-                      f"{sps:6.1f} env steps/s", flush=True)
+                      f"{rates['steps_per_s']:6.1f} env steps/s ({rates['steps_per_cpu_s']:6.1f} per CPU s)",
+                      flush=True)
+    for name in ("racelab", "sb3"):
+        runs = [r for r in results["runs"] if r["impl"] == name]
+        results.setdefault("summary", {})[name] = {k: float(np.mean([r[k] for r in runs]))
+                                                   for k in ("mean_return", "steps_per_s", "steps_per_cpu_s")}
     if args.json:
         print(json.dumps(results, indent=2))
     return results

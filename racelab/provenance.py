@@ -1,0 +1,26 @@
+"""Where a shipped result came from: the command, the commit, the time it took."""
+from __future__ import annotations
+
+import datetime
+import platform
+import subprocess
+import sys
+
+from racelab.paths import REPO_DIR
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_DIR, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_DIR,
+                           capture_output=True, text=True, timeout=10).stdout.strip()
+    return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
+
+
+def provenance(wall_s: float, **extra) -> dict:
+    return {"command": " ".join(["python -m racelab", *sys.argv[1:]]), "commit": git_commit(),
+            "finished": datetime.datetime.now().isoformat(timespec="seconds"), "wall_s": round(wall_s, 1),
+            "python": platform.python_version(), "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
+            **extra}
