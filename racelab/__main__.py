@@ -73,9 +73,17 @@ def cmd_drive(args) -> int:
 
 
 def cmd_baseline(args) -> int:
-    from racelab.baseline import baseline_table, markdown_table
+    import time
+    from pathlib import Path
 
+    from racelab.baseline import baseline_table, markdown_table
+    from racelab.provenance import provenance
+
+    start = time.perf_counter()
     rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed)
+    if args.out:
+        record = {"rows": rows, "provenance": provenance(time.perf_counter() - start, seed=args.seed)}
+        Path(args.out).write_text(json.dumps(record, indent=2))
     print(json.dumps(rows, indent=2) if args.json else markdown_table(rows))
     return 0
 
@@ -140,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tracks", nargs="+", default=None, help="default: columbia austria treitlstrasse ciirc")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a Markdown table")
+    p.add_argument("--out", help="also write the rows and their provenance to this JSON file")
     p.set_defaults(func=cmd_baseline)
 
     p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")

@@ -21,9 +21,9 @@ on a wall -- reads ``min_range`` (the beam is blocked; it does not see past the 
 
 ``brute_force_scan`` evaluates exactly these expressions for every (beam, segment) pair.
 ``Lidar.scan`` evaluates the same expressions in the same order, so it returns the same
-numbers; it only skips pairs that provably cannot change a reading. (The proof leans on
-geometry, so a hit that is pure rounding noise -- a beam within ~1e-7 rad of parallel to a
-wall whose line passes within ~1e-6 of the sensor -- may differ.)
+numbers; it only skips pairs that provably cannot change a reading. (The proof is
+geometric, so a "hit" that is pure rounding noise -- a beam within ~1e-7 rad of parallel to
+a wall whose line passes within ~1e-6·t of the sensor -- may differ.)
 
 Speed
 -----
@@ -65,7 +65,7 @@ BLOCK = 256
 # sweeping this many segments (measured; read when a Lidar is constructed).
 MARCH_RAY_COST = 16.0
 
-_NO_SEGMENTS = np.zeros((0, 4))
+_NO_SEGMENTS = np.zeros((0, 4))  # writable, like callers' arrays: one compiled signature
 
 
 class SegmentIndex:
@@ -224,6 +224,25 @@ class Lidar:
         return out
 
 
+def ray_segment_distance(px, py, ux, uy, ax, ay, bx, by):
+    """Distance t >= 0 along the ray (px, py) + t (ux, uy) (u a unit vector) to the segment a-b; inf if it misses.
+
+    The maths of the module docstring, with w = a - p and e = b - a: d = u x e,
+    t = (w x e) / d, s = (w x u) / d; a hit needs d != 0, t >= 0 and 0 <= s <= 1. The
+    arguments may be numpy arrays that broadcast (brute_force_scan passes beams x segments).
+    """
+    wx, wy = np.subtract(ax, px), np.subtract(ay, py)
+    ex, ey = np.subtract(bx, ax), np.subtract(by, ay)
+    t_num = wx * ey - wy * ex
+    denom = np.multiply(ux, ey) - np.multiply(uy, ex)
+    s_num = wx * uy - wy * ux
+    hit = (((denom > 0.0) & (t_num >= 0.0) & (s_num >= 0.0) & (s_num <= denom))
+           | ((denom < 0.0) & (t_num <= 0.0) & (s_num <= 0.0) & (s_num >= denom)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(hit, t_num / denom, np.inf)
+    return float(t) if np.ndim(t) == 0 else t
+
+
 def brute_force_scan(x, y, heading, angles, segments, min_range, max_range) -> np.ndarray:
     """Reference scan: every beam against every ``[x0, y0, x1, y1]`` segment, plain numpy."""
     angles = np.asarray(angles, dtype=np.float64)
@@ -236,15 +255,7 @@ def brute_force_scan(x, y, heading, angles, segments, min_range, max_range) -> n
     uy = (sin_h * cos_a + cos_h * sin_a)[:, None]
     nearest = np.full(angles.shape, np.inf)
     for block in np.split(segments, range(1024, len(segments), 1024)):  # bounds memory use
-        ax, ay = block[:, 0] - x, block[:, 1] - y
-        ex, ey = block[:, 2] - block[:, 0], block[:, 3] - block[:, 1]
-        t_num = ax * ey - ay * ex
-        denom = ux * ey - uy * ex
-        s_num = ax * uy - ay * ux
-        hit = (((denom > 0.0) & (t_num >= 0.0) & (s_num >= 0.0) & (s_num <= denom))
-               | ((denom < 0.0) & (t_num <= 0.0) & (s_num <= 0.0) & (s_num >= denom)))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(hit, t_num / denom, np.inf)
+        t = ray_segment_distance(x, y, ux, uy, block[:, 0], block[:, 1], block[:, 2], block[:, 3])
         nearest = np.minimum(nearest, t.min(axis=1, initial=np.inf))
     return np.clip(nearest, min_range, max_range)
 
@@ -480,10 +491,11 @@ def _scan(x, y, heading, beam_cos_sin, step, period, cut, min_range, max_range, 
 
     # Cells holding midpoints within reach + home_pad: their rows are contiguous runs.
     box = (reach + home_pad) * (1.0 + 1e-8) + 1e-9 * (cell_size + abs(x) + abs(y))
-    cx0 = int(max(np.floor((x - box - origin_x) / cell_size), 0.0))
-    cx1 = int(min(np.floor((x + box - origin_x) / cell_size), nx - 1.0))
-    cy0 = int(max(np.floor((y - box - origin_y) / cell_size), 0.0))
-    cy1 = int(min(np.floor((y + box - origin_y) / cell_size), ny - 1.0))
+    # Clamped as floats first: a far-away sensor must not overflow the int conversion.
+    cx0 = int(min(max(np.floor((x - box - origin_x) / cell_size), 0.0), nx))
+    cx1 = int(max(min(np.floor((x + box - origin_x) / cell_size), nx - 1.0), -1.0))
+    cy0 = int(min(max(np.floor((y - box - origin_y) / cell_size), 0.0), ny))
+    cy1 = int(max(min(np.floor((y + box - origin_y) / cell_size), ny - 1.0), -1.0))
     if cx0 > cx1:
         cy1 = cy0 - 1
     nearby = n_segments - n_home

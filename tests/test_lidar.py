@@ -207,7 +207,7 @@ def test_rays_leaving_the_grid_and_sensor_outside_it(make_lidar):
     inside = assert_matches_brute_force(lidar, walls, 2.0, 2.0, 0.0)
     assert inside[beam_nearest(lidar, 0.0)] == 50.0  # out through the opening
     assert inside[0] == pytest.approx(2.0, abs=1e-12)  # angle -pi: the back wall
-    for x, y in ((30.0, 2.0), (-7.0, -9.0), (2.0, 100.0)):
+    for x, y in ((30.0, 2.0), (-7.0, -9.0), (2.0, 100.0), (1e18, 2.0), (-1e300, 5.0)):
         assert_matches_brute_force(lidar, walls, x, y, 2.5)
 
 

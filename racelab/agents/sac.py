@@ -8,7 +8,8 @@ One agent, one update; the variant (``SACConfig.variant``) only adds terms:
 - ``"sacfd"``: the replay buffer starts out holding the demonstrations, which are overwritten
   like any other transition once the buffer is full (paper 000, Table II note).
 - ``"sacbc"``: the actor loss gains a behaviour-cloning term on a demonstration batch,
-  ``bc_weight · mean ‖tanh(μ_θ(o_D)) − a_D‖²`` (the deterministic action against the demo's).
+  ``bc_weight · mean (tanh(μ_θ(o_D)) − a_D)²`` (the deterministic action against the demo's,
+  averaged over the batch and the action dimensions).
 - ``"sac_lambda"``: SAC(λ) of paper 000 (Lee et al.). A discriminator D_w(o, a, log π_θ(a|o))
   augments the critics, Q̃ = Q − λ·log(1 − D) (eq. 4), in both the critic target and the actor
   loss (Sec. IV-C); D is trained with the positive-unlabeled objective of eq. (5), demonstrations
@@ -186,7 +187,8 @@ class SAC:
                  demonstrations: dict | None = None, seed: int | None = None):
         for name, space in (("observation", observation_space), ("action", action_space)):
             if not isinstance(space, gym.spaces.Box):
-                raise ValueError(f"SAC needs a Box {name} space, got {space}")
+                raise ValueError(f"SAC needs a Box {name} space, got {space} (a Dict observation can be "
+                                 "flattened with gymnasium.wrappers.FlattenObservation)")
         if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
             raise ValueError(f"SAC needs a bounded action space, got {action_space}")
         self.config = c = config or SACConfig()
@@ -280,7 +282,7 @@ class SAC:
     def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
         """L_π = E_B[α·log π(â|o) − min_i Q̃_φi(o, â)] (Sec. IV-C step 3; eq. (4) without its last
         term, which the practical algorithm drops), plus for sacbc the behaviour-cloning term
-        bc_weight·E_D[‖tanh(μ_θ(o)) − a‖²]. Returns (loss, log π(â|o), bc term or None)."""
+        bc_weight·mean_D[(tanh(μ_θ(o)) − a)²]. Returns (loss, log π(â|o), bc term or None)."""
         action, logp = self.actor(obs)
         q = torch.min(self.q1(obs, action), self.q2(obs, action))
         loss = (self.alpha * logp - self.augmented_q(q, obs, action, logp)).mean()
