@@ -1,12 +1,11 @@
 """Figures: trajectories over the track, coloured by speed (paper 001 Fig. 7.2 style)."""
 from __future__ import annotations
 
-import matplotlib
+from pathlib import Path
 
-matplotlib.use("Agg")  # files, not windows; notebooks still show figures inline
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection
 
 
 def draw_track(ax, track, color="0.25") -> None:
@@ -43,6 +42,7 @@ def plot_trajectories(track, panels: list[tuple[str, list]], out: str | None = N
     if lines is not None:
         fig.colorbar(lines, ax=axes[0].tolist(), label="speed (m/s)", shrink=0.8)
     if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=110, bbox_inches="tight")
         plt.close(fig)
     return fig
