@@ -80,7 +80,7 @@ def cmd_baseline(args) -> int:
     from racelab.provenance import provenance
 
     start = time.perf_counter()
-    rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed)
+    rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed, plot=args.plot)
     if args.out:
         record = {"rows": rows, "provenance": provenance(time.perf_counter() - start, seed=args.seed)}
         Path(args.out).write_text(json.dumps(record, indent=2))
@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a Markdown table")
     p.add_argument("--out", help="also write the rows and their provenance to this JSON file")
+    p.add_argument("--plot", metavar="OUT.png", help="draw Follow the Gap and pure pursuit (racing line) runs per track")
     p.set_defaults(func=cmd_baseline)
 
     p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")

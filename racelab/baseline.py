@@ -14,8 +14,10 @@ CONFIGURATIONS = (("ftg", "center"), ("pure_pursuit", "center"), ("pure_pursuit"
                   ("mpc", "race"))
 
 
-def baseline_table(tracks=None, runs: int = 5, seed: int = 0) -> list[dict]:
-    rows = []
+def baseline_table(tracks=None, runs: int = 5, seed: int = 0, plot: str | None = None) -> list[dict]:
+    """Rows of completion and lap times; with `plot`, a figure of every track's Follow the Gap runs
+    above its pure-pursuit-on-the-racing-line runs (paper 001 Fig. 7.2 style)."""
+    rows, panels = [], {}
     for name in tracks or PAPER001_TRACKS:
         track = load_track(name)
         for controller, line in CONFIGURATIONS:
@@ -23,6 +25,13 @@ def baseline_table(tracks=None, runs: int = 5, seed: int = 0) -> list[dict]:
             row = summarise(track.name, controller, line, episodes)
             row.pop("episodes")
             rows.append(row)
+            panels[(controller, line, name)] = (f"{controller} ({line}) on {name}", episodes, track)
+    if plot:
+        from racelab.plots import plot_trajectories
+
+        names = tracks or PAPER001_TRACKS
+        figure = [panels[("ftg", "center", n)] for n in names] + [panels[("pure_pursuit", "race", n)] for n in names]
+        plot_trajectories(None, figure, plot, columns=len(names))
     return rows
 
 

@@ -27,20 +27,25 @@ def speed_lines(ax, xy: np.ndarray, speed: np.ndarray, vmax: float):
     return lines
 
 
-def plot_trajectories(track, panels: list[tuple[str, list]], out: str | None = None):
-    """One panel per (title, episodes); each episode's path coloured by speed on a shared scale."""
-    vmax = max([float(e.speed.max()) for _, eps in panels for e in eps] + [1e-3])
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5.0), squeeze=False)
+def plot_trajectories(track, panels: list[tuple], out: str | None = None, columns: int | None = None):
+    """One panel per (title, episodes) on `track`, or per (title, episodes, its own track); every
+    episode's path is coloured by speed on one shared scale."""
+    vmax = max([float(e.speed.max()) for panel in panels for e in panel[1]] + [1e-3])
+    columns = columns or len(panels)
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5.5 * columns, 5.0 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
     lines = None
-    for ax, (title, episodes) in zip(axes[0], panels):
-        draw_track(ax, track)
+    for ax, (title, episodes, *own) in zip(axes.flat, panels):
+        draw_track(ax, own[0] if own else track)
         for episode in episodes:
             lines = speed_lines(ax, episode.xy, episode.speed, vmax)
             if episode.crashed:
                 ax.plot(*episode.xy[-1], "rx", ms=8)
         ax.set_title(title)
     if lines is not None:
-        fig.colorbar(lines, ax=axes[0].tolist(), label="speed (m/s)", shrink=0.8)
+        fig.colorbar(lines, ax=axes.ravel().tolist(), label="speed (m/s)", shrink=0.8)
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=110, bbox_inches="tight")
