@@ -1,7 +1,9 @@
 """`python -m racelab grade N [--notebook PATH]`: one line per exercise, from the chapter's pytest file."""
 from __future__ import annotations
 
+import contextlib
 import datetime
+import io
 import re
 from pathlib import Path
 
@@ -39,10 +41,11 @@ def grade(chapter: int, notebook: str | None = None) -> list[dict]:
     if not test_file.exists():
         raise ValueError(f"no grading tests for chapter {chapter} ({test_file})")
     collector = _Collector()
-    args = [str(test_file), "-p", "no:terminal", "-p", "no:cacheprovider", "--rootdir", str(REPO_DIR)]
+    args = [str(test_file), "-q", "--tb=no", "-p", "no:cacheprovider", "--rootdir", str(REPO_DIR)]
     if notebook:
         args += ["--notebook", str(notebook)]
-    pytest.main(args, plugins=[collector])
+    with contextlib.redirect_stdout(io.StringIO()):  # our own report replaces pytest's
+        pytest.main(args, plugins=[collector])
     rows = []
     for exercise in chapter_exercises:
         test_name = f"test_{exercise.number.replace('.', '_')}_{exercise.name}"

@@ -88,21 +88,26 @@ def test_other_variants_keep_the_demos_apart(demos, tiny_config):
         assert agent.buffer.n_demo == n and agent.buffer.n_main == 0
 
 
-def test_sacbc_loss_decreases_on_a_fixed_demo_batch(demos, tiny_config):
-    def bc_after(bc_weight, updates=80):
+def test_sacbc_loss_decreases_on_a_fixed_demo_batch(tiny_config):
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(200, 3))
+    demos = {"obs": obs, "action": np.where(obs[:, :1] > 0, 1.6, -1.6), "reward": np.zeros(200),
+             "next_obs": rng.normal(size=(200, 3)), "terminated": np.zeros(200, bool),
+             "truncated": np.zeros(200, bool), "episode_id": np.zeros(200, int)}
+
+    def bc_losses(bc_weight, updates=80):
         torch.manual_seed(0)
         agent = SAC(gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,)),
                     tiny_config(variant="sacbc", bc_weight=bc_weight, lr_actor=1e-3), demonstrations=demos, seed=0)
         for i in range(200):
-            agent.buffer.add(np.random.default_rng(i).normal(size=3), [0.3], -1.0, np.zeros(3), False, 0)
+            agent.buffer.add(rng.normal(size=3), [0.3], -1.0, np.zeros(3), False, 0)
         batch, demo = agent.buffer.sample(64, "main"), agent.buffer.sample(64, "demo")
         first = agent.update(batch, demo)["loss_bc"]
-        last = [agent.update(batch, demo)["loss_bc"] for _ in range(updates)][-1]
-        return first, last
+        return first, [agent.update(batch, demo)["loss_bc"] for _ in range(updates)][-1]
 
-    first, last = bc_after(1.0)
-    assert last < 0.5 * first, (first, last)
-    assert last < bc_after(0.0)[1]  # the decrease comes from the BC term, not from the SAC losses
+    first, last = bc_losses(1.0)  # about 0.6 -> 0.06
+    assert last < 0.4 * first, (first, last)
+    assert last < 0.4 * bc_losses(0.0)[1]  # the decrease comes from the BC term, not from the SAC losses
 
 
 def test_same_seed_same_run_different_seed_different_run(tiny_config):

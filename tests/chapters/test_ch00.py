@@ -7,7 +7,7 @@ from racelab.vehicle import DEEPRACER, F1TENTH
 
 CHAPTER = 0
 
-@pytest.mark.timeout(20)
+@pytest.mark.timeout(10)
 def test_0_1_slip_angle(solution, rng):
     student, reference, label = solution("slip_angle")
     cases = [(10.0, 0.0, 1.0), (0.0, 0.5, 1.0), (-5.0, 1.0, 1.0), (0.2, -0.3, 1.0), (3.0, -3.0, 0.5)]
@@ -15,7 +15,7 @@ def test_0_1_slip_angle(solution, rng):
               for _ in range(50)]
     check_cases(label, student, reference, cases)
 
-@pytest.mark.timeout(20)
+@pytest.mark.timeout(10)
 def test_0_2_friction_circle(solution, rng):
     student, reference, label = solution("friction_circle")
     cases = [(3.0, 4.0, 5.0), (6.0, 8.0, 5.0), (0.0, 0.0, 1.0), (-10.0, 0.0, 2.0), (0.0, -3.0, 3.0)]
@@ -23,7 +23,7 @@ def test_0_2_friction_circle(solution, rng):
               for _ in range(50)]
     check_cases(label, student, reference, cases)
 
-@pytest.mark.timeout(20)
+@pytest.mark.timeout(10)
 def test_0_3_steering_servo(solution, rng):
     student, reference, label = solution("steering_servo")
     cases = [(0.0, 1.0, F1TENTH, 0.01), (0.3, -1.0, F1TENTH, 0.01), (0.1, 0.1 / F1TENTH.max_steer, F1TENTH, 0.01),
