@@ -31,6 +31,7 @@ from gymnasium import spaces
 from racelab.camera import EgoCamera, TrackRaster, render_frame
 from racelab.laps import LapCounter
 from racelab.lidar import Lidar, SegmentIndex
+from racelab.path import ClosedPath
 from racelab.rewards import Reward, StepFacts
 from racelab.track import load_track
 from racelab.vehicle import vehicle_preset
@@ -94,6 +95,7 @@ class RaceEnv(gym.Env):
         bots: int = 0,
         bot_speed_mps: float = 0.5,
         domain_randomization: dict | None = None,
+        reference_line=None,
         render_mode: str | None = None,
     ):
         self.track = load_track(track)
@@ -140,6 +142,9 @@ class RaceEnv(gym.Env):
                 raise ValueError(f"domain_randomization[{key!r}] = {(low, high)}: needs a car parameter and "
                                  f"0 < low <= high factors")
         self.reward_fn = Reward(reward, {"max_tires_off": max_tires_off, **(reward_params or {})})
+        # The line the dense reward's e_y is measured from (paper 000's SAC-d): (n, 2) points, e.g. a
+        # racing line from racelab.control; the centerline when None.
+        self.reference = None if reference_line is None else ClosedPath(np.asarray(reference_line, dtype=np.float64))
         self.render_mode = render_mode
 
         self.world = World(self.track, runoff_m)
@@ -273,6 +278,7 @@ class RaceEnv(gym.Env):
         self._place_obstacles_and_bots(rng, s0)
 
         self._s, self._d, self._index = track.project(x, y)
+        self._reference_index = -1
         self.laps = LapCounter(track.length, self.n_checkpoints, self._s)
         self.time, self.steps, self._lap_start_step = 0.0, 0, 0
         self._still_time = 0.0
@@ -344,12 +350,15 @@ class RaceEnv(gym.Env):
         if events.lap_completed:
             self._lap_start_step = self.steps
         i = self._index
+        reference_error = self._d
+        if self.reference is not None:
+            _, reference_error, self._reference_index = self.reference.project(x, y, self._reference_index)
         facts = StepFacts(
             dt=self.dt, steps=self.steps, speed=speed, progress_delta=events.progress_delta,
             lap_fraction=1.0 if events.lap_completed else self.laps.lap_fraction,
             previous_lap_fraction=prev_lap_fraction, checkpoints_passed=events.checkpoints_passed,
             lap_completed=events.lap_completed, lap_time=events.lap_time, lap_steps=lap_steps,
-            lateral_offset=self._d, track_width=track.w_left[i] + track.w_right[i], reference_error=self._d,
+            lateral_offset=self._d, track_width=track.w_left[i] + track.w_right[i], reference_error=reference_error,
             tires_off=self._tires_off, contact=self._contact,
             standing_still=self._still_time > self.standstill_s, new_tiles=new_tiles,
             n_tiles=self.n_tiles, obstacle_distance=self._obstacle_distance(x, y))

@@ -241,3 +241,17 @@ def test_no_tunnelling_through_walls(track, policy):
         assert -t.w_right[i] - 1e-6 < d < t.w_left[i] + 1e-6, f"car outside the walls at step {k}"
         if k % 2500 == 2499:
             env.reset()
+
+
+def test_dense_reward_measures_the_error_from_the_given_reference_line():
+    track = load_track("default")
+    shifted = track.xy + track.normal * 0.5  # a line 0.5 m left of the centerline
+    env = gym.make("racelab/Race-v0", track="default", reward="dense", reward_params={"beta": 1.0},
+                   reference_line=shifted)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
+    assert reward == pytest.approx(info["speed"] * (1.0 - abs(info["d"] - 0.5)), rel=1e-3)
+    plain = gym.make("racelab/Race-v0", track="default", reward="dense", reward_params={"beta": 1.0})
+    plain.reset(seed=0)
+    _, reward, _, _, info = plain.step(np.array([1.0, 0.0], dtype=np.float32))
+    assert reward == pytest.approx(info["speed"] * (1.0 - abs(info["d"])), rel=1e-6)
