@@ -9,7 +9,7 @@ the same queries, so they live here once:
 - **nearest point** of the car q: on segment i, with e_i = p_{i+1} - p_i,
   t = clip((q - p_i) . e_i / |e_i|^2, 0, 1) and the foot point p_i + t e_i; the segment
   with the closest foot point gives the progress s = s_i + t |e_i| and the signed lateral
-  offset d = (e_i / |e_i|) x (q - foot), positive to the left of the direction of travel:
+  offset d = +-|q - foot|, positive when (e_i / |e_i|) x (q - foot) > 0, i.e. to the left of the direction of travel:
   (s, d) are the Frenet coordinates of q.
 - **interpolation** of any per-point quantity (position, speed, ...) at a progress s,
   linearly between the two points around it, wrapping at the end of the lap;
@@ -57,7 +57,9 @@ def nearest_segment(xy, seg_len, s, px, py, start, count):
     ex, ey = (xy[j, 0] - xy[best_i, 0]) / seg_len[best_i], (xy[j, 1] - xy[best_i, 1]) / seg_len[best_i]
     rx = px - (xy[best_i, 0] + best_t * ex * seg_len[best_i])
     ry = py - (xy[best_i, 1] + best_t * ey * seg_len[best_i])
-    return s[best_i] + best_t * seg_len[best_i], ex * ry - ey * rx, best_i
+    # |d| is the distance to the foot point; its sign says which side. (At a corner both segments
+    # share the foot point, and the plain cross product would differ between them.)
+    return s[best_i] + best_t * seg_len[best_i], math.copysign(math.hypot(rx, ry), ex * ry - ey * rx), best_i
 
 
 class ClosedPath:

@@ -3,7 +3,8 @@
 Every physics step, each car's tire forces (racelab.vehicle) are set on its rigid body and
 pymunk integrates and resolves contacts. Walls are convex quads of thickness
 `WALL_THICKNESS_M` behind the boundary line, so a car moving less than that per step cannot
-tunnel through (0.5 m per 0.01 s step is 50 m/s, well above every preset's top speed).
+tunnel through (0.5 m per 0.01 s step is 50 m/s, well above every preset's top speed); they
+are thinner only where another section of road lies right behind them.
 """
 from __future__ import annotations
 
@@ -17,27 +18,47 @@ from racelab.track import Track
 from racelab.vehicle import VehicleParams, body_forces, steering_servo
 
 WALL_THICKNESS_M = 0.5
+MIN_WALL_THICKNESS_M = 0.05  # where another section of road is that close behind a wall
 CAR, WALL, OBSTACLE, BOT = 1, 2, 3, 4
 
 
-def wall_faces(track: Track, runoff_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Inner faces of the left and right walls, `runoff_m` beyond the boundary lines, as (n,2) rings.
+def _on_road(track: Track, tree: cKDTree, points: np.ndarray) -> np.ndarray:
+    """Which points lie on the road (between the boundary lines of their nearest centerline point)."""
+    _, nearest = tree.query(points)
+    d = np.einsum("ij,ij->i", points - track.xy[nearest], track.normal[nearest])
+    return (d < track.w_left[nearest] - 1e-6) & (d > -track.w_right[nearest] + 1e-6)
 
-    Where the run-off would put a wall onto another part of the road (two sections running
-    close together), the wall comes back to the boundary line there.
+
+def wall_shapes(track: Track, runoff_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(face, back) rings of the left and right walls: faces `runoff_m` beyond the boundary lines,
+    backs WALL_THICKNESS_M further out. Wall i is the quad face[i], face[i+1], back[i+1], back[i].
+
+    Where two sections of the track run close together (or a tight turn folds the run-off over),
+    a wall must not stand on any road: there its face comes back to the boundary line and it
+    gets thin. Every wall is checked at its corners, edge midpoints and centre.
     """
     tree = cKDTree(track.xy)
-    faces = []
-    for side, width in ((1.0, track.w_left), (-1.0, track.w_right)):
-        offset = np.full(len(track.xy), float(runoff_m))
-        for _ in range(2):
-            face = track.xy + side * track.normal * (width + offset)[:, None]
-            _, nearest = tree.query(face)
-            d = np.einsum("ij,ij->i", face - track.xy[nearest], track.normal[nearest])
-            on_road = (d < track.w_left[nearest] - 1e-6) & (d > -track.w_right[nearest] + 1e-6)
-            offset[on_road] = 0.0
-        faces.append(track.xy + side * track.normal * (width + offset)[:, None])
-    return faces[0], faces[1]
+    n = len(track.xy)
+    nxt = np.roll(np.arange(n), -1)
+    walls = []
+    for outward, width in ((track.normal, track.w_left), (-track.normal, track.w_right)):
+        offset = np.full(n, float(runoff_m))
+        thickness = np.full(n, WALL_THICKNESS_M)
+        for _ in range(6):
+            face = track.xy + outward * (width + offset)[:, None]
+            back = face + outward * thickness[:, None]
+            probes = (face, back, face[nxt], back[nxt], 0.5 * (face + face[nxt]), 0.5 * (back + back[nxt]),
+                      0.5 * (face + back), 0.25 * (face + back + face[nxt] + back[nxt]))
+            bad = np.any([_on_road(track, tree, p) for p in probes], axis=0)
+            if not bad.any():
+                break
+            for index in (np.flatnonzero(bad), nxt[bad]):
+                if np.any(offset[index] > 0):
+                    offset[index] = 0.0
+                else:
+                    thickness[index] = np.maximum(0.5 * thickness[index], MIN_WALL_THICKNESS_M)
+        walls.append((face, back))
+    return walls
 
 
 def ring_segments(ring: np.ndarray) -> np.ndarray:
@@ -149,11 +170,10 @@ class World:
             self.space.on_collision(CAR, other, begin=self._on_begin, separate=self._on_separate)
 
     def _add_walls(self, runoff_m: float) -> None:
-        left, right = wall_faces(self.track, runoff_m)
+        walls = wall_shapes(self.track, runoff_m)
         body = self.space.static_body
         shapes = []
-        for face, outward in ((left, self.track.normal), (right, -self.track.normal)):
-            back = face + outward * WALL_THICKNESS_M
+        for face, back in walls:
             nxt = np.roll(np.arange(len(face)), -1)
             for i, j in zip(range(len(face)), nxt):
                 quad = [tuple(face[i]), tuple(face[j]), tuple(back[j]), tuple(back[i])]
@@ -162,7 +182,7 @@ class World:
                 shape.friction = 0.3
                 shapes.append(shape)
         self.space.add(*shapes)
-        self.wall_segments = np.vstack([ring_segments(left), ring_segments(right)])
+        self.wall_segments = np.vstack([ring_segments(face) for face, _ in walls])
 
     @staticmethod
     def _on_begin(arbiter: pymunk.Arbiter, space: pymunk.Space, data) -> None:

@@ -14,9 +14,20 @@ def _random_loop(rng, n):
     return np.column_stack([radii * np.cos(angles), radii * np.sin(angles)])
 
 
+def _wrapped_s(function):
+    """(s, d) with s taken modulo the lap length: s = L and s = 0 are the same place."""
+    def call(xy, x, y):
+        s, d = function(xy, x, y)
+        length = float(np.hypot(*np.diff(np.vstack([xy, xy[:1]]), axis=0).T).sum())
+        s = float(s) % length
+        return (0.0 if length - s < 1e-7 else s), float(d)
+    return call
+
+
 @pytest.mark.timeout(30)
 def test_1_1_frenet_coordinates(solution, rng):
     student, reference, label = solution("frenet_coordinates")
+    student, reference = _wrapped_s(student), _wrapped_s(reference)
     square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
     cases = [(square, 1.0, 0.5), (square, 1.0, -0.5), (square, 4.5, 2.0), (square, 2.0, 3.0), (square, 0.0, 0.0)]
     for _ in range(40):
