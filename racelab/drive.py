@@ -61,9 +61,8 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
     gain = 1.0 / (limits.a_long_max * mpc_dt) if name == "mpc" else 1.0
 
     def command(target_speed, steering, speed):
-        if car.speed_command:  # the car's motor takes a target speed itself (DeepRacer)
-            return np.array([np.clip(target_speed / car.v_max, -1, 1), np.clip(steering / car.max_steer, -1, 1)],
-                            dtype=np.float32)
+        if car.speed_command:  # the car's motor takes a target speed itself (DeepRacer): no servo
+            return to_action(target_speed, steering, 0.0, car.max_steer, gain=1.0 / car.v_max)
         return to_action(target_speed, steering, speed, car.max_steer, gain)
 
     if name == "ftg":
@@ -72,11 +71,11 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
         # A bubble of 1.5 car widths keeps Follow the Gap off the inside walls it otherwise clips.
         ftg = FollowTheGap(base.lidar.angles, base.lidar.max_range, bubble_radius_m=1.5 * car.width,
                            max_steer=car.max_steer)
-        scale = base.lidar.max_range if base.lidar_normalize else 1.0
-
         def policy(obs, info):
             scan = obs["lidar"] if isinstance(obs, dict) else obs
-            target, steering = ftg.action(np.asarray(scan) * scale)
+            if base.lidar_normalize:  # Follow the Gap works in metres
+                scan = scan * base.lidar.max_range
+            target, steering = ftg.action(scan)
             return command(target, steering, info["speed"])
         policy.controller = ftg
         return policy, None

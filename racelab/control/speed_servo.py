@@ -21,6 +21,6 @@ DEFAULT_SPEED_GAIN = 1.0  # motor command per m/s of speed error
 def to_action(target_speed: float, steering_rad: float, speed: float, max_steer: float,
               gain: float = DEFAULT_SPEED_GAIN) -> np.ndarray:
     """The simulator action [motor, steering] (float32, both in [-1, 1]) for a speed and steering command."""
-    motor = np.clip(gain * (target_speed - speed), -1.0, 1.0)
-    steering = np.clip(steering_rad / max_steer, -1.0, 1.0)
-    return np.array([motor, steering], dtype=np.float32)
+    motor = min(1.0, max(-1.0, gain * (target_speed - speed)))
+    steering = min(1.0, max(-1.0, steering_rad / max_steer))
+    return np.array((motor, steering), dtype=np.float32)
