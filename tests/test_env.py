@@ -255,3 +255,43 @@ def test_dense_reward_measures_the_error_from_the_given_reference_line():
     plain.reset(seed=0)
     _, reward, _, _, info = plain.step(np.array([1.0, 0.0], dtype=np.float32))
     assert reward == pytest.approx(info["speed"] * (1.0 - abs(info["d"])), rel=1e-6)
+
+
+def test_deepracer_obstacles_and_bots_are_bodies_the_lidar_sees():
+    def scan_sum(mode):
+        env = gym.make("racelab/DeepRacer-v0", mode=mode)
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        return u, float(obs["lidar"].sum())
+    clear, clear_sum = scan_sum("time_trial")
+    boxes, boxes_sum = scan_sum("obstacles")
+    bots, _ = scan_sum("head_to_bot")
+    assert len(boxes.world.obstacles) == 6 and len(bots.world.bots) == 3
+    assert boxes_sum < clear_sum  # the obstacles shorten some beams
+    before = [(b.x, b.y) for b in bots.world.bots]
+    bots.step(np.zeros(2, dtype=np.float32))
+    assert [(b.x, b.y) for b in bots.world.bots] != before  # the bots drive
+    with pytest.raises(ValueError, match="known modes"):
+        gym.make("racelab/DeepRacer-v0", mode="rally")
+
+
+@pytest.mark.parametrize("env_id, n", [("racelab/DeepRacer-v0", 3), ("racelab/TileRace-v0", 5)])
+def test_discrete_action_options(env_id, n):
+    env = gym.make(env_id, discrete_actions=True)
+    assert env.action_space == gym.spaces.Discrete(n)
+    env.reset(seed=0)
+    for a in range(n):
+        env.step(a)
+    with pytest.raises(ValueError, match="discrete actions"):
+        env.step(n)
+
+
+def test_tile_race_frame_stack_and_tile_reward():
+    env = gym.make("racelab/TileRace-v0")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (3, 96, 96) and obs.dtype == np.uint8
+    total_tiles = env.unwrapped.n_tiles
+    rewards = [env.step(np.array([1.0, 0.0], dtype=np.float32))[1] for _ in range(40)]
+    tile_steps = [r for r in rewards if r > 0]
+    assert tile_steps and all(r == pytest.approx(1000 / total_tiles - 0.1) for r in tile_steps)
+    assert any(r == pytest.approx(-0.1) for r in rewards)

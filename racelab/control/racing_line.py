@@ -55,12 +55,15 @@ from pathlib import Path
 import numpy as np
 import osqp
 import scipy.sparse as sparse
+from scipy.interpolate import CubicSpline
 from numba import njit
 
 from racelab.path import wrap_angle
 from racelab.track import Track
 
 CSV_HEADER = "s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2"
+MAX_QP_POINTS = 3000
+LINE_WIDTH_M = 0.05  # the nominal width of a racing line built as a Track
 
 
 @dataclass(frozen=True)
@@ -215,22 +218,36 @@ def minimum_curvature_line(track: Track, margin: float, limits: SpeedLimits = Sp
     Raises ValueError naming the track and the place when the track is too narrow for it.
     """
     _check_room(track, margin)
-    n = len(track.xy)
-    lower, upper = -(track.w_right - margin), track.w_left - margin
-    first, second = _periodic_differences(n, track.spacing)
+    # The QP runs on at most MAX_QP_POINTS points evenly spaced along the centreline (long tracks
+    # would make it large and badly conditioned: the curvature's second differences scale as
+    # 1/h^2); the offsets are then interpolated back onto every centreline point.
+    n = min(len(track.xy), MAX_QP_POINTS)
+    s = np.arange(n) * (track.length / n)
+    centre = np.column_stack([track.interpolate(track.xy[:, k], s) for k in range(2)])
+    normal = np.column_stack([track.interpolate(track.normal[:, k], s) for k in range(2)])
+    normal /= np.hypot(normal[:, 0], normal[:, 1])[:, None]
+    lower = -(track.interpolate(track.w_right, s) - margin)
+    upper = track.interpolate(track.w_left, s) - margin
+    first, second = _periodic_differences(n, track.length / n)
     bounds = sparse.eye(n, format="csc")
     alpha = np.zeros(n)
     for _ in range(iterations):
-        matrix, offset = _linearised_curvature(track.xy, track.normal, alpha, first, second)
+        matrix, offset = _linearised_curvature(centre, normal, alpha, first, second)
         solver = osqp.OSQP()
         solver.setup(sparse.triu(2.0 * matrix.T @ matrix, format="csc"), 2.0 * (matrix.T @ offset), bounds,
-                     lower, upper, verbose=False, eps_abs=1e-6, eps_rel=1e-6, max_iter=20000)
+                     lower, upper, verbose=False, eps_abs=1e-4, eps_rel=1e-4, max_iter=20000)
         result = solver.solve(raise_error=False)
         if result.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
             raise ValueError(f"track {track.name!r}: the minimum-curvature QP failed ({result.info.status})")
         alpha = np.clip(result.x, lower, upper)  # OSQP meets the bounds to its tolerance; make them exact
-    # The line is itself a track: the same road, described around the racing line. Building
-    # it as a Track resamples it at equal steps and gives its heading and curvature.
-    line = Track(track.xy + track.normal * alpha[:, None], track.w_right + alpha, track.w_left - alpha,
+    # A periodic cubic spline carries the offsets back smoothly (linear interpolation would put
+    # kinks, i.e. curvature spikes, at the QP's points).
+    spline = CubicSpline(np.append(s, track.length), np.append(alpha, alpha[0]), bc_type="periodic")
+    alpha = np.clip(spline(track.s), -(track.w_right - margin), track.w_left - margin)
+    # Building the line as a Track resamples it at equal steps and gives its heading and
+    # curvature. Its widths are nominal: the road's edges, described around a line that hugs an
+    # apex, could fold over in the Track's checks.
+    line_width = np.full(len(alpha), LINE_WIDTH_M)
+    line = Track(track.xy + track.normal * alpha[:, None], line_width, line_width,
                  name=f"{track.name} racing line")
     return _with_speed_profile(line, limits)

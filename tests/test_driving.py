@@ -1,0 +1,35 @@
+"""The classical controllers on every shipped track: what the baseline promises."""
+import pytest
+
+from racelab.drive import drive
+from racelab.track import Track, track_names
+from racelab.track_generator import random_track
+
+
+@pytest.mark.parametrize("name", track_names())
+def test_pure_pursuit_laps_every_track_faster_on_the_racing_line(name):
+    center = drive("pure_pursuit", name, line="center")[0]
+    race = drive("pure_pursuit", name, line="race")[0]
+    assert center.completed and race.completed
+    assert race.lap_time < center.lap_time
+
+
+@pytest.mark.parametrize("name", track_names())
+def test_mpc_laps_every_track(name):
+    assert drive("mpc", name, line="center")[0].completed
+
+
+@pytest.mark.parametrize("name", ["columbia", "ciirc"])
+def test_follow_the_gap_laps_paper001s_easy_tracks(name):
+    runs = drive("ftg", name, episodes=3, spawn="random")
+    assert all(r.completed and not r.crashed for r in runs)
+
+
+def test_a_real_scale_track_file_is_driven_with_no_tuning(tmp_path):
+    """Hundreds of metres, ~2.2 m wide, points ~1 m apart, written as a F1TENTH centerline file."""
+    path = tmp_path / "long.csv"
+    random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(path)
+    track = Track.from_csv(path)
+    assert 415 < track.length < 425
+    lap = drive("pure_pursuit", track, line="race")[0]
+    assert lap.completed and not lap.crashed
