@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 DEMO_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episode_id")
+BATCH_KEYS = ("obs", "action", "reward", "next_obs", "terminated")  # what `ReplayBuffer.sample` returns
 
 # Transition labels stored in ReplayBuffer.label.
 AGENT, DEMO, PROMOTED = 0, 1, 2
@@ -151,7 +152,7 @@ class ReplayBuffer:
             raise ValueError(f"cannot sample from the empty {source!r} part of the replay buffer")
         pick = self.rng.integers(0, n, batch_size)
         rows = self.positive_slots()[pick] if source == "positive" else offset + pick
-        return {k: torch.from_numpy(getattr(self, k)[rows]) for k in ("obs", "action", "reward", "next_obs", "terminated")}
+        return {k: torch.from_numpy(getattr(self, k)[rows]) for k in BATCH_KEYS}
 
 
 # ----------------------------------------------------------------------------------------------

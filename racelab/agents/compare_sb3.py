@@ -43,7 +43,8 @@ class Clock:
 def run_ours(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
     clock = Clock()
     agent, _ = train(gym.make(env_id), config, steps, seed=seed, progress=False, threads=1)
-    return clock.rates(steps), evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
+    rates = clock.rates(steps)
+    return rates, evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
 
 
 def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
@@ -79,6 +80,7 @@ def main(argv=None) -> dict:
     results = {"env": args.env, "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
                "runs": []}
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # pay torch's one-off lazy imports outside the clocks
     for name, run in (("racelab", run_ours), ("sb3", run_sb3)):
         for seed in args.seeds:
             rates, returns = run(args.env, args.steps, seed, config, args.eval_episodes)

@@ -20,7 +20,7 @@ Where each equation of paper 000 lives:
 
 - eq. (4), augmented critic Q̃ ............ `SAC.augmented_q`
 - eq. (5), PU discriminator objective L_D .. `pu_objective` (used by `SAC.discriminator_loss`)
-- Sec. IV-C step 2, critic loss L_Q, ỹ .... `SAC.critic_loss`
+- Sec. IV-C step 2, critic loss L_Q, ỹ .... `SAC.critic_loss`, `SAC.critic_target`
 - Sec. IV-C step 3, actor loss L_π ........ `SAC.actor_loss`
 - Sec. IV-B, adaptive prior ............... `SAC.end_episode` (promotion), `SAC.update_prior` (η)
 - Algorithm 1, one gradient step ......... `SAC.update`; the outer loop is `train`
@@ -72,7 +72,7 @@ class SACConfig:
     hidden: tuple[int, ...] = (256, 256)  # actor and critics; paper: [2048, 2048, 1024, 512]
     disc_hidden: tuple[int, ...] = (256, 256)  # discriminator; paper: [1024, 512, 128, 64]
     gamma: float = 0.99  # paper: 1.00
-    polyak: float = 0.995  # ρ in target ← ρ·target + (1 − ρ)·online; paper: 0.995
+    polyak: float = 0.995  # ρ in target ← ρ·target + (1 − ρ)·online; the paper's value
     alpha: float = 0.2  # temperature α: fixed, or the initial value when autotune; paper: 0.01
     autotune: bool = True  # learn α towards the target entropy −|A|
     lr_actor: float = 3e-4  # paper: 1e-3
@@ -266,16 +266,22 @@ class SAC:
         logit_unl = self.disc(batch["obs"], batch["action"], logp_unl)
         return -pu_objective(logit_pos, logit_unl, self.eta, self.config.pu_nonnegative)
 
-    def critic_loss(self, batch: dict) -> torch.Tensor:
-        """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2), with the target
-        ỹ = r + γ(1 − d)·[min_i Q̃_φ̄i(o', â') − α·log π(â'|o')], â' ~ π_θ(·|o').
-        With D fixed, Q̃ − Q is a constant shift of each regression target. For SAC, Q̃ = Q."""
-        obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+    def critic_target(self, batch: dict) -> torch.Tensor:
+        """ỹ(r, o', d) = r + γ(1 − d)·[min_i Q̃_φ̄i(o', â') − α·log π(â'|o')], â' ~ π_θ(·|o'), with the
+        target critics φ̄ (Sec. IV-C step 2). For SAC, Q̃ = Q and this is SAC's soft target."""
+        next_obs = batch["next_obs"]
         with torch.no_grad():
             next_action, next_logp = self.actor(next_obs)
             q_next = torch.min(self.q1_target(next_obs, next_action), self.q2_target(next_obs, next_action))
             q_next = self.augmented_q(q_next, next_obs, next_action, next_logp)
-            y = batch["reward"] + self.config.gamma * (1 - batch["terminated"]) * (q_next - self.alpha * next_logp)
+            return batch["reward"] + self.config.gamma * (1 - batch["terminated"]) * (q_next - self.alpha * next_logp)
+
+    def critic_loss(self, batch: dict) -> torch.Tensor:
+        """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2). With D fixed, Q̃_φi − Q_φi does not
+        depend on φ_i: it shifts each regression target by a constant."""
+        obs, action = batch["obs"], batch["action"]
+        y = self.critic_target(batch)
+        with torch.no_grad():
             shift = self.augmented_q(torch.zeros_like(y), obs, action, self.actor.log_prob(obs, action))
         return F.mse_loss(self.q1(obs, action) + shift, y) + F.mse_loss(self.q2(obs, action) + shift, y)
 
@@ -387,7 +393,8 @@ class SAC:
                 raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
         with torch.no_grad():
             agent.log_alpha.copy_(ckpt["log_alpha"])
-        agent.eta, agent.n_updates, agent.lap_time_threshold = ckpt["eta"], ckpt["n_updates"], ckpt["lap_time_threshold"]
+        agent.eta, agent.n_updates = ckpt["eta"], ckpt["n_updates"]
+        agent.lap_time_threshold = ckpt["lap_time_threshold"]
         agent.metadata = ckpt["metadata"]
         return agent
 

@@ -30,8 +30,8 @@ def test_sac_learns_pendulum_a_little():
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_every_variant_runs_without_nans(variant, demos, tiny_config):
-    agent, history = train(gym.make("Pendulum-v1"), tiny_config(variant=variant), total_steps=400, seed=1,
-                           demonstrations=demos, progress=False)
+    agent, history = train(gym.make("Pendulum-v1"), tiny_config(variant=variant, learning_starts=200), total_steps=400,
+                           seed=1, demonstrations=demos, progress=False)
     assert len(history) == 2 and all(np.isfinite(row["return"]) for row in history)
     assert params_finite(agent)
     info = agent.update(*agent.sample_batches())
@@ -112,7 +112,7 @@ def test_sacbc_loss_decreases_on_a_fixed_demo_batch(tiny_config):
 
 def test_same_seed_same_run_different_seed_different_run(tiny_config):
     def run(seed):
-        agent, history = train(gym.make("Pendulum-v1"), tiny_config(learning_starts=200), total_steps=600, seed=seed,
+        agent, history = train(gym.make("Pendulum-v1"), tiny_config(learning_starts=200), total_steps=400, seed=seed,
                                progress=False)
         return [row["return"] for row in history], torch.cat([p.flatten() for p in agent.actor.parameters()])
 
@@ -143,7 +143,8 @@ class FakeLaps(gym.Wrapper):
 
 def test_csv_log_without_and_with_lap_information(tmp_path, demos, tiny_config):
     path = tmp_path / "logs" / "sac.csv"
-    _, history = train(gym.make("Pendulum-v1"), tiny_config(), total_steps=450, seed=0, log_csv=path, progress=False)
+    _, history = train(gym.make("Pendulum-v1"), tiny_config(learning_starts=400), total_steps=450, seed=0, log_csv=path,
+                       progress=False)
     rows = list(csv.DictReader(open(path)))
     assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 2 == len(history)
     assert [int(r["env_step"]) for r in rows] == [200, 400] and rows[1]["episode"] == "1"
@@ -151,8 +152,8 @@ def test_csv_log_without_and_with_lap_information(tmp_path, demos, tiny_config):
     assert float(rows[0]["return"]) == pytest.approx(history[0]["return"])
 
     env = FakeLaps(gym.make("Pendulum-v1"), [25.0, None, 35.0])  # demos' mean lap time: 30 s
-    agent, history = train(env, tiny_config(variant="sac_lambda"), total_steps=600, seed=0, demonstrations=demos,
-                           log_csv=path, progress=False)
+    agent, history = train(env, tiny_config(variant="sac_lambda", learning_starts=500), total_steps=600, seed=0,
+                           demonstrations=demos, log_csv=path, progress=False)
     rows = list(csv.DictReader(open(path)))
     assert [(r["lap_completed"], r["lap_time_s"]) for r in rows] == [("1", "25.0"), ("0", ""), ("1", "35.0")]
     b = agent.buffer
@@ -162,8 +163,8 @@ def test_csv_log_without_and_with_lap_information(tmp_path, demos, tiny_config):
 
 def test_callback_can_stop_training(tiny_config):
     seen = []
-    _, history = train(gym.make("Pendulum-v1"), tiny_config(), total_steps=1000, seed=0, progress=False,
-                       callback=lambda agent, row: seen.append(row) or row["episode"] == 1)
+    _, history = train(gym.make("Pendulum-v1"), tiny_config(learning_starts=300), total_steps=1000, seed=0,
+                       progress=False, callback=lambda agent, row: seen.append(row) or row["episode"] == 1)
     assert len(history) == 2 and seen == history
 
 
@@ -219,3 +220,20 @@ def test_loading_bad_checkpoints_raises_clear_errors(tmp_path, tiny_config):
     torch.save(ckpt, tmp_path / "no_spaces.pt")
     with pytest.raises(ValueError, match=r"no_spaces.pt is missing the key 'spaces'"):
         SAC.load(tmp_path / "no_spaces.pt")
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions(tiny_config):
+    from torch.distributions import Normal, TransformedDistribution
+    from torch.distributions.transforms import TanhTransform
+
+    agent = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (2,)), tiny_config())
+    obs = torch.randn(32, 3)
+    with torch.no_grad():
+        action, logp = agent.actor(obs)
+        mu, log_std = agent.actor._dist(obs)
+        reference = TransformedDistribution(Normal(mu, log_std.exp()), TanhTransform()).log_prob(action).sum(-1)
+        again = agent.actor.log_prob(obs, action)
+    inside = action.abs().max(-1).values < 0.99  # away from the atanh clip of log_prob
+    assert inside.sum() > 16
+    torch.testing.assert_close(logp, reference, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(again[inside], logp[inside], rtol=1e-3, atol=1e-3)

@@ -65,15 +65,48 @@ def test_discriminator_term_sends_gradient_to_the_actor(demos, tiny_config):
     assert torch.equal(actor_grads(agent, obs, 0.0), g0)
 
 
-def test_critic_target_uses_the_augmented_q(demos, tiny_config):
-    agent = make(demos, tiny_config)
+def test_critic_target_and_loss_use_the_augmented_q(demos, tiny_config):
+    agent = make(demos, tiny_config, lam=5.0, gamma=0.9)
     batch = agent.buffer.sample(64, "demo")
-    losses = []
-    for lam in (0.0, 5.0):
-        agent.config.lam = lam
-        torch.manual_seed(2)
-        losses.append(agent.critic_loss(batch).item())
-    assert abs(losses[1] - losses[0]) > 1e-3
+    batch["terminated"][:10] = 1.0
+    torch.manual_seed(2)
+    y = agent.critic_target(batch)
+    torch.manual_seed(2)  # the same â' ~ π(·|o'), computed the long way
+    with torch.no_grad():
+        o2 = batch["next_obs"]
+        a2, lp2 = agent.actor(o2)
+        q2 = torch.min(agent.q1_target(o2, a2), agent.q2_target(o2, a2))
+        d2 = torch.sigmoid(agent.disc(o2, a2, lp2))
+        soft_q = q2 - 5.0 * torch.log(1 - d2) - agent.alpha * lp2
+        expected = batch["reward"] + 0.9 * (1 - batch["terminated"]) * soft_q
+        o, a = batch["obs"], batch["action"]
+        d = torch.sigmoid(agent.disc(o, a, agent.actor.log_prob(o, a)))
+        q_tilde = [q(o, a) - 5.0 * torch.log(1 - d) for q in (agent.q1, agent.q2)]
+    torch.testing.assert_close(y, expected, rtol=1e-4, atol=1e-4)
+    assert (y[:10] == batch["reward"][:10]).all()  # no bootstrapping from terminal states
+    torch.manual_seed(2)
+    loss = agent.critic_loss(batch)
+    hand = sum(((qt - expected) ** 2).mean() for qt in q_tilde)
+    assert loss.item() == pytest.approx(hand.item(), rel=1e-4)
+
+
+def test_update_moves_targets_by_polyak_and_learns_alpha(demos, tiny_config):
+    agent = make(demos, tiny_config, polyak=0.9, disc_every=3)
+    for i in range(50):
+        agent.buffer.add(np.random.default_rng(i).normal(size=3), [0.1], -1.0, np.zeros(3), False, 0)
+    alpha = agent.alpha.item()
+    infos = [agent.update(*agent.sample_batches()) for _ in range(4)]
+    assert ["loss_disc" in i for i in infos] == [True, False, False, True]  # a D step every 3rd update
+    assert agent.alpha.item() != alpha
+    # one more step: φ̄ ← 0.9·φ̄ + 0.1·φ
+    before = [p.clone() for p in agent.q1_target.parameters()]
+    agent.update(*agent.sample_batches())
+    for old, new, online in zip(before, agent.q1_target.parameters(), agent.q1.parameters()):
+        torch.testing.assert_close(new, 0.9 * old + 0.1 * online)
+    fixed = make(demos, tiny_config, autotune=False, alpha=0.05)
+    fixed.buffer.add(np.zeros(3), [0.1], -1.0, np.zeros(3), False, 0)
+    fixed.update(*fixed.sample_batches())
+    assert fixed.alpha.item() == pytest.approx(0.05)
 
 
 def log_sigmoid(u):
@@ -133,8 +166,8 @@ def add_episode(buffer, episode, n, marker):
 
 
 def test_adaptive_prior_promotes_fast_episodes_and_recomputes_eta(tiny_config):
-    demos = {"obs": np.zeros((30, 3)), "action": np.zeros((30, 1)), "reward": np.zeros(30), "next_obs": np.zeros((30, 3)),
-             "terminated": np.zeros(30, bool), "truncated": np.zeros(30, bool), "episode_id": np.repeat([0, 1, 2], 10),
+    demos = {"obs": np.zeros((30, 3)), "action": np.zeros((30, 1)), "reward": np.zeros(30),
+             "next_obs": np.zeros((30, 3)), "terminated": np.zeros(30, bool), "truncated": np.zeros(30, bool), "episode_id": np.repeat([0, 1, 2], 10),
              "episode_lap_time": np.array([20.0, 30.0, np.nan])}
     agent = SAC(OBS, ACT, tiny_config(variant="sac_lambda", eta=0.5), demonstrations=demos, seed=0)
     assert agent.lap_time_threshold == 25.0  # the demonstrations' mean lap time, NaN ignored
