@@ -1,4 +1,5 @@
-"""Command line: ``python -m racelab {quickstart,tracks,drive,baseline,demos,grade,bench} ...`` (``--help`` on each)."""
+"""Command line: ``python -m racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,grade,bench} ...``
+(``--help`` on each)."""
 from __future__ import annotations
 
 import argparse
@@ -105,6 +106,31 @@ def cmd_demos(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from racelab.training import train_run
+
+    config = {"hidden": tuple(args.hidden), "batch_size": args.batch}
+    if args.lam is not None:
+        config["lam"] = args.lam
+    record = train_run(args.algorithm, args.env, args.track, args.steps, args.seed, args.out, demos=args.demos,
+                       **config)
+    print(json.dumps(record, indent=2))
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from racelab.training import evaluate_checkpoint
+
+    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        lap = result["mean_lap_time_s"]
+        print(f"{result['checkpoint']}: completed {100 * result['completion_rate']:.0f} % of {args.episodes} "
+              f"episode(s), mean lap time {'-' if lap is None else f'{lap:.2f} s'}")
+    return 0
+
+
 def cmd_grade(args) -> int:
     from racelab.course.report import print_report
 
@@ -160,6 +186,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="output .npz file")
     p.set_defaults(func=cmd_demos)
 
+    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000)")
+    p.add_argument("algorithm", help="sac, sacfd, sacbc, sac_lambda or sac_d")
+    p.add_argument("--env", default="racelab/SparseRace-v0")
+    p.add_argument("--track", default="silverstone1967")
+    p.add_argument("--steps", type=int, default=100_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="run directory (model.pt, model.json, log.csv)")
+    p.add_argument("--demos", help="demonstration file (default: data/demos/TRACK_mpc.npz)")
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--lam", type=float, default=None, help="sac_lambda's lambda (eq. 4)")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="evaluate a trained checkpoint (same JSON as drive)")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
     p = sub.add_parser("grade", help="grade a chapter's exercises")
     p.add_argument("chapter", type=int, help="chapter number, e.g. 1")
     p.add_argument("--notebook", help="the saved notebook to grade (default: racelab's reference solutions)")
@@ -174,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as exc:  # bad input: one clear line, no traceback
+    except (ValueError, FileNotFoundError) as exc:  # bad input: one clear line, no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 2
 

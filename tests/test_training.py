@@ -1,0 +1,37 @@
+"""train / evaluate as a user runs them, on tiny budgets (the real runs are in data/runs)."""
+import json
+
+import numpy as np
+import pytest
+
+from racelab.training import env_kwargs, evaluate_checkpoint, train_run
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("algorithm", ["sac", "sac_lambda"])
+def test_train_writes_a_checkpoint_log_and_provenance_then_evaluate_reads_them(tmp_path, algorithm):
+    record = train_run(algorithm, "racelab/SparseRace-v0", "silverstone1967", steps=300, seed=1, out=tmp_path,
+                       progress=False, hidden=(32, 32), batch_size=32, learning_starts=100)
+    assert (tmp_path / "model.pt").exists() and (tmp_path / "log.csv").exists()
+    saved = json.loads((tmp_path / "model.json").read_text())
+    assert saved["steps"] == 300 and saved["seed"] == 1 and saved["algorithm"] == algorithm
+    assert saved["env_steps_per_s"] > 0 and "commit" in saved and record == saved
+    result = evaluate_checkpoint(tmp_path / "model.pt", episodes=2)
+    assert {"track", "controller", "completion_rate", "mean_lap_time_s", "episodes"} <= set(result)
+    assert result["track"] == "silverstone1967" and len(result["episodes"]) == 2
+    assert all(np.isfinite(result["returns"]))
+
+
+def test_sac_d_uses_the_dense_reward_from_the_racing_line():
+    kwargs = env_kwargs("sac_d", "monza")
+    assert kwargs["reward"] == "dense" and len(kwargs["reference_line"]) > 100
+    assert env_kwargs("sacfd", "monza") == {"track": "monza"}
+
+
+def test_bad_algorithm_or_missing_demonstrations_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="valid: sac, sacfd"):
+        train_run("ppo", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path)
+    with pytest.raises(FileNotFoundError, match="no such demonstration file"):
+        train_run("sacfd", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path, demos=tmp_path / "none.npz")
+    with pytest.raises(FileNotFoundError):
+        evaluate_checkpoint(tmp_path / "missing.pt")
