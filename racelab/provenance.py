@@ -14,7 +14,8 @@ def git_commit() -> str:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_DIR, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_DIR,
+    # Only the code decides a result (data/ files are what the commands write).
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "racelab"], cwd=REPO_DIR,
                            capture_output=True, text=True, timeout=10).stdout.strip()
     return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
 
