@@ -64,13 +64,18 @@ def cmd_drive(args) -> int:
         from racelab.plots import plot_trajectories
 
         plot_trajectories(track, [(f"{args.controller} on {track.name}", runs)], args.plot)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        lap = result["mean_lap_time_s"]
-        print(f"{track.name}: {args.controller}: completed {100 * result['completion_rate']:.0f} % of "
-              f"{args.episodes} episode(s), mean lap time {'-' if lap is None else f'{lap:.2f} s'}")
+    print_summary(result, f"{track.name}: {args.controller}", args.json)
     return 0
+
+
+def print_summary(result: dict, label: str, as_json: bool) -> None:
+    """A drive/evaluate summary as JSON, or as one line."""
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    lap = result["mean_lap_time_s"]
+    print(f"{label}: completed {100 * result['completion_rate']:.0f} % of {len(result['episodes'])} episode(s), "
+          f"mean lap time {'-' if lap is None else f'{lap:.2f} s'}")
 
 
 def cmd_baseline(args) -> int:
@@ -122,12 +127,7 @@ def cmd_evaluate(args) -> int:
     from racelab.training import evaluate_checkpoint
 
     result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        lap = result["mean_lap_time_s"]
-        print(f"{result['checkpoint']}: completed {100 * result['completion_rate']:.0f} % of {args.episodes} "
-              f"episode(s), mean lap time {'-' if lap is None else f'{lap:.2f} s'}")
+    print_summary(result, result["checkpoint"], args.json)
     return 0
 
 
