@@ -1,4 +1,4 @@
-"""Command line: ``python -m racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,grade,bench} ...``
+"""Command line: ``python -m racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,sweep,report,grade,bench}``
 (``--help`` on each)."""
 from __future__ import annotations
 
@@ -131,6 +131,21 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from racelab.sweep import sweep
+
+    sweep(args.experiment, jobs=args.jobs, steps=args.steps, only=args.only, backend=args.backend,
+          dry_run=args.dry_run)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from racelab.sweep import report
+
+    print(report(args.experiment))
+    return 0
+
+
 def cmd_grade(args) -> int:
     from racelab.course.report import print_report
 
@@ -204,6 +219,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
+    p.add_argument("experiment", help="e.g. chapter08")
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (local backend)")
+    p.add_argument("--steps", type=int, default=None, help="env steps per run (default: the experiment's)")
+    p.add_argument("--only", help="only the runs whose name contains this text")
+    p.add_argument("--backend", default="local", help="local or ray")
+    p.add_argument("--dry-run", action="store_true", help="list what would run")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("report", help="tabulate an experiment's recorded runs")
+    p.add_argument("experiment")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")
     p.add_argument("chapter", type=int, help="chapter number, e.g. 1")
