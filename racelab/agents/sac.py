@@ -6,14 +6,16 @@ One agent, one update; the variant (``SACConfig.variant``) only adds terms:
   reparameterised tanh-Gaussian actor and a fixed or learned temperature α (target entropy
   −|A|). Paper 000's "SAC-d" is this agent on a dense-reward env; it has no code of its own.
 - ``"sacfd"``: the replay buffer starts out holding the demonstrations, which are overwritten
-  like any other transition once the buffer is full (paper 000, Table II note).
-- ``"sacbc"``: the actor loss gains a behaviour-cloning term on a demonstration batch,
+  like any other transition once the buffer is full (paper 000, Table II note). SACBC and
+  SAC(λ) start from the same buffer (the paper uses one set-up for every method).
+- ``"sacbc"``: the actor loss gains a behaviour-cloning term on a demonstration batch (from a
+  fixed copy of the demonstrations),
   ``bc_weight · mean (tanh(μ_θ(o_D)) − a_D)²`` (the deterministic action against the demo's,
   averaged over the batch and the action dimensions).
 - ``"sac_lambda"``: SAC(λ) of paper 000 (Lee et al.). A discriminator D_w(o, a, log π_θ(a|o))
   augments the critics, Q̃ = Q − λ·log(1 − D) (eq. 4), in both the critic target and the actor
   loss (Sec. IV-C); D is trained with the positive-unlabeled objective of eq. (5), demonstrations
-  being the positives and the agent's experience the unlabeled data; the positive set and the
+  being the positives and the replay buffer the unlabeled data; the positive set and the
   class prior η adapt as the agent beats the demonstrations' lap time (Sec. IV-B).
 
 Where each equation of paper 000 lives:
@@ -217,13 +219,19 @@ class SAC:
         self.n_updates = 0
         self.metadata: dict = {}  # what `save` was given, restored by `load`
 
-        # The demonstrations: in the main ring for sacfd, in the fixed partition for sacbc / sac_lambda.
+        # Paper 000 (Table II) initialises the replay buffer with the demonstrations for every method,
+        # to be overwritten as it fills: so they go into the main ring, where the critics learn from
+        # them and where SAC(λ)'s positives are the slots labelled DEMO or PROMOTED. SACBC also keeps
+        # a fixed copy for its behaviour-cloning batches.
         n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
-        fixed = c.variant in ("sacbc", "sac_lambda")
-        self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if fixed else 0, seed=seed)
+        keep_copy = c.variant == "sacbc"
+        self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if keep_copy else 0,
+                                   seed=seed)
         self.lap_time_threshold = c.lap_time_threshold
         if demonstrations is not None and c.variant != "sac":
-            self.buffer.add_demonstrations(demonstrations, fixed=fixed, normalize_action=self.normalize_action)
+            self.buffer.add_demonstrations(demonstrations, fixed=False, normalize_action=self.normalize_action)
+            if keep_copy:
+                self.buffer.add_demonstrations(demonstrations, fixed=True, normalize_action=self.normalize_action)
             laps = np.asarray(demonstrations.get("episode_lap_time", []), float)
             if self.lap_time_threshold is None and np.isfinite(laps).any():
                 self.lap_time_threshold = float(np.nanmean(laps))
@@ -300,8 +308,8 @@ class SAC:
 
     # --- one gradient step (Algorithm 1, inner loop) ------------------------------------------
     def sample_batches(self) -> tuple[dict, dict | None]:
-        """(agent batch from the main partition, demonstration batch or None): positives for
-        sac_lambda, the demonstration partition for sacbc."""
+        """(batch from the main ring, demonstration batch or None): the positives (demonstrations
+        and promoted transitions) for sac_lambda, the fixed demonstration copy for sacbc."""
         batch = self.buffer.sample(self.config.batch_size, "main")
         source = {"sacbc": "demo", "sac_lambda": "positive"}.get(self.config.variant)
         return batch, self.buffer.sample(self.config.batch_size, source) if source else None
@@ -356,8 +364,8 @@ class SAC:
         return self.buffer.label_episode(episode, PROMOTED)
 
     def update_prior(self) -> None:
-        """η ← the positives' share of all the data the discriminator sees:
-        (demonstrations + promoted agent transitions) / (demonstrations + agent transitions)."""
+        """η ← the positives' share of the replay buffer the discriminator sees:
+        (demonstrations + promoted agent transitions) / (all transitions)."""
         if self.disc is not None and self.config.adaptive_prior:
             b = self.buffer
             self.eta = b.n_positive / (b.n_demo + b.n_main)

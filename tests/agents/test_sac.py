@@ -78,14 +78,17 @@ def test_sacfd_starts_with_the_demos_in_the_buffer_and_overwrites_them(demos, ti
     assert (b.label[:b.n_main] == DEMO).sum() == n - 50
 
 
-def test_other_variants_keep_the_demos_apart(demos, tiny_config):
+def test_every_demo_variant_starts_with_the_demos_in_the_critics_buffer(demos, tiny_config):
+    """Paper 000 Table II: the replay buffer starts with the demonstrations; SACBC keeps a fixed copy too."""
     space_o, space_a = gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,))
     n = len(demos["obs"])
     plain = SAC(space_o, space_a, tiny_config(variant="sac"), demonstrations=demos)
     assert plain.buffer.n_main == 0 and plain.buffer.n_demo == 0
-    for variant in ("sacbc", "sac_lambda"):
-        agent = SAC(space_o, space_a, tiny_config(variant=variant), demonstrations=demos)
-        assert agent.buffer.n_demo == n and agent.buffer.n_main == 0
+    sacbc = SAC(space_o, space_a, tiny_config(variant="sacbc"), demonstrations=demos)
+    assert sacbc.buffer.n_main == n and sacbc.buffer.n_demo == n
+    sac_lambda = SAC(space_o, space_a, tiny_config(variant="sac_lambda"), demonstrations=demos)
+    b = sac_lambda.buffer
+    assert b.n_main == n and b.n_demo == 0 and b.n_positive == n  # the ring's DEMO slots are the positives
 
 
 def test_sacbc_loss_decreases_on_a_fixed_demo_batch(tiny_config):

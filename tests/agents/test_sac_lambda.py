@@ -67,7 +67,7 @@ def test_discriminator_term_sends_gradient_to_the_actor(demos, tiny_config):
 
 def test_critic_target_and_loss_use_the_augmented_q(demos, tiny_config):
     agent = make(demos, tiny_config, lam=5.0, gamma=0.9)
-    batch = agent.buffer.sample(64, "demo")
+    batch = agent.buffer.sample(64, "positive")  # demonstration transitions
     batch["terminated"][:10] = 1.0
     torch.manual_seed(2)
     y = agent.critic_target(batch)
