@@ -43,8 +43,9 @@ class Run:
 
 def chapter08(steps: int = 100_000) -> list[Run]:
     """Paper 000's comparison scaled to a CPU: five algorithms x two tracks x three seeds, and a λ sweep."""
-    runs = [Run(a, t, s, steps) for t in ("silverstone1967", "monza")
-            for a in ("sac_lambda", "sac", "sacfd", "sacbc", "sac_d") for s in (0, 1, 2)]
+    # Seed by seed, so a sweep cut short still has every algorithm on both tracks.
+    runs = [Run(a, t, s, steps) for s in (0, 1, 2) for t in ("silverstone1967", "monza")
+            for a in ("sac_lambda", "sacfd", "sac", "sacbc", "sac_d")]
     runs += [Run("sac_lambda", "silverstone1967", 0, steps, lam) for lam in (0.0, 0.01, 1.0, 20.0)]
     return runs
 
