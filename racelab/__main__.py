@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m racelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("quickstart", help="drive a lap on the default track and plot it")
+    p = sub.add_parser("quickstart", help="Follow the Gap and pure pursuit each drive a lap; lap times and a figure")
     p.add_argument("--track", default="default", help="track name or CSV path (default: %(default)s)")
     p.add_argument("--out", default="quickstart.png", help="figure to write (default: %(default)s)")
     p.set_defaults(func=cmd_quickstart)
