@@ -142,7 +142,7 @@ def cmd_sweep(args) -> int:
 def cmd_report(args) -> int:
     from racelab.sweep import report
 
-    print(report(args.experiment))
+    print(report(args.experiment, plot=args.plot))
     return 0
 
 
@@ -231,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("report", help="tabulate an experiment's recorded runs")
     p.add_argument("experiment")
+    p.add_argument("--plot", metavar="OUT.png", help="also draw the learning curves")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")

@@ -110,20 +110,81 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
         return list(pool.map(lambda r: _execute(experiment, r), todo))
 
 
-def report(experiment: str) -> str:
-    """A Markdown table of the recorded runs: laps completed and lap times, beside the demonstrations'."""
+# Paper 000 Table I: best lap time (s) of each algorithm's best model, 20 evaluation laps.
+PAPER000_TABLE1 = {
+    "silverstone1967": {"demos": "117.03 ± 3.18", "sac_lambda": "90.47 ± 0.82", "sac": "fail", "sacfd": "99.17 ± 1.69",
+                        "sacbc": "125.10 ± 21.43", "sac_d": "91.40"},
+    "monza": {"demos": "148.28 ± 5.82", "sac_lambda": "116.20 ± 1.29", "sac": "fail", "sacfd": "125.14",
+              "sacbc": "145.13", "sac_d": "121.72"},
+}
+
+
+def recorded_runs(experiment: str) -> list[dict]:
+    """Every finished run: its provenance, its evaluation and its training log."""
+    import csv
+
+    runs = []
+    for evaluation in sorted((RUNS_DIR / experiment).glob("*/eval.json")):
+        directory = evaluation.parent
+        record = json.loads((directory / "model.json").read_text())
+        with open(directory / "log.csv") as fh:
+            log = list(csv.DictReader(fh))
+        runs.append({"name": directory.name, "record": record, "eval": json.loads(evaluation.read_text()), "log": log})
+    return runs
+
+
+def report(experiment: str, plot: str | None = None) -> str:
+    """Table I's analog from the recorded runs, beside paper 000's numbers and the demonstrations';
+    with `plot`, Fig. 4's analog: episode return against env steps, the first lap marked."""
     from racelab.demos import lap_time_stats, load_demonstrations
     from racelab.training import default_demos
 
-    lines = ["| run | steps | first lap at step | eval laps | eval lap s (mean ± std) | ratio to demos | env steps/s |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    for directory in sorted((RUNS_DIR / experiment).glob("*/eval.json")):
-        result = json.loads(directory.read_text())
-        record = json.loads((directory.parent / "model.json").read_text())
-        demo = lap_time_stats(load_demonstrations(default_demos(record["env_kwargs"]["track"])))
-        laps = [e["lap_time_s"] for e in result["episodes"] if e["completed"]]
-        lap = f"{np.mean(laps):.2f} ± {np.std(laps):.2f}" if laps else "fail"
-        ratio = f"{np.mean(laps) / demo['mean_lap_time_s']:.3f}" if laps else "-"
-        lines.append(f"| {directory.parent.name} | {record['steps']} | {record['first_lap_step'] or '-'} | "
-                     f"{len(laps)}/{len(result['episodes'])} | {lap} | {ratio} | {record['env_steps_per_s']} |")
+    runs = recorded_runs(experiment)
+    lines = ["| track | algorithm | runs | runs that lapped in training (first lap at step) | best model: eval laps, "
+             "lap s (mean ± std) | ratio to demos | paper 000 (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    groups: dict[tuple, list] = {}
+    for run in runs:
+        if "--lam" not in run["record"]["command"]:  # the λ sweep is not part of Table I
+            groups.setdefault((run["record"]["env_kwargs"]["track"], run["record"]["algorithm"]), []).append(run)
+    for (track, algorithm), members in sorted(groups.items()):
+        demo = lap_time_stats(load_demonstrations(default_demos(track)))
+        firsts = [r["record"]["first_lap_step"] for r in members if r["record"]["first_lap_step"]]
+
+        def laps(run):
+            return [e["lap_time_s"] for e in run["eval"]["episodes"] if e["completed"]]
+        best = min(members, key=lambda r: (-len(laps(r)), np.mean(laps(r)) if laps(r) else np.inf))
+        best_laps = laps(best)
+        lap = f"{len(best_laps)}/20, {np.mean(best_laps):.2f} ± {np.std(best_laps):.2f}" if best_laps else "fail"
+        ratio = f"{np.mean(best_laps) / demo['mean_lap_time_s']:.3f}" if best_laps else "-"
+        paper = PAPER000_TABLE1.get(track, {}).get(algorithm, "-")
+        lines.append(f"| {track} | {algorithm} | {len(members)} | {len(firsts)} ({', '.join(map(str, firsts)) or '-'}) "
+                     f"| {lap} | {ratio} | {paper} |")
+    for track, paper in PAPER000_TABLE1.items():
+        if any(t == track for t, _ in groups):
+            demo = lap_time_stats(load_demonstrations(default_demos(track)))
+            lines.append(f"| {track} | demos (MPC) | 20 episodes | - | {demo['completed']}/20, "
+                         f"{demo['mean_lap_time_s']:.2f} ± {demo['std_lap_time_s']:.2f} | 1.000 | {paper['demos']} |")
+    if plot and runs:
+        _plot_learning_curves(runs, plot)
     return "\n".join(lines)
+
+
+def _plot_learning_curves(runs: list[dict], out: str) -> None:
+    import matplotlib.pyplot as plt
+
+    tracks = sorted({r["record"]["env_kwargs"]["track"] for r in runs})
+    fig, axes = plt.subplots(1, len(tracks), figsize=(7 * len(tracks), 4.5), squeeze=False)
+    for ax, track in zip(axes[0], tracks):
+        for run in (r for r in runs if r["record"]["env_kwargs"]["track"] == track):
+            steps = np.array([int(row["env_step"]) for row in run["log"]])
+            returns = np.array([float(row["return"]) for row in run["log"]])
+            line, = ax.plot(steps, returns, lw=1.0, label=run["name"].replace(f"_{track}", ""))
+            first = run["record"]["first_lap_step"]
+            if first:
+                ax.axvline(first, color=line.get_color(), ls=":", lw=1.0)
+        ax.set_title(f"{track}: episode return (dotted: first lap)")
+        ax.set_xlabel("env steps")
+        ax.legend(fontsize=7)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)

@@ -23,8 +23,11 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     assert (run_dir / "model.pt").exists() and (run_dir / "model.json").exists() and (run_dir / "eval.json").exists()
     assert sweep("tiny", jobs=1) == []  # recorded: skipped
     assert pending("tiny", sweep_module.EXPERIMENTS["tiny"]()) == []
-    table = report("tiny")
-    assert "sacfd_silverstone1967_s0" in table and "| 150 |" in table
+    table = report("tiny", plot=str(tmp_path / "curves.png"))
+    rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
+    assert len(rows) == 1 and "99.17 ± 1.69" in rows[0]  # beside paper 000's Table I entry
+    assert "| silverstone1967 | demos (MPC) | 20 episodes |" in table
+    assert (tmp_path / "curves.png").stat().st_size > 5000
 
 
 def test_unknown_experiment_and_backend_are_clear_errors():
