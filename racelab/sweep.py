@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR, REPO_DIR
+from racelab.rollout import rollout
 
 RUNS_DIR = DATA_DIR / "runs"
 
@@ -129,7 +130,8 @@ def recorded_runs(experiment: str) -> list[dict]:
         record = json.loads((directory / "model.json").read_text())
         with open(directory / "log.csv") as fh:
             log = list(csv.DictReader(fh))
-        runs.append({"name": directory.name, "record": record, "eval": json.loads(evaluation.read_text()), "log": log})
+        runs.append({"name": directory.name, "experiment": experiment, "record": record,
+                     "eval": json.loads(evaluation.read_text()), "log": log})
     return runs
 
 
@@ -166,7 +168,39 @@ def report(experiment: str, plot: str | None = None) -> str:
                          f"{demo['mean_lap_time_s']:.2f} ± {demo['std_lap_time_s']:.2f} | 1.000 | {paper['demos']} |")
     if plot and runs:
         _plot_learning_curves(runs, plot)
+        _plot_best_laps(runs, groups, str(Path(plot).with_name(Path(plot).stem + "_laps.png")))
     return "\n".join(lines)
+
+
+def _plot_best_laps(runs: list[dict], groups: dict, out: str) -> None:
+    """Fig. 6's analog: the best SAC(λ) model's lap (or, without one, the best model's) beside an MPC demo lap."""
+    import gymnasium as gym
+
+    from racelab.agents.sac import SAC
+    from racelab.drive import controller_policy
+    from racelab.plots import plot_trajectories
+
+    panels = []
+    for track in sorted({t for t, _ in groups}):
+        def lapped(r):
+            return sum(e["completed"] for e in r["eval"]["episodes"])
+        on_track = [r for (t, _), g in groups.items() if t == track for r in g]
+        candidates = [r for r in groups.get((track, "sac_lambda"), []) if lapped(r)] or on_track
+        best = max(candidates, key=lapped)
+        agent = SAC.load(RUNS_DIR / best["experiment"] / best["name"] / "model.pt")
+        env = gym.make(best["record"]["env_id"], **best["record"]["env_kwargs"])
+        episode = next((e for e in (rollout(env, lambda o, i: agent.act(o, deterministic=True), seed=10_000 + k)
+                                    for k in range(20)) if e.completed), None)
+        demo_env = gym.make(best["record"]["env_id"], track=track)
+        policy, _ = controller_policy("mpc", demo_env, line="center")
+        demo = rollout(demo_env, policy, seed=0)
+        track_obj = env.unwrapped.track
+        if episode is not None:
+            panels.append((f"{best['name']}: {episode.lap_time:.2f} s", [episode], track_obj))
+        panels.append((f"MPC demonstration: {demo.lap_time:.2f} s" if demo.completed else "MPC demonstration",
+                       [demo], track_obj))
+    plot_trajectories(None, panels, out, columns=2)
+
 
 
 def _plot_learning_curves(runs: list[dict], out: str) -> None:
