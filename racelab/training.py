@@ -3,7 +3,9 @@
 The agents (racelab.agents) know only Gymnasium; this module is where a racelab env, the
 shipped demonstrations and an agent meet. A run directory holds:
 
-- ``model.pt``: the checkpoint (its metadata names the env id and its keyword arguments);
+- ``model.pt``: the final checkpoint (its metadata names the env id and its keyword arguments);
+- ``best.pt``: the checkpoint at the end of the episode with the fastest training lap (paper 000
+  evaluates each algorithm's best model), when any episode lapped;
 - ``log.csv``: one row per episode (env step, return, length, lap completed, lap time, wall time);
 - ``model.json``: the command, seed, steps, wall time, env steps per second and commit.
 """
@@ -58,10 +60,21 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     if variant != "sac":
         demonstrations = load_demonstrations(demos or default_demos(track))
     start = time.perf_counter()
+    fastest = {"lap_time_s": float("inf")}
+    base = {"algorithm": algorithm, "env_id": env_id, "env_kwargs": kwargs, "seed": seed}
+
+    def keep_fastest(agent, row) -> bool:
+        if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < fastest["lap_time_s"]:
+            fastest.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
+            agent.save(out / "best.pt", metadata={**base, "training_lap_time_s": row["lap_time_s"],
+                                                  "env_step": row["env_step"]})
+        return False
+
     agent, history = train(env, SACConfig(variant=variant, **config), total_steps=steps, seed=seed,
-                           demonstrations=demonstrations, log_csv=out / "log.csv", progress=progress)
+                           demonstrations=demonstrations, log_csv=out / "log.csv", progress=progress,
+                           callback=keep_fastest)
     wall = time.perf_counter() - start
-    record = provenance(wall, algorithm=algorithm, env_id=env_id, env_kwargs=kwargs, seed=seed, steps=steps,
+    record = provenance(wall, **base, steps=steps, fastest_training_lap=fastest if "env_step" in fastest else None,
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
                         first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None))
     agent.save(out / "model.pt", metadata=record)

@@ -35,3 +35,32 @@ def test_bad_algorithm_or_missing_demonstrations_are_clear_errors(tmp_path):
         train_run("sacfd", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path, demos=tmp_path / "none.npz")
     with pytest.raises(FileNotFoundError):
         evaluate_checkpoint(tmp_path / "missing.pt")
+
+
+def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
+    import racelab.agents.sac as sac
+
+    saved = []
+
+    class FakeAgent:
+        def save(self, path, metadata=None):
+            saved.append((path.name, metadata))
+            path.write_bytes(b"checkpoint")
+
+    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback):
+        rows = [{"env_step": 100, "lap_completed": 0, "lap_time_s": ""},
+                {"env_step": 200, "lap_completed": 1, "lap_time_s": 30.0},
+                {"env_step": 300, "lap_completed": 1, "lap_time_s": 35.0},
+                {"env_step": 400, "lap_completed": 1, "lap_time_s": 25.0}]
+        agent = FakeAgent()
+        for row in rows:
+            callback(agent, row)
+        return agent, rows
+
+    monkeypatch.setattr(sac, "train", fake_train)
+    record = train_run("sac", "racelab/SparseRace-v0", "silverstone1967", steps=400, seed=0, out=tmp_path,
+                       progress=False)
+    best = [meta for name, meta in saved if name == "best.pt"]
+    assert [m["training_lap_time_s"] for m in best] == [30.0, 25.0]  # saved when a lap beat the best so far
+    assert record["fastest_training_lap"] == {"lap_time_s": 25.0, "env_step": 400}
+    assert record["first_lap_step"] == 200
