@@ -4,8 +4,8 @@ The agents (racelab.agents) know only Gymnasium; this module is where a racelab 
 shipped demonstrations and an agent meet. A run directory holds:
 
 - ``model.pt``: the final checkpoint (its metadata names the env id and its keyword arguments);
-- ``best.pt``: the checkpoint at the end of the episode with the fastest training lap (paper 000
-  evaluates each algorithm's best model), when any episode lapped;
+- ``best.pt`` / ``best.json``: the checkpoint at the end of the episode with the fastest training
+  lap (paper 000 evaluates each algorithm's best model), when any episode lapped;
 - ``log.csv``: one row per episode (env step, return, length, lap completed, lap time, wall time);
 - ``model.json``: the command, seed, steps, wall time, env steps per second and commit.
 """
@@ -66,8 +66,9 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     def keep_fastest(agent, row) -> bool:
         if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < fastest["lap_time_s"]:
             fastest.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
-            agent.save(out / "best.pt", metadata={**base, "training_lap_time_s": row["lap_time_s"],
-                                                  "env_step": row["env_step"]})
+            meta = {**base, "training_lap_time_s": row["lap_time_s"], "env_step": row["env_step"]}
+            agent.save(out / "best.pt", metadata=meta)
+            (out / "best.json").write_text(json.dumps(meta, indent=2))
         return False
 
     agent, history = train(env, SACConfig(variant=variant, **config), total_steps=steps, seed=seed,
