@@ -142,7 +142,7 @@ def report(experiment: str, plot: str | None = None) -> str:
     from racelab.training import default_demos
 
     runs = recorded_runs(experiment)
-    lines = ["| track | algorithm | runs | runs that lapped in training (first lap at step) | best model: eval laps, "
+    lines = ["| track | algorithm | runs | runs that lapped in training (first lap at step) | final model, of the best run: eval laps, "
              "lap s (mean ± std) | ratio to demos | paper 000 (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
     groups: dict[tuple, list] = {}
     for run in runs:
