@@ -31,7 +31,7 @@ from gymnasium import spaces
 from racelab.camera import EgoCamera, TrackRaster, render_frame
 from racelab.laps import LapCounter
 from racelab.lidar import Lidar, SegmentIndex
-from racelab.path import ClosedPath
+from racelab.path import ClosedPath, wrap_angle
 from racelab.rewards import Reward, StepFacts
 from racelab.track import load_track
 from racelab.vehicle import vehicle_preset
@@ -222,7 +222,7 @@ class RaceEnv(gym.Env):
         if name == "acceleration":
             return self._acceleration
         if name == "yaw_error":
-            return (_wrap(car.yaw - self.track.heading[self._index]),)
+            return (wrap_angle(car.yaw - self.track.heading[self._index]),)
         if name == "contact":
             return (float(self._contact),)
         if name == "curvature_preview":
@@ -423,7 +423,3 @@ class RaceEnv(gym.Env):
 def _choose(name: str, value, allowed) -> None:
     if value not in allowed:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi

@@ -31,6 +31,11 @@ from numba import njit
 SEARCH_WINDOW_M = 3.0
 
 
+def ring_segments(ring: np.ndarray) -> np.ndarray:
+    """(n, 4) segments [x0, y0, x1, y1] joining consecutive points of a closed ring."""
+    return np.hstack([ring, np.roll(ring, -1, axis=0)])
+
+
 def wrap_angle(angle):
     """An angle (rad; a float or an array) wrapped to [-pi, pi): headings and their differences."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 from scipy.interpolate import CubicSpline
 
-from racelab.path import ClosedPath, nearest_segment
+from racelab.path import ClosedPath, nearest_segment, ring_segments, wrap_angle
 from racelab.paths import TRACKS_DIR
 
 MIN_POINTS = 5
@@ -275,14 +275,14 @@ class Track:
         j = (i + 1) % len(self.xy)
         t = (float(np.mod(s, self.length)) - self.s[i]) / self.spacing
         x, y = (float(v) for v in self.xy[i] * (1 - t) + self.xy[j] * t)
-        psi = float(self.heading[i] + t * _wrap(self.heading[j] - self.heading[i]))
+        psi = float(self.heading[i] + t * wrap_angle(self.heading[j] - self.heading[i]))
         return x - d * math.sin(psi), y + d * math.cos(psi), psi
 
     def boundary_segments(self, offset: float = 0.0) -> np.ndarray:
         """Both boundaries, pushed outward by `offset` metres, as (2n, 4) segments [x0, y0, x1, y1]."""
         left = self.xy + self.normal * (self.w_left + offset)[:, None]
         right = self.xy - self.normal * (self.w_right + offset)[:, None]
-        return np.vstack([_ring_segments(left), _ring_segments(right)])
+        return np.vstack([ring_segments(left), ring_segments(right)])
 
     def reversed(self) -> "Track":
         """The same track driven the other way round (left and right swap)."""
@@ -301,14 +301,6 @@ class Track:
     def __repr__(self) -> str:
         return (f"Track({self.name!r}, length={self.length:.2f} m, width={self.min_width:.2f}-"
                 f"{self.max_width:.2f} m, {'clockwise' if self.clockwise else 'counter-clockwise'})")
-
-
-def _ring_segments(points: np.ndarray) -> np.ndarray:
-    return np.hstack([points, np.roll(points, -1, axis=0)])
-
-
-def _wrap(angle):
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 # ----------------------------------------------------------------------------- the shipped tracks

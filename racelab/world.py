@@ -14,6 +14,7 @@ import numpy as np
 import pymunk
 from scipy.spatial import cKDTree
 
+from racelab.path import ring_segments
 from racelab.track import Track
 from racelab.vehicle import VehicleParams, body_forces, steering_servo
 
@@ -59,11 +60,6 @@ def wall_shapes(track: Track, runoff_m: float) -> list[tuple[np.ndarray, np.ndar
                     thickness[index] = np.maximum(0.5 * thickness[index], MIN_WALL_THICKNESS_M)
         walls.append((face, back))
     return walls
-
-
-def ring_segments(ring: np.ndarray) -> np.ndarray:
-    """(n,4) segments [x0, y0, x1, y1] joining consecutive points of a closed ring."""
-    return np.hstack([ring, np.roll(ring, -1, axis=0)])
 
 
 def box_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
