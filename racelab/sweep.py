@@ -1,7 +1,9 @@
 """`python -m racelab sweep` and `report`: run an experiment's grid of training runs, resumably.
 
 Each run trains with `python -m racelab train` in its own process (one torch thread; on 2 cores
-two runs at a time is fastest), then evaluates its final model over 20 episodes. A run whose
+two runs at a time is fastest), then evaluates over 20 episodes its best model (``best.pt``, the
+checkpoint at its fastest training lap, into ``eval_best.json``; paper 000 reports each algorithm's
+best model) and its final model (``model.pt``, into ``eval.json``, written last). A run whose
 directory under ``data/runs/EXPERIMENT/`` already holds ``eval.json`` is skipped, so a sweep can
 be stopped, resumed, or split over machines (give each machine ``--only`` a part of the grid and
 copy the run directories back). With ``--backend ray`` the runs go to a Ray cluster instead
@@ -58,25 +60,33 @@ def run_directory(experiment: str, run: Run) -> Path:
     return RUNS_DIR / experiment / run.name
 
 
-def commands(experiment: str, run: Run, episodes: int = 20) -> list[list[str]]:
-    out = run_directory(experiment, run)
-    train = [sys.executable, "-m", "racelab", "train", run.algorithm, "--track", run.track, "--steps", str(run.steps),
-             "--seed", str(run.seed), "--out", str(out), *NETWORK,
-             *(() if run.lam is None else ("--lam", str(run.lam)))]
-    evaluate = [sys.executable, "-m", "racelab", "evaluate", "--checkpoint", str(out / "model.pt"), "--episodes",
-                str(episodes), "--json"]
-    return [train, evaluate]
+def train_command(experiment: str, run: Run) -> list[str]:
+    return [sys.executable, "-m", "racelab", "train", run.algorithm, "--track", run.track, "--steps", str(run.steps),
+            "--seed", str(run.seed), "--out", str(run_directory(experiment, run)), *NETWORK,
+            *(() if run.lam is None else ("--lam", str(run.lam)))]
+
+
+def evaluate_command(checkpoint: Path, episodes: int = 20) -> list[str]:
+    return [sys.executable, "-m", "racelab", "evaluate", "--checkpoint", str(checkpoint), "--episodes",
+            str(episodes), "--json"]
+
+
+# Which checkpoint each evaluation file holds; eval.json comes last because it marks the run recorded.
+EVALUATIONS = (("best.pt", "eval_best.json"), ("model.pt", "eval.json"))
 
 
 def _execute(experiment: str, run: Run) -> str:
     out = run_directory(experiment, run)
     out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    train, evaluate = commands(experiment, run)
     with open(out / "train.log", "w") as log:
-        subprocess.run(train, cwd=REPO_DIR, env=env, stdout=log, stderr=subprocess.STDOUT, check=True)
-    result = subprocess.run(evaluate, cwd=REPO_DIR, env=env, capture_output=True, text=True, check=True)
-    (out / "eval.json").write_text(result.stdout)
+        subprocess.run(train_command(experiment, run), cwd=REPO_DIR, env=env, stdout=log, stderr=subprocess.STDOUT,
+                       check=True)
+    for checkpoint, evaluation in EVALUATIONS:
+        if (out / checkpoint).exists():  # no best.pt when no training episode lapped
+            result = subprocess.run(evaluate_command(out / checkpoint), cwd=REPO_DIR, env=env, capture_output=True,
+                                    text=True, check=True)
+            (out / evaluation).write_text(result.stdout)
     return run.name
 
 
@@ -95,7 +105,7 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
     print(f"{experiment}: {len(runs)} runs, {len(runs) - len(todo)} already recorded, {len(todo)} to run")
     if dry_run:
         for run in todo:
-            print("  " + " ".join(commands(experiment, run)[0][1:]))
+            print("  " + " ".join(train_command(experiment, run)[1:]))
         return [r.name for r in todo]
     if backend == "ray":
         try:
