@@ -20,11 +20,12 @@ One agent, one update; the variant (``SACConfig.variant``) only adds terms:
 
 Where each equation of paper 000 lives:
 
-- eq. (4), augmented critic Q̃ ............ `SAC.augmented_q`
+- eq. (4), augmented critic Q̃ ............ `augmented_q_value` (used by `SAC.augmented_q`)
 - eq. (5), PU discriminator objective L_D .. `pu_objective` (used by `SAC.discriminator_loss`)
-- Sec. IV-C step 2, critic loss L_Q, ỹ .... `SAC.critic_loss`, `SAC.critic_target`
+- Sec. IV-C step 2, critic loss L_Q, ỹ .... `augmented_critic_target`, `SAC.critic_loss`
 - Sec. IV-C step 3, actor loss L_π ........ `SAC.actor_loss`
-- Sec. IV-B, adaptive prior ............... `SAC.end_episode` (promotion), `SAC.update_prior` (η)
+- Sec. IV-B, adaptive prior ............... `beats_threshold`, `class_prior`, `adaptive_prior`;
+  `SAC.end_episode` (promotion), `SAC.update_prior` (η)
 - Algorithm 1, one gradient step ......... `SAC.update`; the outer loop is `train`
 
 Spaces: any Gymnasium env with a Box observation (flattened) and a bounded Box action. The
@@ -173,6 +174,59 @@ def pu_objective(logit_pos: torch.Tensor, logit_unl: torch.Tensor, eta: float, n
     return eta * F.logsigmoid(logit_pos).mean() + negative_part
 
 
+def augmented_q_value(q: torch.Tensor, disc_logit: torch.Tensor, lam: float) -> torch.Tensor:
+    """Eq. (4): Q̃(o, a) = Q(o, a) − λ·log(1 − D_w(o, a, log π(a|o))), with D_w = sigmoid(U_w).
+
+    Written with the logit, −log(1 − sigmoid(U)) = −logsigmoid(−U) = softplus(U), which is smooth
+    and never infinite: its gradient reaches a and log π (hence θ) through U.
+    """
+    return q - lam * F.logsigmoid(-disc_logit)
+
+
+def augmented_critic_target(reward, terminated, q1_next, q2_next, disc_logit_next, next_logp, gamma: float,
+                            alpha, lam: float) -> torch.Tensor:
+    """The critics' regression target of SAC(λ) (Sec. IV-C step 2, eq. (4) inside SAC's soft target):
+
+        ỹ = r + γ·(1 − d)·[Q̃(o', â') − α·log π(â'|o')],  Q̃ = min(Q_φ̄1, Q_φ̄2) − λ·log(1 − D_w),
+
+    for â' ~ π_θ(·|o') with log-probability ``next_logp``; ``q1_next``, ``q2_next`` are the target
+    critics at (o', â') and ``disc_logit_next`` is U_w(o', â', log π(â'|o')). d = ``terminated``
+    (a time-limit truncation still bootstraps). With ``disc_logit_next=None`` (or λ = 0) this is
+    plain SAC's target.
+    """
+    q_next = torch.min(q1_next, q2_next)
+    if disc_logit_next is not None:
+        q_next = augmented_q_value(q_next, disc_logit_next, lam)
+    return reward + gamma * (1 - terminated) * (q_next - alpha * next_logp)
+
+
+def beats_threshold(lap_time: float | None, threshold: float | None) -> bool:
+    """Sec. IV-B: an agent episode joins the positives when it completed a lap faster than the
+    threshold (by default the demonstrations' mean lap time)."""
+    return lap_time is not None and threshold is not None and bool(lap_time < threshold)
+
+
+def class_prior(n_positive: int, n_total: int) -> float:
+    """η of eq. (5): the positives' (demonstrations' and promoted transitions') share of the data."""
+    return n_positive / n_total
+
+
+def adaptive_prior(lap_times, lengths, threshold: float | None, n_demo: int) -> tuple[np.ndarray, float]:
+    """The adaptive prior over a replay buffer holding ``n_demo`` demonstration transitions and the
+    agent's episodes (``lengths[i]`` transitions each, lap time ``lap_times[i]``, NaN or None when
+    no lap was completed): which episodes are promoted, and the class prior η that follows.
+
+        promoted_i = (lap_time_i < threshold),  η = (n_demo + Σ_promoted length_i) / (n_demo + Σ length_i)
+
+    This is what `SAC.end_episode` and `SAC.update_prior` compute step by step (as long as the
+    ring has not started to overwrite old transitions).
+    """
+    promoted = np.array([beats_threshold(None if t is None or not np.isfinite(t) else float(t), threshold)
+                         for t in lap_times], dtype=bool)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    return promoted, class_prior(n_demo + int(lengths[promoted].sum()), n_demo + int(lengths.sum()))
+
+
 # ----------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------
@@ -257,12 +311,11 @@ class SAC:
 
     # --- losses -------------------------------------------------------------------------------
     def augmented_q(self, q: torch.Tensor, obs, action, logp) -> torch.Tensor:
-        """Eq. (4): Q̃(o, a) = Q(o, a) − λ·log(1 − D_w(o, a, log π(a|o))), written with the
-        logit as Q + λ·softplus(U_w), which is smooth: its gradient reaches a and log π (hence θ).
-        Plain Q for every variant but sac_lambda."""
+        """Eq. (4) with this agent's discriminator and λ (`augmented_q_value`); plain Q for every
+        variant but sac_lambda."""
         if self.disc is None:
             return q
-        return q - self.config.lam * F.logsigmoid(-self.disc(obs, action, logp))
+        return augmented_q_value(q, self.disc(obs, action, logp), self.config.lam)
 
     def discriminator_loss(self, batch: dict, positives: dict) -> torch.Tensor:
         """−L_D of eq. (5): positives from the positive set, unlabeled from the agent's buffer;
@@ -280,9 +333,10 @@ class SAC:
         next_obs = batch["next_obs"]
         with torch.no_grad():
             next_action, next_logp = self.actor(next_obs)
-            q_next = torch.min(self.q1_target(next_obs, next_action), self.q2_target(next_obs, next_action))
-            q_next = self.augmented_q(q_next, next_obs, next_action, next_logp)
-            return batch["reward"] + self.config.gamma * (1 - batch["terminated"]) * (q_next - self.alpha * next_logp)
+            q1_next, q2_next = self.q1_target(next_obs, next_action), self.q2_target(next_obs, next_action)
+            logit = self.disc(next_obs, next_action, next_logp) if self.disc is not None else None
+            return augmented_critic_target(batch["reward"], batch["terminated"], q1_next, q2_next, logit, next_logp,
+                                           self.config.gamma, self.alpha, self.config.lam)
 
     def critic_loss(self, batch: dict) -> torch.Tensor:
         """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2). With D fixed, Q̃_φi − Q_φi does not
@@ -358,17 +412,16 @@ class SAC:
     def end_episode(self, episode: int, lap_time: float | None) -> int:
         """Promote the agent's transitions of ``episode`` to positives when its lap time beat the
         threshold (sac_lambda with adaptive_prior); returns how many were promoted."""
-        if (self.disc is None or not self.config.adaptive_prior or self.lap_time_threshold is None
-                or lap_time is None or not lap_time < self.lap_time_threshold):
+        if (self.disc is None or not self.config.adaptive_prior
+                or not beats_threshold(lap_time, self.lap_time_threshold)):
             return 0
         return self.buffer.label_episode(episode, PROMOTED)
 
     def update_prior(self) -> None:
-        """η ← the positives' share of the replay buffer the discriminator sees:
-        (demonstrations + promoted agent transitions) / (all transitions)."""
+        """η ← the positives' share of the replay buffer the discriminator sees (`class_prior`)."""
         if self.disc is not None and self.config.adaptive_prior:
             b = self.buffer
-            self.eta = b.n_positive / (b.n_demo + b.n_main)
+            self.eta = class_prior(b.n_positive, b.n_demo + b.n_main)
 
     # --- checkpoints --------------------------------------------------------------------------
     MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")

@@ -48,6 +48,9 @@ EXERCISES = {
     3: (Exercise("3.1", "widest_gap", "racelab.control.follow_the_gap:widest_gap"),
         Exercise("3.2", "pure_pursuit_steering", "racelab.control.pure_pursuit:pure_pursuit_steering"),
         Exercise("3.3", "speed_profile", "racelab.control.racing_line:speed_profile")),
+    8: (Exercise("8.1", "pu_objective", "racelab.agents.sac:pu_objective"),
+        Exercise("8.2", "augmented_critic_target", "racelab.agents.sac:augmented_critic_target"),
+        Exercise("8.3", "adaptive_prior", "racelab.agents.sac:adaptive_prior")),
 }
 
 

@@ -61,5 +61,5 @@ def check_cases(label: str, student, reference, cases, rtol: float = 1e-6, atol:
 
 
 def _copy(args):
-    """Fresh copies of array arguments, so an answer that modifies its input cannot spoil the comparison."""
-    return tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args)
+    """Fresh copies of array (and torch tensor) arguments, so an answer that modifies its input cannot spoil the comparison."""
+    return tuple(a.copy() if isinstance(a, np.ndarray) else a.clone() if hasattr(a, "clone") else a for a in args)

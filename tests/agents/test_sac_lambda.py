@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from racelab.agents.common import AGENT, DEMO, PROMOTED
-from racelab.agents.sac import SAC, pu_objective
+from racelab.agents.sac import SAC, adaptive_prior, augmented_critic_target, pu_objective
 
 OBS, ACT = gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,))
 
@@ -186,6 +186,9 @@ def test_adaptive_prior_promotes_fast_episodes_and_recomputes_eta(tiny_config):
     # the positive batches now come from the demonstrations and episode 0 only
     markers = agent.buffer.sample(2000, "positive")["obs"][:, 0]
     assert set(markers.tolist()) == {0.0, 1.0}
+    # the pure function of Sec. IV-B (exercise 8.3) says the same of these four episodes
+    promoted, eta = adaptive_prior([24.0, 26.0, None, 25.0], [10, 5, 7, 8], agent.lap_time_threshold, n_demo=30)
+    assert promoted.tolist() == [True, False, False, False] and eta == agent.eta
 
 
 def test_fixed_prior_and_no_promotion_without_adaptive_prior(demos, tiny_config):
@@ -202,3 +205,12 @@ def test_custom_lap_time_threshold(demos, tiny_config):
     add_episode(agent.buffer, 1, 5, marker=2.0)
     assert agent.lap_time_threshold == 10.0
     assert agent.end_episode(0, 12.0) == 0 and agent.end_episode(1, 9.5) == 5
+
+
+def test_augmented_target_stays_finite_where_log_of_one_minus_d_overflows():
+    """With a confident discriminator (U = 200, D = 1 in float32) log(1 − D) is −inf; the softplus
+    form of eq. (4) gives Q̃ = Q + λ·U instead."""
+    one = torch.ones(1)
+    assert torch.isinf(torch.log(1 - torch.sigmoid(torch.tensor(200.0))))
+    y = augmented_critic_target(0 * one, 0 * one, one, 2 * one, 200 * one, 0 * one, gamma=0.5, alpha=0.0, lam=0.1)
+    assert y.item() == pytest.approx(0.5 * (1.0 + 0.1 * 200.0))
