@@ -142,7 +142,7 @@ def cmd_sweep(args) -> int:
 def cmd_report(args) -> int:
     from racelab.sweep import report
 
-    print(report(args.experiment, plot=args.plot))
+    print(report(args.experiment, figures=args.figures))
     return 0
 
 
@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("report", help="tabulate an experiment's recorded runs")
     p.add_argument("experiment")
-    p.add_argument("--plot", metavar="OUT.png", help="also draw the learning curves")
+    p.add_argument("--figures", metavar="DIR", help="also draw the figures (Fig. 4, 5b and 6 analogs) into DIR")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")

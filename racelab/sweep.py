@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from racelab.demos import ENV_ID
 from racelab.paths import DATA_DIR, REPO_DIR
 from racelab.rollout import rollout
 
@@ -128,10 +129,14 @@ PAPER000_TABLE1 = {
     "monza": {"demos": "148.28 ± 5.82", "sac_lambda": "116.20 ± 1.29", "sac": "fail", "sacfd": "125.14",
               "sacbc": "145.13", "sac_d": "121.72"},
 }
+ALGORITHM_ORDER = ("sac_lambda", "sacfd", "sacbc", "sac", "sac_d")
+FIGURES = {"fig4": "chapter08_fig4_learning_curves.png", "fig5b": "chapter08_fig5b_lambda_sweep.png",
+           "fig6": "chapter08_fig6_best_laps.png"}
 
 
 def recorded_runs(experiment: str) -> list[dict]:
-    """Every finished run: its provenance, its evaluation and its training log."""
+    """Every finished run: its name, provenance (model.json), evaluations of the final model
+    (eval.json) and of the best model (eval_best.json, None without one) and training log."""
     import csv
 
     runs = []
@@ -140,50 +145,167 @@ def recorded_runs(experiment: str) -> list[dict]:
         record = json.loads((directory / "model.json").read_text())
         with open(directory / "log.csv") as fh:
             log = list(csv.DictReader(fh))
-        runs.append({"name": directory.name, "experiment": experiment, "record": record,
-                     "eval": json.loads(evaluation.read_text()), "log": log})
+        best = directory / "eval_best.json"
+        lam = record["command"].split("--lam ")[1].split()[0] if "--lam " in record["command"] else None
+        runs.append({"name": directory.name, "directory": directory, "record": record, "log": log,
+                     "track": record["env_kwargs"]["track"], "algorithm": record["algorithm"],
+                     "lam": None if lam is None else float(lam), "eval": json.loads(evaluation.read_text()),
+                     "eval_best": json.loads(best.read_text()) if best.exists() else None})
     return runs
 
 
-def report(experiment: str, plot: str | None = None) -> str:
-    """Table I's analog from the recorded runs, beside paper 000's numbers and the demonstrations';
-    with `plot`, Fig. 4's analog: episode return against env steps, the first lap marked."""
+def eval_laps(evaluation: dict | None) -> list[float]:
+    return [e["lap_time_s"] for e in evaluation["episodes"] if e["completed"]] if evaluation else []
+
+
+def _lap_text(laps: list[float], episodes: int = 20) -> str:
+    return f"{len(laps)}/{episodes}, {np.mean(laps):.2f} ± {np.std(laps):.2f}" if laps else "fail"
+
+
+def _training_laps(run: dict) -> list[float]:
+    return [float(row["lap_time_s"]) for row in run["log"] if row["lap_completed"] == "1"]
+
+
+def _best_of(members: list[dict]) -> dict:
+    """The run whose best model laps most often in evaluation, then fastest: the algorithm's best model."""
+    return min(members, key=lambda r: (-len(eval_laps(r["eval_best"])), np.mean(eval_laps(r["eval_best"]) or [np.inf])))
+
+
+def _paper_ratio(track: str, algorithm: str) -> str:
+    paper = PAPER000_TABLE1[track]
+    if paper.get(algorithm, "fail") == "fail":
+        return "fail"
+    return f"{float(paper[algorithm].split()[0]) / float(paper['demos'].split()[0]):.3f}"
+
+
+def report(experiment: str, figures: str | Path | None = None) -> str:
+    """Markdown: Table I's analog (each algorithm's best model beside paper 000's numbers and the
+    demonstrations'), every run's cost and outcome, and the λ sweep. With `figures` (a folder),
+    also Fig. 4's, Fig. 5b's and Fig. 6's analogs, named as in `FIGURES`."""
     from racelab.demos import lap_time_stats, load_demonstrations
     from racelab.training import default_demos
 
     runs = recorded_runs(experiment)
-    lines = ["| track | algorithm | runs | runs that lapped in training (first lap at step) | final model, of the best run: eval laps, "
-             "lap s (mean ± std) | ratio to demos | paper 000 (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
-    groups: dict[tuple, list] = {}
-    for run in runs:
-        if "--lam" not in run["record"]["command"]:  # the λ sweep is not part of Table I
-            groups.setdefault((run["record"]["env_kwargs"]["track"], run["record"]["algorithm"]), []).append(run)
-    for (track, algorithm), members in sorted(groups.items()):
-        demo = lap_time_stats(load_demonstrations(default_demos(track)))
-        firsts = [r["record"]["first_lap_step"] for r in members if r["record"]["first_lap_step"]]
+    main = [r for r in runs if r["lam"] is None]
+    tracks = sorted({r["track"] for r in runs})
+    demos = {t: lap_time_stats(load_demonstrations(default_demos(t))) for t in tracks}
+    out = ["### Table I analog: each algorithm's best model (best.pt of its best seed), 20 evaluation episodes",
+           "", "| track | algorithm | seeds | first training lap at env step, per seed | best model: eval laps, "
+           "lap s (mean ± std) | ratio to demos | eval laps of each seed's best model | paper 000 (s) | paper ratio |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for track in tracks:
+        for algorithm in ALGORITHM_ORDER:
+            members = sorted((r for r in main if r["track"] == track and r["algorithm"] == algorithm),
+                             key=lambda r: r["record"]["seed"])
+            if not members:
+                continue
+            firsts = [str(r["record"]["first_lap_step"] or "never") for r in members]
+            laps = eval_laps(_best_of(members)["eval_best"])
+            ratio = f"{np.mean(laps) / demos[track]['mean_lap_time_s']:.3f}" if laps else "-"
+            per_seed = ", ".join(str(len(eval_laps(r["eval_best"]))) for r in members)
+            out.append(f"| {track} | {algorithm} | {len(members)} | {', '.join(firsts)} | {_lap_text(laps)} | {ratio} "
+                       f"| {per_seed} | {PAPER000_TABLE1[track].get(algorithm, '-')} | {_paper_ratio(track, algorithm)} |")
+        d = demos[track]
+        out.append(f"| {track} | demos (MPC) | 20 episodes | - | {d['completed']}/20, {d['mean_lap_time_s']:.2f} ± "
+                   f"{d['std_lap_time_s']:.2f} | 1.000 | - | {PAPER000_TABLE1[track]['demos']} | 1.000 |")
+    out += ["", "### Every run: cost on this machine and outcome", "",
+            "| run | wall (min) | env steps/s | first lap at step | training laps | fastest training lap (s) "
+            "| best model: eval laps, lap s | final model: eval laps, lap s |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in runs:
+        training = _training_laps(r)
+        out.append(f"| {r['name']} | {r['record']['wall_s'] / 60:.1f} | {r['record']['env_steps_per_s']:.0f} "
+                   f"| {r['record']['first_lap_step'] or 'never'} | {len(training)} "
+                   f"| {f'{min(training):.2f}' if training else '-'} | {_lap_text(eval_laps(r['eval_best']))} "
+                   f"| {_lap_text(eval_laps(r['eval']))} |")
+    sweep_runs = _lambda_sweep(runs)
+    if sweep_runs:
+        out += ["", "### λ sweep (Fig. 5b analog): SAC(λ) on silverstone1967, seed 0", "",
+                "| λ | first lap at step | training laps | fastest training lap (s) | best model: eval laps, lap s |",
+                "| --- | --- | --- | --- | --- |"]
+        for lam, r in sweep_runs:
+            training = _training_laps(r)
+            out.append(f"| {lam:g} | {r['record']['first_lap_step'] or 'never'} | {len(training)} "
+                       f"| {f'{min(training):.2f}' if training else '-'} | {_lap_text(eval_laps(r['eval_best']))} |")
+    if figures is not None and runs:
+        figures = Path(figures)
+        _plot_learning_curves(main, tracks, figures / FIGURES["fig4"])
+        if sweep_runs:
+            _plot_lambda_sweep(sweep_runs, figures / FIGURES["fig5b"])
+        _plot_best_laps(main, tracks, figures / FIGURES["fig6"])
+    return "\n".join(out)
 
-        def laps(run):
-            return [e["lap_time_s"] for e in run["eval"]["episodes"] if e["completed"]]
-        best = min(members, key=lambda r: (-len(laps(r)), np.mean(laps(r)) if laps(r) else np.inf))
-        best_laps = laps(best)
-        lap = f"{len(best_laps)}/20, {np.mean(best_laps):.2f} ± {np.std(best_laps):.2f}" if best_laps else "fail"
-        ratio = f"{np.mean(best_laps) / demo['mean_lap_time_s']:.3f}" if best_laps else "-"
-        paper = PAPER000_TABLE1.get(track, {}).get(algorithm, "-")
-        lines.append(f"| {track} | {algorithm} | {len(members)} | {len(firsts)} ({', '.join(map(str, firsts)) or '-'}) "
-                     f"| {lap} | {ratio} | {paper} |")
-    for track, paper in PAPER000_TABLE1.items():
-        if any(t == track for t, _ in groups):
-            demo = lap_time_stats(load_demonstrations(default_demos(track)))
-            lines.append(f"| {track} | demos (MPC) | 20 episodes | - | {demo['completed']}/20, "
-                         f"{demo['mean_lap_time_s']:.2f} ± {demo['std_lap_time_s']:.2f} | 1.000 | {paper['demos']} |")
-    if plot and runs:
-        _plot_learning_curves(runs, plot)
-        _plot_best_laps(runs, groups, str(Path(plot).with_name(Path(plot).stem + "_laps.png")))
-    return "\n".join(lines)
+
+def _lambda_sweep(runs: list[dict]) -> list[tuple[float, dict]]:
+    """(λ, run) on silverstone1967 seed 0, the default-λ run included, in increasing λ."""
+    from racelab.agents.sac import SACConfig
+
+    chosen = [(r["lam"] if r["lam"] is not None else SACConfig.lam, r) for r in runs
+              if r["algorithm"] == "sac_lambda" and r["track"] == "silverstone1967" and r["record"]["seed"] == 0]
+    return sorted(chosen, key=lambda pair: pair[0]) if len(chosen) > 1 else []
 
 
-def _plot_best_laps(runs: list[dict], groups: dict, out: str) -> None:
-    """Fig. 6's analog: the best SAC(λ) model's lap (or, without one, the best model's) beside an MPC demo lap."""
+def _curves(ax_return, ax_laps, run: dict, label: str, color=None, show_return: bool = True):
+    steps = np.array([int(row["env_step"]) for row in run["log"]])
+    laps = np.cumsum([row["lap_completed"] == "1" for row in run["log"]])
+    line, = ax_laps.step(steps, laps, where="post", lw=1.0, color=color, label=label)
+    if show_return:
+        ax_return.plot(steps, [float(row["return"]) for row in run["log"]], lw=1.0, color=line.get_color(),
+                       label=label)
+    first = run["record"]["first_lap_step"]
+    if first:
+        for ax in (ax_return, ax_laps) if show_return else (ax_laps,):
+            ax.axvline(first, color=line.get_color(), ls=":", lw=1.0)
+    return line.get_color()
+
+
+def _save(fig, out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _plot_learning_curves(runs: list[dict], tracks: list[str], out: Path) -> None:
+    """Fig. 4's analog, per track: the sparse episode return of every seed (SAC-d's dense return is
+    on another scale and left out of that row) and the laps completed so far; dotted: first lap."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(tracks), figsize=(7 * len(tracks), 8), squeeze=False, sharex="col")
+    colors = dict(zip(ALGORITHM_ORDER, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for column, track in enumerate(tracks):
+        ax_return, ax_laps = axes[0, column], axes[1, column]
+        for r in sorted((r for r in runs if r["track"] == track), key=lambda r: r["name"]):
+            first_seed = r["record"]["seed"] == min(x["record"]["seed"] for x in runs
+                                                      if x["track"] == track and x["algorithm"] == r["algorithm"])
+            _curves(ax_return, ax_laps, r, r["algorithm"] if first_seed else None, colors[r["algorithm"]],
+                    show_return=r["algorithm"] != "sac_d")
+        ax_return.set_yscale("symlog", linthresh=10.0)  # early crashes cost thousands, laps only tens
+        ax_return.set_title(f"{track}: sparse episode return, every seed (dotted: first lap)")
+        ax_laps.set_title(f"{track}: laps completed in training")
+        ax_laps.set_xlabel("env steps")
+        ax_return.legend(fontsize=8)
+        ax_laps.legend(fontsize=8)
+    _save(fig, out)
+
+
+def _plot_lambda_sweep(sweep_runs: list[tuple[float, dict]], out: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, (ax_return, ax_laps) = plt.subplots(1, 2, figsize=(13, 4.5))
+    for lam, r in sweep_runs:
+        _curves(ax_return, ax_laps, r, f"λ = {lam:g}")
+    ax_return.set_title("SAC(λ), silverstone1967, seed 0: episode return (dotted: first lap)")
+    ax_laps.set_title("laps completed in training")
+    for ax in (ax_return, ax_laps):
+        ax.set_xlabel("env steps")
+        ax.legend(fontsize=8)
+    _save(fig, out)
+
+
+def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path) -> None:
+    """Fig. 6's analog: per track, a lap of SAC(λ)'s best model (or, if it never laps, of the best
+    model that does) beside the first MPC demonstration episode, both coloured by speed."""
     import gymnasium as gym
 
     from racelab.agents.sac import SAC
@@ -191,44 +313,20 @@ def _plot_best_laps(runs: list[dict], groups: dict, out: str) -> None:
     from racelab.plots import plot_trajectories
 
     panels = []
-    for track in sorted({t for t, _ in groups}):
-        def lapped(r):
-            return sum(e["completed"] for e in r["eval"]["episodes"])
-        on_track = [r for (t, _), g in groups.items() if t == track for r in g]
-        candidates = [r for r in groups.get((track, "sac_lambda"), []) if lapped(r)] or on_track
-        best = max(candidates, key=lapped)
-        agent = SAC.load(RUNS_DIR / best["experiment"] / best["name"] / "model.pt")
-        env = gym.make(best["record"]["env_id"], **best["record"]["env_kwargs"])
-        episode = next((e for e in (rollout(env, lambda o, i: agent.act(o, deterministic=True), seed=10_000 + k)
-                                    for k in range(20)) if e.completed), None)
-        demo_env = gym.make(best["record"]["env_id"], track=track)
-        policy, _ = controller_policy("mpc", demo_env, line="center")
-        demo = rollout(demo_env, policy, seed=0)
-        track_obj = env.unwrapped.track
-        if episode is not None:
-            panels.append((f"{best['name']}: {episode.lap_time:.2f} s", [episode], track_obj))
+    for track in tracks:
+        lapping = [r for r in runs if r["track"] == track and eval_laps(r["eval_best"])]
+        candidates = [r for r in lapping if r["algorithm"] == "sac_lambda"] or lapping
+        env = gym.make(ENV_ID, track=track)
+        if candidates:
+            best = _best_of(candidates)
+            agent = SAC.load(best["directory"] / "best.pt")
+            agent_env = gym.make(best["record"]["env_id"], **best["record"]["env_kwargs"])
+            episode = next(e for e in (rollout(agent_env, lambda o, i: agent.act(o, deterministic=True),
+                                               seed=best["eval_best"].get("seed", 10_000) + k) for k in range(20))
+                           if e.completed)
+            panels.append((f"{best['name']} (best model): {episode.lap_time:.2f} s", [episode], env.unwrapped.track))
+        policy, _ = controller_policy("mpc", env, line="center")
+        demo = rollout(env, policy, seed=0)  # the first shipped demonstration episode
         panels.append((f"MPC demonstration: {demo.lap_time:.2f} s" if demo.completed else "MPC demonstration",
-                       [demo], track_obj))
-    plot_trajectories(None, panels, out, columns=2)
-
-
-
-def _plot_learning_curves(runs: list[dict], out: str) -> None:
-    import matplotlib.pyplot as plt
-
-    tracks = sorted({r["record"]["env_kwargs"]["track"] for r in runs})
-    fig, axes = plt.subplots(1, len(tracks), figsize=(7 * len(tracks), 4.5), squeeze=False)
-    for ax, track in zip(axes[0], tracks):
-        for run in (r for r in runs if r["record"]["env_kwargs"]["track"] == track):
-            steps = np.array([int(row["env_step"]) for row in run["log"]])
-            returns = np.array([float(row["return"]) for row in run["log"]])
-            line, = ax.plot(steps, returns, lw=1.0, label=run["name"].replace(f"_{track}", ""))
-            first = run["record"]["first_lap_step"]
-            if first:
-                ax.axvline(first, color=line.get_color(), ls=":", lw=1.0)
-        ax.set_title(f"{track}: episode return (dotted: first lap)")
-        ax.set_xlabel("env steps")
-        ax.legend(fontsize=7)
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100, bbox_inches="tight")
-    plt.close(fig)
+                       [demo], env.unwrapped.track))
+    plot_trajectories(None, panels, str(out), columns=2)

@@ -96,5 +96,6 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     env.close()
     result = summarise(load_track(meta["env_kwargs"]["track"]).name, meta["algorithm"], None, runs)
     result["checkpoint"] = str(checkpoint)
+    result["seed"] = seed  # episode k is reset with seed + k
     result["returns"] = [float(np.round(r.total_reward, 3)) for r in runs]
     return result

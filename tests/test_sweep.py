@@ -1,3 +1,5 @@
+import json
+
 import pytest
 
 import racelab.sweep as sweep_module
@@ -23,11 +25,42 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     assert (run_dir / "model.pt").exists() and (run_dir / "model.json").exists() and (run_dir / "eval.json").exists()
     assert sweep("tiny", jobs=1) == []  # recorded: skipped
     assert pending("tiny", sweep_module.EXPERIMENTS["tiny"]()) == []
-    table = report("tiny", plot=str(tmp_path / "curves.png"))
+    table = report("tiny", figures=tmp_path / "figures")
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
-    assert len(rows) == 1 and "99.17 ± 1.69" in rows[0]  # beside paper 000's Table I entry
+    assert len(rows) == 1 and "99.17 ± 1.69" in rows[0] and "| 0.847 |" in rows[0]  # paper 000's entry and ratio
     assert "| silverstone1967 | demos (MPC) | 20 episodes |" in table
-    assert (tmp_path / "curves.png").stat().st_size > 5000
+    assert "| sacfd_silverstone1967_s0 |" in table  # the per-run cost table
+    for name in ("chapter08_fig4_learning_curves.png", "chapter08_fig6_best_laps.png"):
+        assert (tmp_path / "figures" / name).stat().st_size > 5000
+
+
+def test_report_takes_the_best_model_of_the_best_seed(tmp_path, monkeypatch):
+    """Table I reports the best.pt evaluation (not the final model's) of the seed that laps most often."""
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+
+    def record(name, seed, best_laps, final_laps, lam=None):
+        directory = tmp_path / "fake" / name
+        directory.mkdir(parents=True)
+        command = "python -m racelab train sac_lambda" + ("" if lam is None else f" --lam {lam}")
+        (directory / "model.json").write_text(json.dumps(
+            {"command": command, "algorithm": "sac_lambda", "env_id": "racelab/SparseRace-v0", "seed": seed,
+             "env_kwargs": {"track": "silverstone1967"}, "wall_s": 600.0, "env_steps_per_s": 150.0,
+             "first_lap_step": 19000}))
+        (directory / "log.csv").write_text("env_step,episode,return,length,lap_completed,lap_time_s,wall_s\n"
+                                           "19000,0,5.0,900,1,19.5,60.0\n")
+        for file, laps in (("eval_best.json", best_laps), ("eval.json", final_laps)):
+            episodes = [{"completed": t is not None, "lap_time_s": t} for t in laps]
+            (directory / file).write_text(json.dumps({"episodes": episodes}))
+
+    record("sac_lambda_silverstone1967_s0", 0, [20.0, None], [30.0, 30.0])
+    record("sac_lambda_silverstone1967_s1", 1, [18.0, 18.0], [None, None])
+    record("sac_lambda_silverstone1967_s0_lam1", 0, [None, None], [None, None], lam=1.0)
+    table = report("fake")
+    row = next(line for line in table.splitlines() if line.startswith("| silverstone1967 | sac_lambda |"))
+    assert "| 2/20, 18.00 ± 0.00 |" in row and "| 1, 2 |" in row  # seed 1's best model; per-seed lap counts
+    lambda_rows = [line for line in table.split("### λ sweep")[1].splitlines() if line.startswith("| 0.1 |")
+                   or line.startswith("| 1 |")]
+    assert len(lambda_rows) == 2  # the default λ = 0.1 run and the λ = 1 run
 
 
 def test_unknown_experiment_and_backend_are_clear_errors():
