@@ -1,6 +1,9 @@
 """Our SAC against Stable-Baselines3's SAC: same env, budget, networks, batch and one torch thread.
 
     python -m racelab.agents.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
+    python -m racelab.agents.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
+
+``--env-kwargs`` (JSON) goes to ``gymnasium.make``; racelab's ids are registered on import.
 
 For each implementation and seed: train for ``--steps`` env steps, then report the mean
 undiscounted return of ``--eval-episodes`` deterministic episodes (`common.evaluate`, starting
@@ -23,6 +26,7 @@ import stable_baselines3
 import torch
 from stable_baselines3 import SAC as SB3SAC
 
+import racelab  # noqa: F401  (registers the racelab/... ids)
 from racelab.agents.common import evaluate
 from racelab.agents.sac import SACConfig, train
 
@@ -40,17 +44,17 @@ class Clock:
                 "steps_per_cpu_s": steps / (time.process_time() - self.cpu)}
 
 
-def run_ours(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
+def run_ours(make_env, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
     clock = Clock()
-    agent, _ = train(gym.make(env_id), config, steps, seed=seed, progress=False, threads=1)
+    agent, _ = train(make_env(), config, steps, seed=seed, progress=False, threads=1)
     rates = clock.rates(steps)
-    return rates, evaluate(lambda o: agent.act(o, deterministic=True), gym.make(env_id), episodes, EVAL_SEED)
+    return rates, evaluate(lambda o: agent.act(o, deterministic=True), make_env(), episodes, EVAL_SEED)
 
 
-def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
+def run_sb3(make_env, steps: int, seed: int, config: SACConfig, episodes: int) -> tuple[dict, list[float]]:
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    model = SB3SAC("MlpPolicy", gym.make(env_id), learning_rate=config.lr_actor, buffer_size=config.buffer_size,
+    model = SB3SAC("MlpPolicy", make_env(), learning_rate=config.lr_actor, buffer_size=config.buffer_size,
                    learning_starts=config.learning_starts, batch_size=config.batch_size, tau=1 - config.polyak,
                    gamma=config.gamma, train_freq=config.update_every, gradient_steps=config.gradient_steps,
                    ent_coef=f"auto_{config.alpha}" if config.autotune else config.alpha,
@@ -60,12 +64,13 @@ def run_sb3(env_id: str, steps: int, seed: int, config: SACConfig, episodes: int
     rates = clock.rates(steps)
     torch.set_num_threads(previous_threads)
     policy = lambda o: model.predict(o, deterministic=True)[0]  # noqa: E731
-    return rates, evaluate(policy, gym.make(env_id), episodes, EVAL_SEED)
+    return rates, evaluate(policy, make_env(), episodes, EVAL_SEED)
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON keyword arguments of gymnasium.make")
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--eval-episodes", type=int, default=10)
@@ -77,13 +82,16 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     config = SACConfig(hidden=tuple(args.hidden), batch_size=args.batch_size, lr_actor=args.lr, lr_critic=args.lr,
                        lr_alpha=args.lr, learning_starts=args.learning_starts)
-    results = {"env": args.env, "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
+    def make_env():
+        return gym.make(args.env, **args.env_kwargs)
+
+    results = {"env": args.env, "env_kwargs": args.env_kwargs, "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
                "runs": []}
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # pay torch's one-off lazy imports outside the clocks
     for name, run in (("racelab", run_ours), ("sb3", run_sb3)):
         for seed in args.seeds:
-            rates, returns = run(args.env, args.steps, seed, config, args.eval_episodes)
+            rates, returns = run(make_env, args.steps, seed, config, args.eval_episodes)
             results["runs"].append({"impl": name, "seed": seed, "mean_return": float(np.mean(returns)),
                                     "std_return": float(np.std(returns)), **rates})
             if not args.json:
