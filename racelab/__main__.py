@@ -117,6 +117,8 @@ def cmd_train(args) -> int:
     config = {"hidden": tuple(args.hidden), "batch_size": args.batch}
     if args.lam is not None:
         config["lam"] = args.lam
+    if args.disc_hidden is not None:
+        config["disc_hidden"] = tuple(args.disc_hidden)
     record = train_run(args.algorithm, args.env, args.track, args.steps, args.seed, args.out, demos=args.demos,
                        **config)
     print(json.dumps(record, indent=2))
@@ -212,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--lam", type=float, default=None, help="sac_lambda's lambda (eq. 4)")
+    p.add_argument("--disc-hidden", type=int, nargs="+", default=None,
+                   help="sac_lambda's discriminator hidden layer sizes (default: SACConfig's (256, 256))")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a trained checkpoint (same JSON as drive)")

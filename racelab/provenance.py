@@ -5,6 +5,7 @@ import datetime
 import platform
 import subprocess
 import sys
+from pathlib import Path
 
 from racelab.paths import REPO_DIR
 
@@ -20,8 +21,16 @@ def git_commit() -> str:
     return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
 
 
-def provenance(wall_s: float, **extra) -> dict:
-    return {"command": " ".join(["python -m racelab", *sys.argv[1:]]), "commit": git_commit(),
+def command_line(call: str | None = None) -> str:
+    """The `python -m racelab ...` command that is running; from anywhere else (a notebook, a
+    script), `call`, the Python call that made the result, since sys.argv then says nothing useful."""
+    if Path(sys.argv[0]).resolve() == Path(__file__).with_name("__main__.py").resolve() or call is None:
+        return " ".join(["python -m racelab", *sys.argv[1:]])
+    return call
+
+
+def provenance(wall_s: float, call: str | None = None, **extra) -> dict:
+    return {"command": command_line(call), "commit": git_commit(),
             "finished": datetime.datetime.now().isoformat(timespec="seconds"), "wall_s": round(wall_s, 1),
             "python": platform.python_version(), "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
             **extra}

@@ -75,7 +75,9 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
                            demonstrations=demonstrations, log_csv=out / "log.csv", progress=progress,
                            callback=keep_fastest)
     wall = time.perf_counter() - start
-    record = provenance(wall, **base, steps=steps, fastest_training_lap=fastest if "env_step" in fastest else None,
+    call = (f"racelab.training.train_run({algorithm!r}, {env_id!r}, {track!r}, steps={steps}, seed={seed}, "
+            f"out={str(out)!r}" + (f", demos={str(demos)!r}" if demos else "") + "".join(f", {k}={v!r}" for k, v in config.items()) + ")")
+    record = provenance(wall, call=call, **base, steps=steps, fastest_training_lap=fastest if "env_step" in fastest else None,
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
                         first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None))
     agent.save(out / "model.pt", metadata=record)

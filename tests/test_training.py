@@ -16,6 +16,9 @@ def test_train_writes_a_checkpoint_log_and_provenance_then_evaluate_reads_them(t
     saved = json.loads((tmp_path / "model.json").read_text())
     assert saved["steps"] == 300 and saved["seed"] == 1 and saved["algorithm"] == algorithm
     assert saved["env_steps_per_s"] > 0 and "commit" in saved and record == saved
+    # Called from Python (here pytest), the record names the call, not the caller's argv.
+    assert saved["command"].startswith(f"racelab.training.train_run({algorithm!r}, 'racelab/SparseRace-v0', "
+                                       "'silverstone1967', steps=300, seed=1") and "hidden=(32, 32)" in saved["command"]
     result = evaluate_checkpoint(tmp_path / "model.pt", episodes=2)
     assert {"track", "controller", "completion_rate", "mean_lap_time_s", "episodes"} <= set(result)
     assert result["track"] == "silverstone1967" and len(result["episodes"]) == 2
