@@ -76,18 +76,28 @@ def evaluate_command(checkpoint: Path, episodes: int = 20) -> list[str]:
 EVALUATIONS = (("best.pt", "eval_best.json"), ("model.pt", "eval.json"))
 
 
+THREADS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _evaluate_missing(out: Path) -> None:
+    """Evaluate each checkpoint of `out` that has no evaluation file yet (no best.pt when no training
+    episode lapped)."""
+    for checkpoint, evaluation in EVALUATIONS:
+        if (out / checkpoint).exists() and not (out / evaluation).exists():
+            result = subprocess.run(evaluate_command(out / checkpoint), cwd=REPO_DIR, env={**os.environ, **THREADS},
+                                    capture_output=True, text=True, check=True)
+            (out / evaluation).write_text(result.stdout)
+
+
 def _execute(experiment: str, run: Run) -> str:
     out = run_directory(experiment, run)
     out.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    for _, evaluation in EVALUATIONS:  # a rerun's evaluations are of its own checkpoints
+        (out / evaluation).unlink(missing_ok=True)
     with open(out / "train.log", "w") as log:
-        subprocess.run(train_command(experiment, run), cwd=REPO_DIR, env=env, stdout=log, stderr=subprocess.STDOUT,
-                       check=True)
-    for checkpoint, evaluation in EVALUATIONS:
-        if (out / checkpoint).exists():  # no best.pt when no training episode lapped
-            result = subprocess.run(evaluate_command(out / checkpoint), cwd=REPO_DIR, env=env, capture_output=True,
-                                    text=True, check=True)
-            (out / evaluation).write_text(result.stdout)
+        subprocess.run(train_command(experiment, run), cwd=REPO_DIR, env={**os.environ, **THREADS}, stdout=log,
+                       stderr=subprocess.STDOUT, check=True)
+    _evaluate_missing(out)
     return run.name
 
 
@@ -104,6 +114,10 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
         runs = [r for r in runs if only in r.name]
     todo = pending(experiment, runs)
     print(f"{experiment}: {len(runs)} runs, {len(runs) - len(todo)} already recorded, {len(todo)} to run")
+    if not dry_run:
+        for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
+            if run not in todo:
+                _evaluate_missing(run_directory(experiment, run))
     if dry_run:
         for run in todo:
             print("  " + " ".join(train_command(experiment, run)[1:]))
@@ -162,6 +176,13 @@ def _lap_text(laps: list[float], episodes: int = 20) -> str:
     return f"{len(laps)}/{episodes}, {np.mean(laps):.2f} ± {np.std(laps):.2f}" if laps else "fail"
 
 
+def _best_text(run: dict) -> str:
+    """The best model's evaluation; "no best.pt" for a run that lapped but predates best.pt."""
+    if run["eval_best"] is None and run["record"]["first_lap_step"]:
+        return "no best.pt"
+    return _lap_text(eval_laps(run["eval_best"]))
+
+
 def _training_laps(run: dict) -> list[float]:
     return [float(row["lap_time_s"]) for row in run["log"] if row["lap_completed"] == "1"]
 
@@ -215,7 +236,7 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
         training = _training_laps(r)
         out.append(f"| {r['name']} | {r['record']['wall_s'] / 60:.1f} | {r['record']['env_steps_per_s']:.0f} "
                    f"| {r['record']['first_lap_step'] or 'never'} | {len(training)} "
-                   f"| {f'{min(training):.2f}' if training else '-'} | {_lap_text(eval_laps(r['eval_best']))} "
+                   f"| {f'{min(training):.2f}' if training else '-'} | {_best_text(r)} "
                    f"| {_lap_text(eval_laps(r['eval']))} |")
     sweep_runs = _lambda_sweep(runs)
     if sweep_runs:
@@ -225,7 +246,7 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
         for lam, r in sweep_runs:
             training = _training_laps(r)
             out.append(f"| {lam:g} | {r['record']['first_lap_step'] or 'never'} | {len(training)} "
-                       f"| {f'{min(training):.2f}' if training else '-'} | {_lap_text(eval_laps(r['eval_best']))} |")
+                       f"| {f'{min(training):.2f}' if training else '-'} | {_best_text(r)} |")
     if figures is not None and runs:
         figures = Path(figures)
         _plot_learning_curves(main, tracks, figures / FIGURES["fig4"])

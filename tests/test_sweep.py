@@ -23,7 +23,10 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     assert sweep("tiny", jobs=1) == ["sacfd_silverstone1967_s0"]
     run_dir = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
     assert (run_dir / "model.pt").exists() and (run_dir / "model.json").exists() and (run_dir / "eval.json").exists()
-    assert sweep("tiny", jobs=1) == []  # recorded: skipped
+    assert not (run_dir / "eval_best.json").exists()  # 150 steps never lap: no best.pt to evaluate
+    (run_dir / "best.pt").write_bytes((run_dir / "model.pt").read_bytes())  # as if one training episode lapped
+    assert sweep("tiny", jobs=1) == []  # recorded: not trained again, but its best.pt is evaluated
+    assert json.loads((run_dir / "eval_best.json").read_text())["checkpoint"].endswith("best.pt")
     assert pending("tiny", sweep_module.EXPERIMENTS["tiny"]()) == []
     table = report("tiny", figures=tmp_path / "figures")
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
