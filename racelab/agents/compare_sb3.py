@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import asdict
 
@@ -29,6 +30,7 @@ from stable_baselines3 import SAC as SB3SAC
 import racelab  # noqa: F401  (registers the racelab/... ids)
 from racelab.agents.common import evaluate
 from racelab.agents.sac import SACConfig, train
+from racelab.provenance import provenance
 
 EVAL_SEED = 10_000
 
@@ -89,6 +91,7 @@ def main(argv=None) -> dict:
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
                "runs": []}
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # pay torch's one-off lazy imports outside the clocks
+    start = time.perf_counter()
     for name, run in (("racelab", run_ours), ("sb3", run_sb3)):
         for seed in args.seeds:
             rates, returns = run(make_env, args.steps, seed, config, args.eval_episodes)
@@ -102,6 +105,8 @@ def main(argv=None) -> dict:
         runs = [r for r in results["runs"] if r["impl"] == name]
         results.setdefault("summary", {})[name] = {k: float(np.mean([r[k] for r in runs]))
                                                    for k in ("mean_return", "steps_per_s", "steps_per_cpu_s")}
+    call = " ".join(["python -m racelab.agents.compare_sb3", *(sys.argv[1:] if argv is None else argv)])
+    results = {"provenance": provenance(time.perf_counter() - start, call=call), **results}
     if args.json:
         print(json.dumps(results, indent=2))
     return results
