@@ -211,7 +211,7 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
     tracks = sorted({r["track"] for r in runs})
     demos = {t: lap_time_stats(load_demonstrations(default_demos(t))) for t in tracks}
     out = ["### Table I analog: each algorithm's best model (best.pt of its best seed), 20 evaluation episodes",
-           "", "| track | algorithm | seeds | first training lap at env step, per seed | best model: eval laps, "
+           "", "| track | algorithm | seeds | first training lap at env step, per seed (mean) | best model: eval laps, "
            "lap s (mean ± std) | ratio to demos | eval laps of each seed's best model | paper 000 (s) | paper ratio |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for track in tracks:
@@ -220,7 +220,10 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
                              key=lambda r: r["record"]["seed"])
             if not members:
                 continue
-            firsts = [str(r["record"]["first_lap_step"] or "never") for r in members]
+            steps = [r["record"]["first_lap_step"] for r in members]
+            firsts = [str(step or "never") for step in steps]
+            if len([x for x in steps if x]) > 1:  # the mean over the seeds that lapped
+                firsts[-1] += f" (mean {np.mean([x for x in steps if x]):.0f})"
             laps = eval_laps(_best_of(members)["eval_best"])
             ratio = f"{np.mean(laps) / demos[track]['mean_lap_time_s']:.3f}" if laps else "-"
             per_seed = ", ".join(str(len(eval_laps(r["eval_best"]))) for r in members)
