@@ -145,7 +145,7 @@ PAPER000_TABLE1 = {
 }
 ALGORITHM_ORDER = ("sac_lambda", "sacfd", "sacbc", "sac", "sac_d")
 FIGURES = {"fig4": "chapter08_fig4_learning_curves.png", "fig5b": "chapter08_fig5b_lambda_sweep.png",
-           "fig6": "chapter08_fig6_best_laps.png"}
+           "fig6": "chapter08_fig6_best_laps.png", "fig6_speed": "chapter08_fig6_speed_along_track.png"}
 
 
 def recorded_runs(experiment: str) -> list[dict]:
@@ -255,7 +255,7 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
         _plot_learning_curves(main, tracks, figures / FIGURES["fig4"])
         if sweep_runs:
             _plot_lambda_sweep(sweep_runs, figures / FIGURES["fig5b"])
-        _plot_best_laps(main, tracks, figures / FIGURES["fig6"])
+        _plot_best_laps(main, tracks, figures / FIGURES["fig6"], figures / FIGURES["fig6_speed"])
     return "\n".join(out)
 
 
@@ -327,17 +327,33 @@ def _plot_lambda_sweep(sweep_runs: list[tuple[float, dict]], out: Path) -> None:
     _save(fig, out)
 
 
-def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path) -> None:
+def _speed_along_track(track, episode) -> tuple[np.ndarray, np.ndarray]:
+    """(distance along the centerline from the start line, speed) in driving order, with a NaN gap
+    where the car crosses the start line (so the plot does not draw a line back across it)."""
+    s, hint = [], -1
+    for x, y in episode.xy:
+        si, _, hint = track.project(float(x), float(y), hint)
+        s.append(si)
+    s, speed = np.asarray(s), np.asarray(episode.speed, dtype=float)
+    cut = np.flatnonzero(np.diff(s) < -track.length / 2) + 1
+    return np.insert(s, cut, np.nan), np.insert(speed, cut, np.nan)
+
+
+def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: Path) -> None:
     """Fig. 6's analog: per track, a lap of SAC(λ)'s best model (or, if it never laps, of the best
-    model that does) beside the first MPC demonstration episode, both coloured by speed."""
+    model that does) beside the first MPC demonstration episode, both coloured by speed; and, in
+    `speed_out`, both speeds against the distance along the track (where the agent brakes later
+    or carries more speed through a corner)."""
     import gymnasium as gym
+    import matplotlib.pyplot as plt
 
     from racelab.agents.sac import SAC
     from racelab.drive import controller_policy
     from racelab.plots import plot_trajectories
 
     panels = []
-    for track in tracks:
+    fig, axes = plt.subplots(len(tracks), 1, figsize=(12, 3.5 * len(tracks)), squeeze=False)
+    for ax, track in zip(axes[:, 0], tracks):
         lapping = [r for r in runs if r["track"] == track and eval_laps(r["eval_best"])]
         candidates = [r for r in lapping if r["algorithm"] == "sac_lambda"] or lapping
         env = gym.make(ENV_ID, track=track)
@@ -353,4 +369,12 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path) -> None:
         demo = rollout(env, policy, seed=0)  # the first shipped demonstration episode
         panels.append((f"MPC demonstration: {demo.lap_time:.2f} s" if demo.completed else "MPC demonstration",
                        [demo], env.unwrapped.track))
+        for title, (episode_or_demo,), _ in panels[-2 if candidates else -1:]:
+            ax.plot(*_speed_along_track(env.unwrapped.track, episode_or_demo), lw=1.0, label=title)
+        ax.set_title(f"{track}: speed along the track (each lap starts and ends at its random spawn, with a rolling start)")
+        ax.set_xlabel("distance along the centerline from the start line (m)")
+        ax.set_ylabel("speed (m/s)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, speed_out)
     plot_trajectories(None, panels, str(out), columns=2)

@@ -33,7 +33,8 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     assert len(rows) == 1 and "99.17 ± 1.69" in rows[0] and "| 0.847 |" in rows[0]  # paper 000's entry and ratio
     assert "| silverstone1967 | demos (MPC) | 20 episodes |" in table
     assert "| sacfd_silverstone1967_s0 |" in table  # the per-run cost table
-    for name in ("chapter08_fig4_learning_curves.png", "chapter08_fig6_best_laps.png"):
+    for name in ("chapter08_fig4_learning_curves.png", "chapter08_fig6_best_laps.png",
+                 "chapter08_fig6_speed_along_track.png"):
         assert (tmp_path / "figures" / name).stat().st_size > 5000
 
 
