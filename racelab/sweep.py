@@ -357,6 +357,7 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
         lapping = [r for r in runs if r["track"] == track and eval_laps(r["eval_best"])]
         candidates = [r for r in lapping if r["algorithm"] == "sac_lambda"] or lapping
         env = gym.make(ENV_ID, track=track)
+        track_panels = []
         if candidates:
             best = _best_of(candidates)
             agent = SAC.load(best["directory"] / "best.pt")
@@ -364,13 +365,15 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
             episode = next(e for e in (rollout(agent_env, lambda o, i: agent.act(o, deterministic=True),
                                                seed=best["eval_best"].get("seed", 10_000) + k) for k in range(20))
                            if e.completed)
-            panels.append((f"{best['name']} (best model): {episode.lap_time:.2f} s", [episode], env.unwrapped.track))
+            track_panels.append((f"{best['name']} (best model): {episode.lap_time:.2f} s", [episode],
+                                 env.unwrapped.track))
         policy, _ = controller_policy("mpc", env, line="center")
         demo = rollout(env, policy, seed=0)  # the first shipped demonstration episode
-        panels.append((f"MPC demonstration: {demo.lap_time:.2f} s" if demo.completed else "MPC demonstration",
-                       [demo], env.unwrapped.track))
-        for title, (episode_or_demo,), _ in panels[-2 if candidates else -1:]:
-            ax.plot(*_speed_along_track(env.unwrapped.track, episode_or_demo), lw=1.0, label=title)
+        track_panels.append((f"MPC demonstration: {demo.lap_time:.2f} s" if demo.completed else "MPC demonstration",
+                             [demo], env.unwrapped.track))
+        for title, (lap,), _ in track_panels:
+            ax.plot(*_speed_along_track(env.unwrapped.track, lap), lw=1.0, label=title)
+        panels += track_panels
         ax.set_title(f"{track}: speed along the track (each lap starts and ends at its random spawn, with a rolling start)")
         ax.set_xlabel("distance along the centerline from the start line (m)")
         ax.set_ylabel("speed (m/s)")
