@@ -114,14 +114,13 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
         runs = [r for r in runs if only in r.name]
     todo = pending(experiment, runs)
     print(f"{experiment}: {len(runs)} runs, {len(runs) - len(todo)} already recorded, {len(todo)} to run")
-    if not dry_run:
-        for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
-            if run not in todo:
-                _evaluate_missing(run_directory(experiment, run))
     if dry_run:
         for run in todo:
             print("  " + " ".join(train_command(experiment, run)[1:]))
         return [r.name for r in todo]
+    for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
+        if run not in todo:
+            _evaluate_missing(run_directory(experiment, run))
     if backend == "ray":
         try:
             import ray
@@ -183,8 +182,10 @@ def _best_text(run: dict) -> str:
     return _lap_text(eval_laps(run["eval_best"]))
 
 
-def _training_laps(run: dict) -> list[float]:
-    return [float(row["lap_time_s"]) for row in run["log"] if row["lap_completed"] == "1"]
+def _training_text(run: dict) -> str:
+    """Table cells: first lap at step | training laps | fastest training lap (s)."""
+    laps = [float(row["lap_time_s"]) for row in run["log"] if row["lap_completed"] == "1"]
+    return f"{run['record']['first_lap_step'] or 'never'} | {len(laps)} | {f'{min(laps):.2f}' if laps else '-'}"
 
 
 def _best_of(members: list[dict]) -> dict:
@@ -236,20 +237,15 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
             "| run | wall (min) | env steps/s | first lap at step | training laps | fastest training lap (s) "
             "| best model: eval laps, lap s | final model: eval laps, lap s |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in runs:
-        training = _training_laps(r)
         out.append(f"| {r['name']} | {r['record']['wall_s'] / 60:.1f} | {r['record']['env_steps_per_s']:.0f} "
-                   f"| {r['record']['first_lap_step'] or 'never'} | {len(training)} "
-                   f"| {f'{min(training):.2f}' if training else '-'} | {_best_text(r)} "
-                   f"| {_lap_text(eval_laps(r['eval']))} |")
+                   f"| {_training_text(r)} | {_best_text(r)} | {_lap_text(eval_laps(r['eval']))} |")
     sweep_runs = _lambda_sweep(runs)
     if sweep_runs:
         out += ["", "### λ sweep (Fig. 5b analog): SAC(λ) on silverstone1967, seed 0", "",
                 "| λ | first lap at step | training laps | fastest training lap (s) | best model: eval laps, lap s |",
                 "| --- | --- | --- | --- | --- |"]
         for lam, r in sweep_runs:
-            training = _training_laps(r)
-            out.append(f"| {lam:g} | {r['record']['first_lap_step'] or 'never'} | {len(training)} "
-                       f"| {f'{min(training):.2f}' if training else '-'} | {_best_text(r)} |")
+            out.append(f"| {lam:g} | {_training_text(r)} | {_best_text(r)} |")
     if figures is not None and runs:
         figures = Path(figures)
         _plot_learning_curves(main, tracks, figures / FIGURES["fig4"])
