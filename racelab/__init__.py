@@ -1,16 +1,16 @@
 """racelab: a 2D racing simulator with a Gymnasium API, for a course on RL in autonomous racing.
 
-Importing racelab registers the environment ids (`racelab.setups.ENV_IDS`); the simulator itself
+Importing racelab registers the environment ids (`racelab.envs.setups.ENV_IDS`); the simulator itself
 is imported on the first `gymnasium.make`.
 """
 import gymnasium
 
 ENV_IDS = {
-    "racelab/Race-v0": "racelab.setups:make_race",
-    "racelab/F1Tenth-v0": "racelab.setups:make_f1tenth",
-    "racelab/SparseRace-v0": "racelab.setups:make_sparse",
-    "racelab/DeepRacer-v0": "racelab.setups:make_deepracer",
-    "racelab/TileRace-v0": "racelab.setups:make_tiles",
+    "racelab/Race-v0": "racelab.envs.setups:make_race",
+    "racelab/F1Tenth-v0": "racelab.envs.setups:make_f1tenth",
+    "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
+    "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",
+    "racelab/TileRace-v0": "racelab.envs.setups:make_tiles",
 }
 
 for _id, _entry_point in ENV_IDS.items():

@@ -1,12 +1,5 @@
-"""Make the repository importable from any working directory (the package is not pip-installed)."""
-import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import pytest  # noqa: E402
+"""Shared pytest settings (racelab itself is installed by requirements.txt: ``-e .``)."""
+import pytest
 
 DEFAULT_TIMEOUT_S = 300
 

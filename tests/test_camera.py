@@ -1,4 +1,4 @@
-"""Tests for racelab.camera on a ring track: inner circle radius 10 m (left when driving
+"""Tests for racelab.sim.camera on a ring track: inner circle radius 10 m (left when driving
 counter-clockwise), outer circle radius 16 m, so the road's middle is at radius 13 m."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from racelab.camera import BOX_SHADE, EGO_SHADE, TRAIL_RGB, EgoCamera, TrackRaster, render_frame
+from racelab.sim.camera import BOX_SHADE, EGO_SHADE, TRAIL_RGB, EgoCamera, TrackRaster, render_frame
 
 INNER_M, OUTER_M, MIDDLE_M = 10.0, 16.0, 13.0
 RESOLUTION_M = 0.05

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from racelab.track import load_track, track_names
+from racelab.sim.track import load_track, track_names
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -119,6 +119,6 @@ def test_use_exercise_falls_back_to_the_reference_once(capsys):
     assert wrapped(10.0, 1.0, 1.0) == pytest.approx(-0.0996686524911620)
     wrapped(5.0, 1.0, 1.0)
     out = capsys.readouterr().out
-    assert out.count("unfinished") == 1 and "racelab.vehicle:slip_angle" in out
+    assert out.count("unfinished") == 1 and "racelab.sim.vehicle:slip_angle" in out
     with pytest.raises(ValueError, match="no exercise"):
         use_exercise(slip_angle, "9.9")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from racelab.demos import (DEMO_SCHEMA, SCHEMA_VERSION, collect_demonstrations, lap_time_stats,
+from racelab.experiments.demos import (DEMO_SCHEMA, SCHEMA_VERSION, collect_demonstrations, lap_time_stats,
                            load_demonstrations, save_demonstrations)
 
 

@@ -1,9 +1,9 @@
 """The classical controllers on every shipped track: what the baseline promises."""
 import pytest
 
-from racelab.drive import drive
-from racelab.track import Track, track_names
-from racelab.track_generator import random_track
+from racelab.experiments.drive import drive
+from racelab.sim.track import Track, track_names
+from racelab.sim.track_generator import random_track
 
 
 @pytest.mark.parametrize("name", track_names())

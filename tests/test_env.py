@@ -8,8 +8,8 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import racelab
-from racelab.env import SENSORS
-from racelab.track import load_track, track_names
+from racelab.envs.env import SENSORS
+from racelab.sim.track import load_track, track_names
 
 IDS = list(racelab.ENV_IDS)
 INFO_KEYS = {"progress", "lap_count", "lap_times", "checkpoint", "contact", "off_track", "tires_off", "speed",

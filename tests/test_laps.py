@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from racelab.laps import LapCounter
+from racelab.sim.laps import LapCounter
 
 L = 100.0
 

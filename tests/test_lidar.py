@@ -1,12 +1,12 @@
-"""racelab.lidar: the fast scan must equal brute_force_scan on every beam, under both strategies."""
+"""racelab.sim.lidar: the fast scan must equal brute_force_scan on every beam, under both strategies."""
 
 import math
 
 import numpy as np
 import pytest
 
-from racelab import lidar as lidar_module
-from racelab.lidar import Lidar, SegmentIndex, brute_force_scan
+from racelab.sim import lidar as lidar_module
+from racelab.sim.lidar import Lidar, SegmentIndex, brute_force_scan
 
 TOLERANCE = 1e-9
 

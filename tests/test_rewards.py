@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from racelab.rewards import PRESETS, TERMS, Reward, StepFacts
+from racelab.envs.rewards import PRESETS, TERMS, Reward, StepFacts
 
 
 def facts(**changes) -> StepFacts:

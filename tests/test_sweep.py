@@ -2,8 +2,8 @@ import json
 
 import pytest
 
-import racelab.sweep as sweep_module
-from racelab.sweep import Run, chapter08, pending, report, sweep
+import racelab.experiments.sweep as sweep_module
+from racelab.experiments.sweep import Run, chapter08, pending, report, sweep
 
 
 def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racelab import track_drawings
-from racelab.track import Track, TrackFileError, load_track, track_names
-from racelab.track_generator import drivability_problem, main as generator_main, random_track
+from racelab.sim import track_drawings
+from racelab.sim.track import Track, TrackFileError, load_track, track_names
+from racelab.sim.track_generator import drivability_problem, main as generator_main, random_track
 
 # The published figures, kept here independently of track_drawings' own table:
 # name: (centerline length m, min width m, max width m, clockwise, where the figures come from)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from racelab.training import env_kwargs, evaluate_checkpoint, train_run
+from racelab.experiments.training import env_kwargs, evaluate_checkpoint, train_run
 
 
 @pytest.mark.timeout(240)
@@ -17,7 +17,7 @@ def test_train_writes_a_checkpoint_log_and_provenance_then_evaluate_reads_them(t
     assert saved["steps"] == 300 and saved["seed"] == 1 and saved["algorithm"] == algorithm
     assert saved["env_steps_per_s"] > 0 and "commit" in saved and record == saved
     # Called from Python (here pytest), the record names the call, not the caller's argv.
-    assert saved["command"].startswith(f"racelab.training.train_run({algorithm!r}, 'racelab/SparseRace-v0', "
+    assert saved["command"].startswith(f"racelab.experiments.training.train_run({algorithm!r}, 'racelab/SparseRace-v0', "
                                        "'silverstone1967', steps=300, seed=1") and "hidden=(32, 32)" in saved["command"]
     result = evaluate_checkpoint(tmp_path / "model.pt", episodes=2)
     assert {"track", "controller", "completion_rate", "mean_lap_time_s", "episodes"} <= set(result)

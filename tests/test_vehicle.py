@@ -3,9 +3,9 @@ import math
 import pymunk
 import pytest
 
-from racelab.vehicle import (DEEPRACER, F1TENTH, G, body_forces, friction_circle, longitudinal_forces,
+from racelab.sim.vehicle import (DEEPRACER, F1TENTH, G, body_forces, friction_circle, longitudinal_forces,
                              resistance_force, slip_angle, steering_servo, vehicle_preset)
-from racelab.world import Car
+from racelab.sim.world import Car
 
 P = F1TENTH
 

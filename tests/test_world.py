@@ -2,8 +2,8 @@ import numpy as np
 import pymunk
 import pytest
 
-from racelab.track import load_track, track_names
-from racelab.world import WALL, World
+from racelab.sim.track import load_track, track_names
+from racelab.sim.world import WALL, World
 
 
 @pytest.mark.parametrize("runoff", [0.0, 1.0])

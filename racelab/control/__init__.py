@@ -11,7 +11,7 @@ normalised [motor, steering] action:
 """
 from racelab.control.follow_the_gap import FollowTheGap, best_point, preprocess, safety_bubble, widest_gap
 from racelab.control.mpc import MPC, MPCWeights, kinematic_bicycle_step, linearise
-from racelab.path import ClosedPath
+from racelab.sim.path import ClosedPath
 from racelab.control.pure_pursuit import PurePursuit, pure_pursuit_steering
 from racelab.control.racing_line import (RacingLine, SpeedLimits, acceleration_profile, centerline,
                                          minimum_curvature_line, speed_profile)

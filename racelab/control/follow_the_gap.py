@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from racelab.path import wrap_angle
+from racelab.sim.path import wrap_angle
 
 
 def preprocess(scan_m: np.ndarray, max_range: float, window: int = 1) -> np.ndarray:

@@ -50,7 +50,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sparse
 
-from racelab.path import ClosedPath, wrap_angle
+from racelab.sim.path import ClosedPath, wrap_angle
 
 NX, NU = 4, 2  # state (x, y, yaw, v), input (a, delta)
 YAW, SPEED = 2, 3

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from racelab.path import ClosedPath, wrap_angle
+from racelab.sim.path import ClosedPath, wrap_angle
 
 
 def pure_pursuit_steering(alpha: float, lookahead: float, wheelbase: float) -> float:

@@ -58,8 +58,8 @@ import scipy.sparse as sparse
 from scipy.interpolate import CubicSpline
 from numba import njit
 
-from racelab.path import wrap_angle
-from racelab.track import Track
+from racelab.sim.path import wrap_angle
+from racelab.sim.track import Track
 
 CSV_HEADER = "s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2"
 MAX_QP_POINTS = 3000

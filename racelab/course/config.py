@@ -13,7 +13,7 @@ import json
 import os
 
 from racelab.paths import REPO_DIR
-from racelab.track import Track, load_track
+from racelab.sim.track import Track, load_track
 
 COURSE_FILE = REPO_DIR / "notebooks" / "course.json"
 

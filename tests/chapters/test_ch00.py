@@ -1,9 +1,9 @@
-"""Chapter 00 exercises: the tire model's pieces (racelab.vehicle)."""
+"""Chapter 00 exercises: the tire model's pieces (racelab.sim.vehicle)."""
 
 import pytest
 
 from racelab.course.grading import check_cases
-from racelab.vehicle import DEEPRACER, F1TENTH
+from racelab.sim.vehicle import DEEPRACER, F1TENTH
 
 CHAPTER = 0
 

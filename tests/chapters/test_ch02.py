@@ -1,10 +1,10 @@
-"""Chapter 02 exercises: reward terms of paper 002 (DeepRacer), as racelab.rewards defines them."""
+"""Chapter 02 exercises: reward terms of paper 002 (DeepRacer), as racelab.envs.rewards defines them."""
 import math
 
 import pytest
 
 from racelab.course.grading import check_cases
-from racelab.rewards import DEFAULT_PARAMS, StepFacts
+from racelab.envs.rewards import DEFAULT_PARAMS, StepFacts
 
 CHAPTER = 2
 

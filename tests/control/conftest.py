@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from racelab.control import centerline, kinematic_bicycle_step, minimum_curvature_line, to_action
-from racelab.track import Track
+from racelab.sim.track import Track
 
 # The F1TENTH car of paper 001 (Table 3.4) and the plant's motor: what motor = +-1 does.
 WHEELBASE = 0.33

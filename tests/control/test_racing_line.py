@@ -3,7 +3,7 @@ import pytest
 
 from racelab.control import RacingLine, SpeedLimits, centerline, minimum_curvature_line, speed_profile
 from racelab.control.racing_line import CSV_HEADER
-from racelab.track import Track
+from racelab.sim.track import Track
 
 LIMITS = dict(v_max=6.0, a_lat_max=5.0, a_long_max=3.0, a_brake_max=4.0)
 TOLERANCE = 1e-9

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
-from racelab.drive import controller_policy
+from racelab.experiments.drive import controller_policy
 
 SCHEMA_VERSION = 1
 DEMO_SCHEMA = {

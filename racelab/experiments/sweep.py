@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.demos import ENV_ID
+from racelab.experiments.demos import ENV_ID
 from racelab.paths import DATA_DIR, REPO_DIR
 from racelab.rollout import rollout
 
@@ -204,8 +204,8 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
     """Markdown: Table I's analog (each algorithm's best model beside paper 000's numbers and the
     demonstrations'), every run's cost and outcome, and the λ sweep. With `figures` (a folder),
     also Fig. 4's, Fig. 5b's and Fig. 6's analogs, named as in `FIGURES`."""
-    from racelab.demos import lap_time_stats, load_demonstrations
-    from racelab.training import default_demos
+    from racelab.experiments.demos import lap_time_stats, load_demonstrations
+    from racelab.experiments.training import default_demos
 
     runs = recorded_runs(experiment)
     main = [r for r in runs if r["lam"] is None]
@@ -344,8 +344,8 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
     import matplotlib.pyplot as plt
 
     from racelab.agents.sac import SAC
-    from racelab.drive import controller_policy
-    from racelab.plots import plot_trajectories
+    from racelab.experiments.drive import controller_policy
+    from racelab.experiments.plots import plot_trajectories
 
     panels = []
     fig, axes = plt.subplots(len(tracks), 1, figsize=(12, 3.5 * len(tracks)), squeeze=False)

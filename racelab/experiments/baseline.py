@@ -6,8 +6,8 @@ random place on its own line (a full lap from there) so that the runs differ.
 """
 from __future__ import annotations
 
-from racelab.drive import drive, summarise
-from racelab.track import load_track
+from racelab.experiments.drive import drive, summarise
+from racelab.sim.track import load_track
 
 PAPER001_TRACKS = ("columbia", "austria", "treitlstrasse", "ciirc")
 CONFIGURATIONS = (("ftg", "center"), ("pure_pursuit", "center"), ("pure_pursuit", "race"), ("mpc", "center"),
@@ -27,7 +27,7 @@ def baseline_table(tracks=None, runs: int = 5, seed: int = 0, plot: str | None =
             rows.append(row)
             panels[(controller, line, name)] = (f"{controller} ({line}) on {name}", episodes, track)
     if plot:
-        from racelab.plots import plot_trajectories
+        from racelab.experiments.plots import plot_trajectories
 
         names = tracks or PAPER001_TRACKS
         figure = [panels[("ftg", "center", n)] for n in names] + [panels[("pure_pursuit", "race", n)] for n in names]

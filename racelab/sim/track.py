@@ -15,7 +15,7 @@ it at equal arc-length steps ``ds`` (about 0.1 m) and derive, per resampled poin
   (positive for a left turn);
 - left / right boundaries ``c_i +/- w_i * n_i`` with the unit left normal ``n_i = (-sin psi_i, cos psi_i)``.
 
-The Frenet projection of a point p (racelab.path) returns the progress ``s`` of its nearest
+The Frenet projection of a point p (racelab.sim.path) returns the progress ``s`` of its nearest
 centerline point and the signed lateral offset ``d`` (positive to the left of the driving
 direction).
 """
@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 from scipy.interpolate import CubicSpline
 
-from racelab.path import ClosedPath, nearest_segment, ring_segments, wrap_angle
+from racelab.sim.path import ClosedPath, nearest_segment, ring_segments, wrap_angle
 from racelab.paths import TRACKS_DIR
 
 MIN_POINTS = 5

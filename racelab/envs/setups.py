@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from gymnasium.wrappers import FrameStackObservation
 
-from racelab.env import RaceEnv
-from racelab.track import load_track
-from racelab.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions
+from racelab.envs.env import RaceEnv
+from racelab.sim.track import load_track
+from racelab.envs.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions
 
 # Paper 001: F1TENTH car, 1080-beam 270 deg lidar over 0.06-10 m as the only observation,
 # [motor, steering] actions, 0.01 s physics step, walls (contact ends the episode).

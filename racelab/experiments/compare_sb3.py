@@ -1,7 +1,7 @@
 """Our SAC against Stable-Baselines3's SAC: same env, budget, networks, batch and one torch thread.
 
-    python -m racelab.agents.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
-    python -m racelab.agents.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
+    python -m racelab.experiments.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
+    python -m racelab.experiments.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
 
 ``--env-kwargs`` (JSON) goes to ``gymnasium.make``; racelab's ids are registered on import.
 
@@ -30,7 +30,7 @@ from stable_baselines3 import SAC as SB3SAC
 import racelab  # noqa: F401  (registers the racelab/... ids)
 from racelab.agents.common import evaluate
 from racelab.agents.sac import SACConfig, train
-from racelab.provenance import provenance
+from racelab.experiments.provenance import provenance
 
 EVAL_SEED = 10_000
 
@@ -105,7 +105,7 @@ def main(argv=None) -> dict:
         runs = [r for r in results["runs"] if r["impl"] == name]
         results.setdefault("summary", {})[name] = {k: float(np.mean([r[k] for r in runs]))
                                                    for k in ("mean_return", "steps_per_s", "steps_per_cpu_s")}
-    call = " ".join(["python -m racelab.agents.compare_sb3", *(sys.argv[1:] if argv is None else argv)])
+    call = " ".join(["python -m racelab.experiments.compare_sb3", *(sys.argv[1:] if argv is None else argv)])
     results = {"provenance": provenance(time.perf_counter() - start, call=call), **results}
     if args.json:
         print(json.dumps(results, indent=2))

@@ -21,10 +21,14 @@ def git_commit() -> str:
     return out.stdout.strip() + ("+uncommitted changes" if dirty else "") if out.returncode == 0 else "unknown"
 
 
+# `python -m racelab` runs racelab/__main__.py; the console script is called `racelab`.
+_MAIN_MODULE = Path(__file__).resolve().parent.parent / "__main__.py"
+
+
 def command_line(call: str | None = None) -> str:
     """The `python -m racelab ...` command that is running; from anywhere else (a notebook, a
     script), `call`, the Python call that made the result, since sys.argv then says nothing useful."""
-    if Path(sys.argv[0]).resolve() == Path(__file__).with_name("__main__.py").resolve() or call is None:
+    if Path(sys.argv[0]).resolve() == _MAIN_MODULE or Path(sys.argv[0]).name == "racelab" or call is None:
         return " ".join(["python -m racelab", *sys.argv[1:]])
     return call
 

@@ -14,10 +14,10 @@ import numpy as np
 import racelab  # noqa: F401  (registers the ids)
 from racelab.control import (MPC, CONTROLLERS, FollowTheGap, PurePursuit, SpeedLimits, centerline,
                              minimum_curvature_line, to_action)
-from racelab.path import ClosedPath
+from racelab.sim.path import ClosedPath
 from racelab.rollout import Episode, rollout
-from racelab.track import load_track
-from racelab.vehicle import G, VehicleParams
+from racelab.sim.track import load_track
+from racelab.sim.vehicle import G, VehicleParams
 
 LINES = ("center", "race")
 DEEPRACER_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")

@@ -45,9 +45,9 @@ def env_steps_per_second(env_id: str, kwargs: dict, steps: int, seed: int = 0) -
 
 def physics_steps_per_second(steps: int, seed: int = 0) -> dict:
     """One car's tire model and pymunk step on the default track, random commands, no sensors."""
-    from racelab.track import load_track
-    from racelab.vehicle import F1TENTH
-    from racelab.world import World
+    from racelab.sim.track import load_track
+    from racelab.sim.vehicle import F1TENTH
+    from racelab.sim.world import World
 
     track = load_track("default")
     world = World(track, 0.0)
@@ -67,7 +67,7 @@ CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursui
 
 def controller_cost(controller: str, line: str, steps: int) -> dict:
     """Time per controller call while it drives the F1Tenth-v0 setup on the default track (the env step excluded)."""
-    from racelab.drive import controller_policy, make_drive_env
+    from racelab.experiments.drive import controller_policy, make_drive_env
 
     env = make_drive_env("default")
     policy, _ = controller_policy(controller, env, line)

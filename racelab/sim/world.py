@@ -1,6 +1,6 @@
 """The physical world: a pymunk space with track walls, the cars, static obstacles and scripted bots.
 
-Every physics step, each car's tire forces (racelab.vehicle) are set on its rigid body and
+Every physics step, each car's tire forces (racelab.sim.vehicle) are set on its rigid body and
 pymunk integrates and resolves contacts. Walls are convex quads of thickness
 `WALL_THICKNESS_M` behind the boundary line, so a car moving less than that per step cannot
 tunnel through (0.5 m per 0.01 s step is 50 m/s, well above every preset's top speed); they
@@ -14,9 +14,9 @@ import numpy as np
 import pymunk
 from scipy.spatial import cKDTree
 
-from racelab.path import ring_segments
-from racelab.track import Track
-from racelab.vehicle import VehicleParams, body_forces, steering_servo
+from racelab.sim.path import ring_segments
+from racelab.sim.track import Track
+from racelab.sim.vehicle import VehicleParams, body_forces, steering_servo
 
 WALL_THICKNESS_M = 0.5
 MIN_WALL_THICKNESS_M = 0.05  # where another section of road is that close behind a wall

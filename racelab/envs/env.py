@@ -28,14 +28,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from racelab.camera import EgoCamera, TrackRaster, render_frame
-from racelab.laps import LapCounter
-from racelab.lidar import Lidar, SegmentIndex
-from racelab.path import ClosedPath, wrap_angle
-from racelab.rewards import Reward, StepFacts
-from racelab.track import load_track
-from racelab.vehicle import vehicle_preset
-from racelab.world import World
+from racelab.sim.camera import EgoCamera, TrackRaster, render_frame
+from racelab.sim.laps import LapCounter
+from racelab.sim.lidar import Lidar, SegmentIndex
+from racelab.sim.path import ClosedPath, wrap_angle
+from racelab.envs.rewards import Reward, StepFacts
+from racelab.sim.track import load_track
+from racelab.sim.vehicle import vehicle_preset
+from racelab.sim.world import World
 
 SENSORS = {
     "lidar": "ranges of the lidar beams (m, or a share of the range when lidar_normalize)",

@@ -19,11 +19,11 @@ import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
-from racelab.demos import load_demonstrations
+from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR
-from racelab.provenance import provenance
+from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
-from racelab.track import load_track
+from racelab.sim.track import load_track
 
 ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d")
 DEMO_DIR = DATA_DIR / "demos"
@@ -34,8 +34,8 @@ def env_kwargs(algorithm: str, track: str) -> dict:
     |v| (1 - beta e_y), e_y measured from the racing line."""
     kwargs = {"track": track}
     if algorithm == "sac_d":
-        from racelab.drive import reference_line
-        from racelab.vehicle import F1TENTH
+        from racelab.experiments.drive import reference_line
+        from racelab.sim.vehicle import F1TENTH
 
         kwargs.update(reward="dense", reference_line=reference_line(load_track(track), F1TENTH, "race").xy.tolist())
     return kwargs
@@ -75,7 +75,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
                            demonstrations=demonstrations, log_csv=out / "log.csv", progress=progress,
                            callback=keep_fastest)
     wall = time.perf_counter() - start
-    call = (f"racelab.training.train_run({algorithm!r}, {env_id!r}, {track!r}, steps={steps}, seed={seed}, "
+    call = (f"racelab.experiments.training.train_run({algorithm!r}, {env_id!r}, {track!r}, steps={steps}, seed={seed}, "
             f"out={str(out)!r}" + (f", demos={str(demos)!r}" if demos else "") + "".join(f", {k}={v!r}" for k, v in config.items()) + ")")
     record = provenance(wall, call=call, **base, steps=steps, fastest_training_lap=fastest if "env_step" in fastest else None,
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
@@ -89,7 +89,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
 def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000) -> dict:
     """Deterministic-policy episodes from the checkpoint's own env; the same JSON shape as `drive`."""
     from racelab.agents.sac import SAC
-    from racelab.drive import summarise
+    from racelab.experiments.drive import summarise
 
     agent = SAC.load(checkpoint)
     meta = agent.metadata

@@ -1,9 +1,9 @@
 """`python -m racelab quickstart`: Follow the Gap and pure pursuit each drive a lap, side by side."""
 from __future__ import annotations
 
-from racelab.drive import drive
-from racelab.plots import plot_trajectories
-from racelab.track import load_track
+from racelab.experiments.drive import drive
+from racelab.experiments.plots import plot_trajectories
+from racelab.sim.track import load_track
 
 RUNS = (("ftg", "center", "Follow the Gap (lidar only)"),
         ("pure_pursuit", "race", "Pure pursuit on the racing line"))

@@ -10,7 +10,7 @@ half widths everywhere, and parts of the loop that are not neighbours along it a
 radii apart. Otherwise the next draw is taken from the same generator, so a seed always gives the
 same track, bit for bit. The loops run counter-clockwise and start at the control point at angle ~0.
 
-    python -m racelab.track_generator --seed 7 --length 120 --width 2.2 --out /tmp/random7.csv
+    python -m racelab.sim.track_generator --seed 7 --length 120 --width 2.2 --out /tmp/random7.csv
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from racelab.track import Track, TrackFileError
+from racelab.sim.track import Track, TrackFileError
 
 MAX_DRAWS = 1000
 MIN_RADIUS_HALF_WIDTHS = 1.5   # tightest centerline radius, in half widths

@@ -5,7 +5,7 @@ scale), smoothed by Track's periodic cubic spline, then scaled uniformly so that
 the published length. The shapes are approximations drawn for this kit, not survey data; lengths
 (within 0.1 %) and widths are the published figures. Regenerate the files with
 
-    python -m racelab.track_drawings            # writes data/tracks/*.csv and prints a summary
+    python -m racelab.sim.track_drawings            # writes data/tracks/*.csv and prints a summary
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 from racelab.paths import TRACKS_DIR
-from racelab.track import Track
-from racelab.track_generator import fit_length, random_track, resample
+from racelab.sim.track import Track
+from racelab.sim.track_generator import fit_length, random_track, resample
 
 SPACING_M = 0.5          # distance between the points written to a file
 LENGTH_TOLERANCE = 1e-3  # written track length vs the published one
