@@ -1,59 +1,188 @@
-"""`RaceEnv`: the Gymnasium environment that every racelab setup is built from.
-
-Action: ``[motor, steering]`` in [-1, 1]^2 (float32). ``motor > 0`` accelerates, ``motor < 0``
-brakes and, once stopped, reverses (a target speed ``motor * v_max`` for the deepracer car);
-``steering`` is the commanded wheel angle as a share of the car's maximum, positive to the left.
-Actions outside the box are clipped to it; NaN or infinite actions raise ``ValueError``.
-
-Observation: the sensors named in ``sensors`` (see `SENSORS`), as a ``Dict`` space, or with
-``obs_format="flat"`` one float32 vector in the order given (a single sensor keeps its own
-shape, e.g. the camera image).
-
-Reset: ``reset(seed=..., options={"s": m, "d": m, "speed": m/s})`` may pin the spawn (any of
-the three); otherwise ``spawn`` decides.
-
-Episode: ``terminated`` when an event in ``terminate_on`` happens (``"crash"``: any contact;
-``"off_track"``: more than ``max_tires_off`` tires off; ``"laps"``: ``n_laps`` laps done;
-``"standstill"``: standing still for longer than ``standstill_s``); ``truncated`` after
-``max_time_s`` of simulated time.
-
-``info``: progress (laps since the spawn, fractional), lap_count, lap_times, checkpoint,
-contact, off_track, tires_off, speed, pose (x, y, yaw), s, d, time, steering, reward_terms.
+"""`RaceEnv`: the Gymnasium environment that every racelab setup is built from (see its docstring),
+and `validate_env_kwargs`: the allowed range of every one of its arguments, in one place.
 """
 from __future__ import annotations
 
+import inspect
 import math
+import numbers
+import os
+from dataclasses import fields
+from typing import Callable, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from racelab.envs.rewards import Reward, StepFacts
+from racelab.envs.sensors import SENSORS
 from racelab.sim.camera import EgoCamera, TrackRaster, render_frame
 from racelab.sim.laps import LapCounter
 from racelab.sim.lidar import Lidar, SegmentIndex
-from racelab.sim.path import ClosedPath, wrap_angle
-from racelab.envs.rewards import Reward, StepFacts
-from racelab.sim.track import load_track
-from racelab.sim.vehicle import vehicle_preset
-from racelab.sim.world import World
+from racelab.sim.path import ClosedPath
+from racelab.sim.track import Track, load_track
+from racelab.sim.vehicle import G, VehicleParams, vehicle_preset
+from racelab.sim.world import WALL_THICKNESS_M, World
 
-SENSORS = {
-    "lidar": "ranges of the lidar beams (m, or a share of the range when lidar_normalize)",
-    "velocity": "body-frame [vx, vy, yaw rate] (m/s, m/s, rad/s)",
-    "acceleration": "body-frame [ax, ay, yaw acceleration] over the last step",
-    "yaw_error": "heading minus the centerline tangent at the nearest point, in (-pi, pi]",
-    "contact": "1 if the car touched a wall, an obstacle or another car during the last step",
-    "curvature_preview": "centerline curvature (1/m) at preview_points points ahead, preview_spacing_m apart",
-    "previous_action": "the last [motor, steering] action applied",
-    "previous_steering": "the last steering command, in [-1, 1]",
-    "camera": "top-down grayscale image around the car, uint8 (height, width)",
-}
 TERMINATIONS = ("crash", "off_track", "laps", "standstill")
 SPAWNS = ("start", "random")
+RENDER_MODES = ("rgb_array",)
+# The farthest the car may travel in one physics step: half a wall, so a car that reaches a wall
+# within a step is less than half-way into it, and the contact pushes it back onto the road.
+MAX_STEP_TRAVEL_M = 0.5 * WALL_THICKNESS_M
+# The longest physics step in any case: the explicit tire step and pymunk's contacts are tested up
+# to it (tests/test_env.py); at 0.1 s a slow car can end up stuck inside a wall.
+MAX_PHYSICS_DT_S = 0.02
 
 
 class RaceEnv(gym.Env):
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    """A car on a closed track: race it for laps with the sensors, reward and rules you choose.
+
+    ## Description
+
+    A pymunk 2D world: the car is a rigid box driven by a dynamic single-track tire model
+    (`racelab.sim.vehicle`), the track (`racelab.sim.track`) is a centerline with a width on
+    each side, bounded by walls (0.5 m thick convex quads `runoff_m` beyond the boundary lines)
+    and/or by painted lines (``boundary="lines"``: leaving is counted per tire). Obstacles
+    (static boxes) and bots (kinematic cars driving the centerline) are optional. The papers'
+    setups are presets of this class (`racelab.envs.setups`, ids ``racelab/...-v0``).
+
+    ## Action space
+
+    ``Box(-1, 1, (2,), float32)``: ``[motor, steering]``.
+
+    - ``motor > 0`` drives (four-wheel drive, constant force then constant power, no force above
+      the car's ``v_max``); ``motor < 0`` brakes while the car rolls forward (the brake stops the
+      car, never reverses it within a physics step) and, once it is stopped (``vx <= 0.05 m/s``),
+      drives it backwards, up to ``v_reverse``. With the ``deepracer`` car the motor is a target
+      speed ``motor * v_max`` instead (so ``motor < 0`` also reverses).
+    - ``steering``: the commanded wheel angle as a share of the car's ``max_steer``, positive to
+      the left; the servo follows it at most ``max_steer_rate``.
+
+    Actions outside the box are clipped to it. An action that is not two real numbers (wrong
+    shape, strings, complex numbers, NaN or infinity) raises ``ValueError``.
+
+    ## Observation space
+
+    The sensors named in ``sensors`` (`racelab.envs.sensors.SENSORS`; each sensor's space is
+    built from the arguments below), as a ``Dict`` space, or with ``obs_format="flat"`` one
+    float32 ``Box`` in the order given (a single sensor keeps its own space, e.g. the uint8
+    camera image):
+
+    | sensor | shape | meaning |
+    | --- | --- | --- |
+    | lidar | (lidar_rays,) | ranges (m, or a share of lidar_range[1] when lidar_normalize) over lidar_fov_deg |
+    | velocity | (3,) | body-frame vx, vy (m/s), yaw rate (rad/s) |
+    | acceleration | (3,) | body-frame ax, ay (m/s^2), yaw acceleration (rad/s^2) over the last step |
+    | yaw_error | (1,) | heading minus the centerline tangent (rad), in (-pi, pi] |
+    | contact | (1,) | 1 if the car touched a wall, obstacle or car during the last step |
+    | curvature_preview | (preview_points,) | centerline curvature (1/m) ahead, preview_spacing_m apart |
+    | previous_action | (2,) | the last [motor, steering] applied |
+    | previous_steering | (1,) | the last steering command |
+    | camera | camera_size | top-down grayscale uint8 image around the car |
+
+    ## Rewards
+
+    ``r_t = sum_i w_i * term_i``: a preset name or a dict of weights (`racelab.envs.rewards`):
+    ``"progress"`` (paper 001: metres along the centerline, -0.001 per step, -1 per step standing
+    still), ``"sparse"`` (paper 000: 3 per checkpoint, ``t_standard - t`` at lap end, -5 with more
+    than ``max_tires_off`` tires off), ``"dense"`` (paper 000's ``|v| (1 - beta e_y)``, e_y from
+    ``reference_line``), ``"deepracer"`` (paper 002), ``"tiles"`` (paper 003: +1000/N per new tile,
+    -0.1 per step). ``info["reward_terms"]`` holds each weighted term.
+
+    ## Starting state
+
+    ``spawn="start"``: on the centerline at the start line (s = 0), pointing along the track;
+    ``spawn="random"``: a uniform random s, a lateral offset uniform in ``spawn_lateral`` of the
+    free half-width, the speed uniform in ``rolling_start_mps``. ``reset(seed=..., options={"s":
+    m, "d": m, "speed": m/s})`` pins any of the three; ``d`` must lie on the road and ``|speed|``
+    at most the car's top speed (the `validate_env_kwargs` bound). Obstacles are spread over the
+    lap beyond 15 % after the spawn, bots evenly around it.
+
+    ## Episode end
+
+    ``terminated`` when an event in ``terminate_on`` happens: ``"crash"`` (any contact),
+    ``"off_track"`` (more than ``max_tires_off`` tires outside the boundary lines), ``"laps"``
+    (``n_laps`` laps done), ``"standstill"`` (slower than ``standstill_mps`` for longer than
+    ``standstill_s``). ``truncated`` after ``max_time_s`` of simulated time. Stepping an ended
+    episode raises ``RuntimeError`` until ``reset()`` (Gymnasium's vector envs and SB3's
+    ``VecEnv`` reset ended episodes themselves).
+
+    ``info``: progress (laps since the spawn, fractional), lap_count, lap_times, checkpoint,
+    contact, off_track, tires_off, speed, velocity, pose (x, y, yaw), steering, s, d, time,
+    reward_terms.
+
+    ## Arguments
+
+    Every argument is checked at construction by `validate_env_kwargs` (an error names the
+    argument, the value and the allowed range).
+
+    | name | type | unit | default | meaning |
+    | --- | --- | --- | --- | --- |
+    | track | str, path or Track | - | "default" | a shipped track name (``racelab tracks``) or a CSV file |
+    | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
+    | direction | str | - | "forward" | "forward" or "reverse" (drive the track the other way) |
+    | sensors | tuple of str | - | ("lidar", "velocity") | the observation's sensors, see above |
+    | obs_format | str | - | "dict" | "dict" or "flat" (one vector; not the camera with others) |
+    | lidar_rays | int | - | 1080 | lidar beams, >= 1 |
+    | lidar_fov_deg | float | deg | 270.0 | lidar field of view, (0, 360], centred ahead |
+    | lidar_range | (float, float) | m | (0.06, 10.0) | (min, max) reading, 0 <= min < max |
+    | lidar_normalize | bool | - | False | divide readings by the max range |
+    | lidar_noise_std | float | m | 0.0 | std of Gaussian noise added to each reading (then clipped) |
+    | lidar_sees | str | - | "walls" | "walls" (wall faces) or "lines" (the boundary lines) |
+    | camera_size | (int, int) | px | (96, 96) | camera image (height, width) |
+    | camera_view_m | float | m | 8.0 | width of the ground the camera sees |
+    | camera_car_row | float | - | 0.75 | the car's row as a share of the image height (0 top, 1 bottom) |
+    | preview_points | int | - | 30 | curvature preview points |
+    | preview_spacing_m | float | m | 2.0 | spacing of the preview points along the centerline |
+    | reward | str or dict | - | "progress" | reward preset or {term: weight} |
+    | reward_params | dict or None | - | None | reward parameters (t_standard, beta, d_safe, ...) |
+    | physics_dt | float | s | 0.01 | physics step, at most the car's wall bound (see below) |
+    | action_repeat | int | - | 1 | physics steps per action (control step = physics_dt * action_repeat) |
+    | boundary | str | - | "walls" | "walls" (contact) or "lines" (tires off counted) |
+    | runoff_m | float or None | m | 0.0 | walls this far beyond the lines; None: no walls (boundary "lines") |
+    | spawn | str | - | "start" | "start" or "random" |
+    | spawn_lateral | float | - | 0.5 | share of the free half-width a random spawn may use, [0, 1] |
+    | rolling_start_mps | (float, float) | m/s | (0.0, 0.0) | spawn speed range (low, high), 0 <= low <= high <= top speed |
+    | terminate_on | tuple of str | - | ("crash", "laps") | events that end the episode, see above |
+    | n_laps | int | - | 1 | laps for "laps", >= 1 |
+    | max_time_s | float | s | 120.0 | simulated time before truncation |
+    | standstill_s | float | s | 1.0 | how long the car may stand still |
+    | standstill_mps | float | m/s | 0.1 | below this speed the car stands still |
+    | max_tires_off | int | - | 2 | tires (0-3) allowed off the track before "off_track" |
+    | n_checkpoints | int | - | 10 | checkpoints per lap (lap counting, sparse reward), >= 1 |
+    | n_tiles | int | - | 0 | reward tiles per lap (0: none) |
+    | obstacles | int | - | 0 | static boxes on the track |
+    | obstacle_size_m | (float, float) | m | (0.3, 0.2) | obstacle (length, width) |
+    | bots | int | - | 0 | scripted cars on the centerline |
+    | bot_speed_mps | float | m/s | 0.5 | the bots' speed, at most the car's top speed |
+    | domain_randomization | dict or None | - | None | {car parameter: (low, high) factor}, drawn at every reset |
+    | reference_line | (n, 2) array or None | m | None | the line the dense reward's e_y is measured from |
+    | render_mode | str or None | - | None | "rgb_array" or None |
+
+    **No tunnelling.** The car's top speed ``v_top`` is its ``v_max`` (``v_reverse`` if larger)
+    at the highest ``domain_randomization`` factor: above it the motor gives no force, and
+    brakes, drag and rolling resistance only slow the car. In one physics step the tires'
+    friction circles (at most ``mu m g`` in all) and the motor (at most ``m max_accel``) add at
+    most ``(max_accel + mu g) physics_dt`` to the speed, and contacts are inelastic. So with
+    ``(v_top + (max_accel + mu g) physics_dt) physics_dt <= MAX_STEP_TRAVEL_M`` (half the
+    0.5 m wall) the car enters a wall less than half-way within a step and is pushed back
+    onto the road. The spawn speed (``rolling_start_mps``, ``options["speed"]``) and the bots'
+    speed are at most ``v_top``. That bounds ``physics_dt`` to 0.0123 s for the f1tenth car
+    (v_max 20 m/s) and 0.103 s for the deepracer car (1 m/s); in any case it is at most
+    ``MAX_PHYSICS_DT_S`` = 0.02 s, the longest step the explicit tire model and pymunk's
+    contacts are tested with (at 0.1 s the deepracer car can get stuck inside a wall).
+    `max_physics_dt` computes the bound. (Where two sections of road run close together a wall
+    is thinner; crossing it lands on the other section, not outside the track.)
+
+    ## Version history
+
+    - v0 (``racelab/Race-v0``, ``F1Tenth-v0``, ``SparseRace-v0``, ``DeepRacer-v0``,
+      ``TileRace-v0``): the first version. Within v0: the lateral tire force is multiplied by
+      mu as in the F1TENTH gym model (about 5 % stiffer tires with the f1tenth car, mu = 1.0489);
+      every argument is validated; stepping an ended episode raises.
+    """
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
     def __init__(
         self,
@@ -98,140 +227,81 @@ class RaceEnv(gym.Env):
         reference_line=None,
         render_mode: str | None = None,
     ):
-        self.track = load_track(track)
-        if direction not in ("forward", "reverse"):
-            raise ValueError(f"direction must be 'forward' or 'reverse', got {direction!r}")
-        if direction == "reverse":
+        # Every argument, checked and in its normal form (tuples, floats, ints).
+        c = validate_env_kwargs({k: v for k, v in locals().items() if k not in ("self", "__class__")})
+        self.config = c
+        self.track = load_track(c["track"])
+        if c["direction"] == "reverse":
             self.track = self.track.reversed()
-        self.car_params = vehicle_preset(car)
-        self.sensors = tuple(sensors)
-        unknown = [s for s in self.sensors if s not in SENSORS]
-        if unknown or not self.sensors:
-            raise ValueError(f"unknown sensor(s) {unknown or 'none given'}; known sensors: {', '.join(SENSORS)}")
-        _choose("obs_format", obs_format, ("dict", "flat"))
-        _choose("boundary", boundary, ("walls", "lines"))
-        _choose("spawn", spawn, SPAWNS)
-        _choose("lidar_sees", lidar_sees, ("walls", "lines"))
-        bad = [t for t in terminate_on if t not in TERMINATIONS]
-        if bad:
-            raise ValueError(f"unknown termination(s) {bad}; known: {', '.join(TERMINATIONS)}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        for name, value in (("physics_dt", physics_dt), ("max_time_s", max_time_s)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value}")
-        if int(action_repeat) < 1:
-            raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
-        if boundary == "walls" and runoff_m is None:
-            raise ValueError("boundary='walls' needs walls: give runoff_m (0 puts them on the boundary lines)")
-        if not 0.0 <= spawn_lateral <= 1.0:
-            raise ValueError(f"spawn_lateral must be in [0, 1] (the share of the free width used), got {spawn_lateral}")
-        self.obs_format, self.boundary, self.spawn, self.spawn_lateral = obs_format, boundary, spawn, spawn_lateral
-        self.physics_dt, self.action_repeat = float(physics_dt), int(action_repeat)
+        self.car_params = vehicle_preset(c["car"])
+        self.sensors = c["sensors"]
+        self.obs_format, self.boundary, self.spawn = c["obs_format"], c["boundary"], c["spawn"]
+        self.spawn_lateral = c["spawn_lateral"]
+        self.physics_dt, self.action_repeat = c["physics_dt"], c["action_repeat"]
         self.dt = self.physics_dt * self.action_repeat
-        self.rolling_start_mps = rolling_start_mps
-        self.terminate_on = frozenset(terminate_on)
-        self.n_laps, self.max_time_s = n_laps, max_time_s
-        self.standstill_s, self.standstill_mps, self.max_tires_off = standstill_s, standstill_mps, max_tires_off
-        self.n_checkpoints, self.n_tiles = n_checkpoints, n_tiles
-        self.n_obstacles, self.obstacle_size_m = obstacles, obstacle_size_m
-        self.n_bots, self.bot_speed_mps = bots, bot_speed_mps
-        self.domain_randomization = dict(domain_randomization or {})
-        for key, (low, high) in self.domain_randomization.items():
-            if not hasattr(self.car_params, key) or not 0 < low <= high:
-                raise ValueError(f"domain_randomization[{key!r}] = {(low, high)}: needs a car parameter and "
-                                 f"0 < low <= high factors")
-        self.reward_fn = Reward(reward, {"max_tires_off": max_tires_off, **(reward_params or {})})
+        self.rolling_start_mps = c["rolling_start_mps"]
+        self.terminate_on = frozenset(c["terminate_on"])
+        self.n_laps, self.max_time_s = c["n_laps"], c["max_time_s"]
+        self.standstill_s, self.standstill_mps, self.max_tires_off = (c["standstill_s"], c["standstill_mps"],
+                                                                      c["max_tires_off"])
+        self.n_checkpoints, self.n_tiles = c["n_checkpoints"], c["n_tiles"]
+        self.n_obstacles, self.obstacle_size_m = c["obstacles"], c["obstacle_size_m"]
+        self.n_bots, self.bot_speed_mps = c["bots"], c["bot_speed_mps"]
+        self.domain_randomization = c["domain_randomization"]
+        self.top_speed = top_speed(self.car_params, self.domain_randomization)
+        self.reward_fn = Reward(c["reward"], {"max_tires_off": self.max_tires_off, **c["reward_params"]})
         # The line the dense reward's e_y is measured from (paper 000's SAC-d): (n, 2) points, e.g. a
         # racing line from racelab.control; the centerline when None.
-        self.reference = None if reference_line is None else ClosedPath(np.asarray(reference_line, dtype=np.float64))
-        self.render_mode = render_mode
+        self.reference = None if c["reference_line"] is None else ClosedPath(c["reference_line"])
+        self.render_mode = c["render_mode"]
 
+        runoff_m = c["runoff_m"]
         self.world = World(self.track, runoff_m)
         line_segments = self.track.boundary_segments(0.0)
-        seen = self.world.wall_segments if (lidar_sees == "walls" and runoff_m is not None) else line_segments
+        seen = self.world.wall_segments if (c["lidar_sees"] == "walls" and runoff_m is not None) else line_segments
         self.lidar_index = SegmentIndex(seen)
-        self.lidar = Lidar(lidar_rays, math.radians(lidar_fov_deg), *lidar_range)
-        self.lidar_normalize, self.lidar_noise_std = lidar_normalize, lidar_noise_std
-        self.preview_offsets = preview_spacing_m * np.arange(1, preview_points + 1)
+        self.lidar = Lidar(c["lidar_rays"], math.radians(c["lidar_fov_deg"]), *c["lidar_range"])
+        self.lidar_normalize, self.lidar_noise_std = c["lidar_normalize"], c["lidar_noise_std"]
+        self.preview_offsets = c["preview_spacing_m"] * np.arange(1, c["preview_points"] + 1)
+        self.camera_size = c["camera_size"]
         self._raster = None
         self.camera = None
         if "camera" in self.sensors:
+            height, width = self.camera_size
             # Raster pixels as large as camera pixels, so the painted lines never fall between samples.
-            self._raster = TrackRaster(self.track.left, self.track.right, camera_view_m / camera_size[1],
-                                       tile_edges=n_tiles)
-            self.camera = EgoCamera(self._raster, camera_size[1], camera_size[0], camera_view_m, camera_car_row,
+            self._raster = TrackRaster(self.track.left, self.track.right, c["camera_view_m"] / width,
+                                       tile_edges=self.n_tiles)
+            self.camera = EgoCamera(self._raster, width, height, c["camera_view_m"], c["camera_car_row"],
                                     ego_length_m=self.car_params.length, ego_width_m=self.car_params.width)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self._spaces = self._sensor_spaces(camera_size, lidar_range, preview_points)
-        if obs_format == "dict":
-            self.observation_space = spaces.Dict({k: self._spaces[k] for k in self.sensors})
+        self._spaces = {name: SENSORS[name].space(self) for name in self.sensors}
+        self._readers = [(name, SENSORS[name].read) for name in self.sensors]
+        if self.obs_format == "dict":
+            self.observation_space = spaces.Dict(self._spaces)
         elif len(self.sensors) == 1:
             self.observation_space = self._spaces[self.sensors[0]]
         else:
-            if "camera" in self.sensors:
-                raise ValueError("obs_format='flat' cannot join the camera image with other sensors; use 'dict'")
             parts = [self._spaces[k] for k in self.sensors]
             self.observation_space = spaces.Box(np.concatenate([p.low for p in parts]),
                                                 np.concatenate([p.high for p in parts]), dtype=np.float32)
             ends = np.cumsum([p.shape[0] for p in parts])
-            self._flat_slices = [(k, slice(e - p.shape[0], e)) for k, p, e in zip(self.sensors, parts, ends)]
+            self._flat_slices = [(read, slice(e - p.shape[0], e)) for (_, read), p, e in zip(self._readers, parts, ends)]
             self._flat_buffer = np.zeros(ends[-1], dtype=np.float32)
         self.car = None
+        self._ended = None  # why the last episode ended ("terminated"/"truncated"), None while it runs
 
-    # ------------------------------------------------------------------ spaces and sensors
-
-    def _sensor_spaces(self, camera_size, lidar_range, preview_points) -> dict:
-        def box(n, low=-np.inf, high=np.inf):
-            return spaces.Box(low, high, shape=(n,), dtype=np.float32)
-
-        lidar_low, lidar_high = (lidar_range[0] / lidar_range[1], 1.0) if self.lidar_normalize else lidar_range
-        return {
-            "lidar": box(self.lidar.angles.size, lidar_low, lidar_high),
-            "velocity": box(3),
-            "acceleration": box(3),
-            "yaw_error": box(1, -np.pi, np.pi),
-            "contact": box(1, 0.0, 1.0),
-            "curvature_preview": box(preview_points),
-            "previous_action": box(2, -1.0, 1.0),
-            "previous_steering": box(1, -1.0, 1.0),
-            "camera": spaces.Box(0, 255, shape=tuple(camera_size), dtype=np.uint8),
-        }
+    # ------------------------------------------------------------------ sensors
 
     def _sense(self):
         if self.obs_format == "dict":
-            return {name: np.asarray(self._sensor_value(name), dtype=self._spaces[name].dtype) for name in self.sensors}
+            return {name: np.asarray(read(self), dtype=self._spaces[name].dtype) for name, read in self._readers}
         if len(self.sensors) == 1:
-            return np.asarray(self._sensor_value(self.sensors[0]), dtype=self.observation_space.dtype)
+            return np.asarray(self._readers[0][1](self), dtype=self.observation_space.dtype)
         buffer = self._flat_buffer  # filled in place: one small write per sensor, one copy out
-        for name, part in self._flat_slices:
-            buffer[part] = self._sensor_value(name)
+        for read, part in self._flat_slices:
+            buffer[part] = read(self)
         return buffer.copy()
-
-    def _sensor_value(self, name: str):
-        car = self.car
-        if name == "lidar":
-            scan = self.lidar.scan(car.x, car.y, car.yaw, self.lidar_index, self._dynamic_segments(), out=self._scan)
-            if self.lidar_noise_std > 0:
-                scan = np.clip(scan + self.np_random.normal(0.0, self.lidar_noise_std, scan.shape),
-                               self.lidar.min_range, self.lidar.max_range)
-            return scan / self.lidar.max_range if self.lidar_normalize else scan
-        if name == "velocity":
-            return self._velocity
-        if name == "acceleration":
-            return self._acceleration
-        if name == "yaw_error":
-            return (wrap_angle(car.yaw - self.track.heading[self._index]),)
-        if name == "contact":
-            return (float(self._contact),)
-        if name == "curvature_preview":
-            return self.track.interpolate(self.track.curvature, self._s + self.preview_offsets)
-        if name == "previous_action":
-            return self._last_action
-        if name == "previous_steering":
-            return self._last_action[1:]
-        return self.camera.capture(car.x, car.y, car.yaw, self.world.other_boxes(exclude=car))
 
     def _dynamic_segments(self):
         boxes = self.world.other_boxes(exclude=self.car)
@@ -269,10 +339,14 @@ class RaceEnv(gym.Env):
         unknown = sorted(set(options) - {"s", "d", "speed"})
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; known: 's', 'd', 'speed'")
-        s0, d0, speed = (float(options.get(k, v)) for k, v in (("s", s0), ("d", d0), ("speed", speed)))
+        s0, d0, speed = (_reset_option(k, options.get(k, v)) for k, v in (("s", s0), ("d", d0), ("speed", speed)))
         i = int(track.index_at(s0))
-        if not (math.isfinite(s0) and -track.w_right[i] < d0 < track.w_left[i] and math.isfinite(speed)):
-            raise ValueError(f"reset options put the car off the track: s={s0}, d={d0}, speed={speed}")
+        if not -track.w_right[i] < d0 < track.w_left[i]:
+            raise ValueError(f"reset option d={d0} puts the car off the track: at s={s0} m, d must lie in "
+                             f"({-track.w_right[i]:.3f}, {track.w_left[i]:.3f}) m")
+        if abs(speed) > self.top_speed:
+            raise ValueError(f"reset option speed={speed} m/s exceeds the {params.name} car's top speed "
+                             f"{self.top_speed:g} m/s (the bound that keeps it from tunnelling through walls)")
         x, y, psi = track.pose_at(s0, d0)
         self.car.place(x, y, psi, speed)
         self._place_obstacles_and_bots(rng, s0)
@@ -291,6 +365,7 @@ class RaceEnv(gym.Env):
         self._visited[self._tile(self._s)] = True
         self._scan = np.empty(self.lidar.angles.size)
         self._trail = [(x, y)]
+        self._ended = None
         return self._sense(), self._info({})
 
     def _place_obstacles_and_bots(self, rng, s0: float) -> None:
@@ -316,10 +391,14 @@ class RaceEnv(gym.Env):
     def step(self, action):
         if self.car is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (2,):
-            raise ValueError(f"action must have shape (2,) = [motor, steering], got shape {action.shape}: {action!r}")
-        motor, steer = action.tolist()
+        if self._ended is not None:
+            raise RuntimeError(f"the episode has ended ({self._ended} at step {self.steps}); call reset() "
+                               f"before stepping again")
+        value = np.asarray(action)
+        if value.shape != (2,) or value.dtype.kind not in "fiu":
+            raise ValueError(f"action must be two real numbers [motor, steering], got {action!r} "
+                             f"(shape {value.shape}, dtype {value.dtype})")
+        motor, steer = (float(v) for v in value.tolist())
         if not (math.isfinite(motor) and math.isfinite(steer)):
             raise ValueError(f"action {[motor, steer]} contains NaN or infinite values")
         motor, steer = min(1.0, max(-1.0, motor)), min(1.0, max(-1.0, steer))
@@ -370,6 +449,8 @@ class RaceEnv(gym.Env):
                     "laps": self.laps.laps >= self.n_laps, "standstill": facts.standing_still}
         terminated = any(happened[k] for k in self.terminate_on)
         truncated = not terminated and self.time >= self.max_time_s - 1e-9
+        if terminated or truncated:
+            self._ended = "terminated" if terminated else "truncated"
         return self._sense(), float(reward), terminated, truncated, self._info(terms)
 
     def _count_tires_off(self) -> int:
@@ -420,6 +501,237 @@ class RaceEnv(gym.Env):
         self.car = None
 
 
-def _choose(name: str, value, allowed) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+def _reset_option(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"reset option {name}={value!r} must be a finite real number (m for s and d, m/s for speed)")
+    return float(value)
+
+
+# ---------------------------------------------------------------------- the arguments' bounds
+
+def top_speed(params: VehicleParams, domain_randomization: dict | None = None) -> float:
+    """m/s: the fastest the car can be driven, forwards or backwards, at the highest randomised factors."""
+    worst = _worst_case(params, domain_randomization)
+    return max(worst.v_max, worst.v_reverse)
+
+
+def max_physics_dt(params: VehicleParams, domain_randomization: dict | None = None) -> float:
+    """s: the largest physics step with ``(v_top + (max_accel + mu g) dt) dt <= MAX_STEP_TRAVEL_M``
+    (see `RaceEnv`, "No tunnelling"), solved for dt, and at most `MAX_PHYSICS_DT_S`."""
+    worst = _worst_case(params, domain_randomization)
+    v, k = top_speed(params, domain_randomization), worst.max_accel + worst.mu * G
+    return min(MAX_PHYSICS_DT_S, (-v + math.sqrt(v * v + 4.0 * k * MAX_STEP_TRAVEL_M)) / (2.0 * k))
+
+
+def _worst_case(params: VehicleParams, domain_randomization: dict | None) -> VehicleParams:
+    return params.scaled(**{k: high for k, (_, high) in (domain_randomization or {}).items()})
+
+
+class _Rule(NamedTuple):
+    allowed: str  # the allowed values, in words, for the error message
+    convert: Callable  # value -> its normal form; raises TypeError or ValueError when not allowed
+
+
+def _real(low=-math.inf, high=math.inf, low_open=False, high_open=False) -> _Rule:
+    def convert(value):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError
+        value = float(value)
+        above = value > low if low_open else value >= low
+        below = value < high if high_open else value <= high
+        if not (math.isfinite(value) and above and below):
+            raise ValueError
+        return value
+    span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open or high == math.inf else ']'}"
+    return _Rule(f"a finite real number in {span}", convert)
+
+
+def _integer(low: int, high: int | None = None) -> _Rule:
+    def convert(value):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise TypeError
+        if not (low <= value and (high is None or value <= high)):
+            raise ValueError
+        return int(value)
+    return _Rule(f"an integer in [{low}, {'inf)' if high is None else f'{high}]'}", convert)
+
+
+def _choice(*options) -> _Rule:
+    def convert(value):
+        if not isinstance(value, str) or value not in options:
+            raise ValueError
+        return str(value)
+    return _Rule(f"one of {', '.join(map(repr, options))}", convert)
+
+
+def _flag() -> _Rule:
+    def convert(value):
+        if not isinstance(value, (bool, np.bool_)):
+            raise TypeError
+        return bool(value)
+    return _Rule("True or False", convert)
+
+
+def _pair(rule: _Rule, what: str, ordered: bool = False) -> _Rule:
+    def convert(value):
+        if isinstance(value, (str, bytes)) or len(value) != 2:
+            raise ValueError
+        pair = tuple(rule.convert(v) for v in value)
+        if ordered and not pair[0] <= pair[1]:
+            raise ValueError
+        return pair
+    return _Rule(f"a pair {what}, each {rule.allowed}", convert)
+
+
+def _names(known, what: str, allow_empty: bool) -> _Rule:
+    def convert(value):
+        if isinstance(value, (str, bytes)):
+            raise TypeError
+        names = tuple(value)
+        if any(n not in known for n in names) or len(set(names)) != len(names) or not (names or allow_empty):
+            raise ValueError
+        return names
+    empty = "" if allow_empty else "non-empty "
+    return _Rule(f"a {empty}tuple of distinct {what}; known {what}: {', '.join(known)}", convert)
+
+
+def _optional(rule: _Rule) -> _Rule:
+    return _Rule(f"None or {rule.allowed}", lambda v: None if v is None else rule.convert(v))
+
+
+def _mapping() -> _Rule:
+    def convert(value):
+        if value is None:
+            return {}
+        if not isinstance(value, dict):
+            raise TypeError
+        return dict(value)
+    return _Rule("None or a dict", convert)
+
+
+def _track(value):
+    if not isinstance(value, (str, os.PathLike, Track)):
+        raise TypeError
+    return value
+
+
+def _car(value):
+    if not isinstance(value, (str, VehicleParams)):
+        raise TypeError
+    vehicle_preset(value)  # an unknown preset raises, listing the known ones
+    return value
+
+
+def _reward(value):
+    if not isinstance(value, (str, dict)):
+        raise TypeError
+    return value
+
+
+def _line(value):
+    xy = np.asarray(value)
+    if xy.dtype.kind not in "fiu" or xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 3 or not np.all(np.isfinite(xy)):
+        raise ValueError
+    return xy.astype(np.float64)
+
+
+_CAR_FACTORS = tuple(f.name for f in fields(VehicleParams) if f.type in ("float", float))
+
+# Every RaceEnv argument's allowed values. Cross-argument bounds (physics_dt, speeds against the
+# car's top speed; walls need a run-off; the flat camera) are in `validate_env_kwargs`.
+ARGUMENTS: dict[str, _Rule] = {
+    "track": _Rule("a track name, a path to a CSV file or a Track", _track),
+    "car": _Rule("a car preset name or a VehicleParams", _car),
+    "direction": _choice("forward", "reverse"),
+    "sensors": _names(SENSORS, "sensors", allow_empty=False),
+    "obs_format": _choice("dict", "flat"),
+    "lidar_rays": _integer(1, 100_000),
+    "lidar_fov_deg": _real(0.0, 360.0, low_open=True),
+    "lidar_range": _pair(_real(0.0), "(min, max) with min < max"),
+    "lidar_normalize": _flag(),
+    "lidar_noise_std": _real(0.0),
+    "lidar_sees": _choice("walls", "lines"),
+    "camera_size": _pair(_integer(1, 4096), "(height, width)"),
+    "camera_view_m": _real(0.0, low_open=True),
+    "camera_car_row": _real(0.0, 1.0),
+    "preview_points": _integer(1, 10_000),
+    "preview_spacing_m": _real(0.0, low_open=True),
+    "reward": _Rule("a reward preset name or a dict {term: weight}", _reward),
+    "reward_params": _mapping(),
+    "physics_dt": _real(0.0, low_open=True),
+    "action_repeat": _integer(1, 10_000),
+    "boundary": _choice("walls", "lines"),
+    "runoff_m": _optional(_real(0.0)),
+    "spawn": _choice(*SPAWNS),
+    "spawn_lateral": _real(0.0, 1.0),
+    "rolling_start_mps": _pair(_real(0.0), "(low, high) with low <= high", ordered=True),
+    "terminate_on": _names(TERMINATIONS, "terminations", allow_empty=True),
+    "n_laps": _integer(1),
+    "max_time_s": _real(0.0, low_open=True),
+    "standstill_s": _real(0.0),
+    "standstill_mps": _real(0.0),
+    "max_tires_off": _integer(0, 3),
+    "n_checkpoints": _integer(1, 100_000),
+    "n_tiles": _integer(0, 1_000_000),
+    "obstacles": _integer(0, 1000),
+    "obstacle_size_m": _pair(_real(0.0, low_open=True), "(length, width)"),
+    "bots": _integer(0, 100),
+    "bot_speed_mps": _real(0.0),
+    "domain_randomization": _mapping(),
+    "reference_line": _optional(_Rule("an (n >= 3, 2) array of finite points", _line)),
+    "render_mode": _optional(_choice(*RENDER_MODES)),
+}
+
+
+def validate_env_kwargs(kwargs: dict) -> dict:
+    """Check `RaceEnv` keyword arguments against their bounds; return all of them (defaults
+    filled in) in their normal form, or raise ValueError naming the argument, the value and
+    what is allowed. `RaceEnv` calls it; so may any code that stores or loads env arguments."""
+    unknown = sorted(set(kwargs) - set(ARGUMENTS))
+    if unknown:
+        raise ValueError(f"unknown RaceEnv argument(s) {unknown}; known: {', '.join(ARGUMENTS)}")
+    defaults = {k: p.default for k, p in inspect.signature(RaceEnv.__init__).parameters.items() if k != "self"}
+    config = {}
+    for name, rule in ARGUMENTS.items():
+        value = kwargs.get(name, defaults[name])
+        try:
+            config[name] = rule.convert(value)
+        except (TypeError, ValueError) as exc:
+            detail = f" ({exc})" if str(exc) else ""
+            raise ValueError(f"RaceEnv argument {name}={value!r} is not allowed{detail}: {name} must be "
+                             f"{rule.allowed}") from None
+    _check_together(config)
+    return config
+
+
+def _check_together(c: dict) -> None:
+    def fail(name, message):
+        raise ValueError(f"RaceEnv argument {name}={c[name]!r} is not allowed: {message}")
+
+    low, high = c["lidar_range"]
+    if not low < high:
+        fail("lidar_range", "the min range must be below the max range, e.g. (0.06, 10.0)")
+    if c["boundary"] == "walls" and c["runoff_m"] is None:
+        fail("runoff_m", "boundary='walls' needs walls: give runoff_m >= 0 (0 puts them on the boundary lines)")
+    if c["obs_format"] == "flat" and "camera" in c["sensors"] and len(c["sensors"]) > 1:
+        fail("sensors", "obs_format='flat' cannot join the camera image with other sensors; use obs_format='dict'")
+    for key, factors in c["domain_randomization"].items():
+        try:
+            low, high = (_real(0.0, low_open=True).convert(f) for f in factors)
+        except (TypeError, ValueError):
+            low = high = math.nan
+        if key not in _CAR_FACTORS or not low <= high:
+            fail("domain_randomization", f"entry {key!r}: {factors!r} must map a car parameter "
+                 f"({', '.join(_CAR_FACTORS)}) to (low, high) factors with 0 < low <= high")
+    c["domain_randomization"] = {k: tuple(float(f) for f in v) for k, v in c["domain_randomization"].items()}
+    Reward(c["reward"], {"max_tires_off": c["max_tires_off"], **c["reward_params"]})  # raises naming a bad term
+    car = vehicle_preset(c["car"])
+    v_top = top_speed(car, c["domain_randomization"])
+    dt_max = max_physics_dt(car, c["domain_randomization"])
+    if c["physics_dt"] > dt_max:
+        fail("physics_dt", f"at most {dt_max:.4g} s for the {car.name} car (top speed {v_top:g} m/s): a longer "
+             f"step could carry the car through a {WALL_THICKNESS_M} m wall; use a smaller physics_dt and a "
+             f"larger action_repeat for a slower control rate")
+    for name in ("rolling_start_mps", "bot_speed_mps"):
+        if max(np.atleast_1d(c[name])) > v_top:
+            fail(name, f"at most the {car.name} car's top speed {v_top:g} m/s (the wall bound assumes it)")

@@ -1,9 +1,12 @@
 """The papers' setups as `RaceEnv` presets, registered as Gymnasium ids (see racelab/__init__.py).
 
 Each `make_*` takes keyword overrides of the preset, so ``gymnasium.make("racelab/F1Tenth-v0",
-track="austria")`` changes only the track.
+track="austria")`` changes only the track. Every id is at version 0 (`RaceEnv`'s docstring has
+the version history); its docstring says what it sets.
 """
 from __future__ import annotations
+
+import numbers
 
 from gymnasium.wrappers import FrameStackObservation
 
@@ -53,14 +56,28 @@ TILE_LENGTH_M = 0.5
 
 
 def make_race(**kwargs) -> RaceEnv:
+    """``racelab/Race-v0``: `RaceEnv` with its own defaults (the default track, the f1tenth car,
+    a 1080-beam lidar and the body velocity as a dict, the progress reward, walls on the lines,
+    one lap or a crash ends the episode, 120 s). Every keyword is a `RaceEnv` argument."""
     return RaceEnv(**kwargs)
 
 
 def make_f1tenth(**kwargs) -> RaceEnv:
+    """``racelab/F1Tenth-v0`` (paper 001): `F1TENTH` -- the columbia track, the f1tenth car, the
+    1080-beam 270 deg lidar over 0.06-10 m as the only (flat) observation, the progress reward,
+    100 Hz control, walls on the boundary lines; a crash or one lap ends the episode, 60 s
+    truncate it. Keywords override `F1TENTH` (any `RaceEnv` argument)."""
     return RaceEnv(**{**F1TENTH, **kwargs})
 
 
 def make_sparse(**kwargs) -> RaceEnv:
+    """``racelab/SparseRace-v0`` (paper 000): `SPARSE` -- silverstone1967, the f1tenth car, 25 Hz
+    control, the 60-vector observation (velocity, acceleration, yaw error, contact, 21 rays over
+    200 deg seeing the lines, 30-point curvature preview, previous steering), the sparse reward
+    with ``t_standard = L / SPARSE_T_STANDARD_MPS`` (rounded to 0.1 s), painted lines with walls
+    1 m beyond, a random spawn with a 1-3 m/s rolling start; one lap or 3 s standing still ends
+    the episode, ``2 t_standard`` truncates it. Keywords override `SPARSE` (any `RaceEnv`
+    argument; ``reward_params`` are merged with the computed ``t_standard``)."""
     config = {**SPARSE, **kwargs}
     track = load_track(config["track"])
     params = {"t_standard": round(track.length / SPARSE_T_STANDARD_MPS, 1), **config.get("reward_params", {})}
@@ -70,13 +87,36 @@ def make_sparse(**kwargs) -> RaceEnv:
 
 
 def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **kwargs):
-    if mode not in DEEPRACER_MODES:
+    """``racelab/DeepRacer-v0`` (paper 002): `DEEPRACER` -- reinvent2019_wide, the deepracer car
+    (speed command, +/-30 deg), a dict of the 120x160 camera and a 64-beam 360 deg lidar, the
+    DeepRacer reward, ~17 Hz control (six 0.01 s steps), lines with walls 0.3 m beyond; a crash,
+    all four tires off, one lap or 2 s standing still end the episode, 180 s truncate it.
+
+    `mode`: "time_trial" (nothing on the track), "obstacles" (6 boxes) or "head_to_bot" (3 bots
+    at 0.4 m/s). `discrete_actions`: wrap in `DiscreteActions` with paper 002 Table 1's three
+    actions. Other keywords override `DEEPRACER` (any `RaceEnv` argument).
+    """
+    _check_flag("discrete_actions", discrete_actions)
+    if not isinstance(mode, str) or mode not in DEEPRACER_MODES:
         raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
     env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
     return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
 
 
 def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, **kwargs):
+    """``racelab/TileRace-v0`` (paper 003): `TILES` -- the carracing track, the f1tenth car, a
+    96x96 top-down grayscale camera 6 m wide, one reward tile per `TILE_LENGTH_M` of the lap
+    (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond; one lap ends
+    the episode, 20 s (1000 frames) truncate it.
+
+    `frame_stack`: the last k frames stacked (`FrameStackObservation`, k >= 1; 1 = no stacking).
+    `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions. Other keywords
+    override `TILES` (any `RaceEnv` argument).
+    """
+    _check_flag("discrete_actions", discrete_actions)
+    if isinstance(frame_stack, bool) or not isinstance(frame_stack, numbers.Integral) or not 1 <= frame_stack <= 100:
+        raise ValueError(f"TileRace argument frame_stack={frame_stack!r} is not allowed: frame_stack must be an "
+                         f"integer in [1, 100] (1 = no stacking)")
     config = {**TILES, **kwargs}
     track = load_track(config["track"])
     config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
@@ -85,3 +125,7 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, **kwargs):
         env = DiscreteActions(env, CARRACING_ACTIONS)
     return FrameStackObservation(env, frame_stack) if frame_stack > 1 else env
 
+
+def _check_flag(name: str, value) -> None:
+    if not isinstance(value, bool):
+        raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be True or False")
