@@ -1,3 +1,5 @@
+import ast
+import inspect
 import subprocess
 import sys
 
@@ -8,7 +10,10 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import racelab
-from racelab.envs.env import SENSORS
+from racelab.envs.env import (ARGUMENTS, MAX_PHYSICS_DT_S, RaceEnv, max_physics_dt, top_speed,
+                              validate_env_kwargs)
+from racelab.envs.sensors import SENSORS, Sensor, register
+from racelab.sim.vehicle import DEEPRACER, F1TENTH, G
 from racelab.sim.track import load_track, track_names
 
 IDS = list(racelab.ENV_IDS)
@@ -295,3 +300,182 @@ def test_tile_race_frame_stack_and_tile_reward():
     tile_steps = [r for r in rewards if r > 0]
     assert tile_steps and all(r == pytest.approx(1000 / total_tiles - 0.1) for r in tile_steps)
     assert any(r == pytest.approx(-0.1) for r in rewards)
+
+
+# ---------------------------------------------------------------------- arguments (issue 11)
+
+@pytest.mark.parametrize("kwargs", [
+    {"n_laps": 0}, {"runoff_m": -1}, {"max_tires_off": -1}, {"lidar_noise_std": float("nan")},
+    {"lidar_noise_std": -1}, {"action_repeat": 2.7}, {"bots": -2}, {"rolling_start_mps": (-3, -1)},
+    {"camera_size": (0, 0)}, {"obstacles": -1}, {"preview_points": -3}, {"physics_dt": 0.5},
+    {"lidar_range": (5.0, 1.0)}, {"sensors": "lidar"}, {"lidar_normalize": 1}, {"bot_speed_mps": 50.0},
+    {"rolling_start_mps": (1.0, 30.0)}, {"camera_car_row": 1.5}, {"lidar_fov_deg": 0},
+    {"reference_line": [[0, 0], [1, 1]]}, {"render_mode": "human"}, {"domain_randomization": {"name": (1, 1)}},
+])
+def test_settings_out_of_range_are_refused_naming_argument_value_and_range(kwargs):
+    (name, value), = kwargs.items()
+    with pytest.raises(ValueError, match=rf"RaceEnv argument {name}=.* is not allowed: .*(must|at most)"):
+        RaceEnv(**kwargs)
+
+
+def test_validate_env_kwargs_fills_the_defaults_and_normalises_json_values():
+    config = validate_env_kwargs({"rolling_start_mps": [1, 2], "sensors": ["lidar"], "camera_size": [32, 48]})
+    assert set(config) == set(inspect.signature(RaceEnv.__init__).parameters) - {"self"} == set(ARGUMENTS)
+    assert config["rolling_start_mps"] == (1.0, 2.0) and config["sensors"] == ("lidar",)
+    assert config["camera_size"] == (32, 48) and config["physics_dt"] == 0.01
+    with pytest.raises(ValueError, match="unknown RaceEnv argument.*'speed'"):
+        validate_env_kwargs({"speed": 3.0})
+
+
+def test_tile_race_frame_stack_must_be_a_positive_integer():
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="frame_stack"):
+            gym.make("racelab/TileRace-v0", frame_stack=bad)
+
+
+@pytest.mark.parametrize("bad", [["0.5", "0.1"], [0.5 + 1j, 0.0], [True, False]])
+def test_actions_that_are_not_two_real_numbers_raise(bad):
+    env = RaceEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="two real numbers"):
+        env.step(bad)
+    env.step([0.5, 0.1])  # still usable
+
+
+def test_reset_refuses_a_spawn_faster_than_the_top_speed():
+    env = RaceEnv()
+    with pytest.raises(ValueError, match="speed=1000000.0 m/s exceeds .* top speed 20"):
+        env.reset(seed=0, options={"speed": 1e6})
+    with pytest.raises(ValueError, match="reset option d=99"):
+        env.reset(seed=0, options={"d": 99.0})
+    env.reset(seed=0, options={"speed": F1TENTH.v_max})
+
+
+def test_the_physics_dt_bound_follows_the_car_and_its_randomisation():
+    bound = max_physics_dt(F1TENTH)
+    v_step = F1TENTH.v_max + (F1TENTH.max_accel + F1TENTH.mu * G) * bound
+    assert v_step * bound == pytest.approx(0.25)  # half the 0.5 m wall per physics step
+    RaceEnv(physics_dt=bound)
+    with pytest.raises(ValueError, match="physics_dt=.* at most 0.01235 s for the f1tenth car"):
+        RaceEnv(physics_dt=1.01 * bound)
+    assert max_physics_dt(F1TENTH, {"v_max": (0.9, 2.0)}) < bound
+    assert max_physics_dt(DEEPRACER) == MAX_PHYSICS_DT_S  # slow car: the general cap
+
+
+@pytest.mark.parametrize("car", ["f1tenth", "deepracer"])
+@pytest.mark.parametrize("track", track_names())
+def test_no_tunnelling_at_the_largest_accepted_physics_dt_and_spawn_speed(track, car):
+    """Spawned at the top speed, full throttle, the steering changed every 50 steps, never
+    stopping at contacts: the car's centre stays inside the walls and its speed within the
+    bound the docstring derives."""
+    params = RaceEnv(car=car).car_params
+    dt, v_top = max_physics_dt(params), top_speed(params)
+    env = RaceEnv(track=track, car=car, sensors=("contact",), terminate_on=(), max_time_s=1e9, physics_dt=dt)
+    t = env.track
+    rng = np.random.default_rng(0)
+    contacts, fastest = 0, 0.0
+    for episode in range(2):
+        env.reset(seed=episode, options={"speed": v_top, "s": float(rng.uniform(0, t.length))})
+        for k in range(1000):
+            if k % 50 == 0:
+                steer = rng.uniform(-1, 1)
+            _, _, _, _, info = env.step(np.array([1.0, steer], dtype=np.float32))
+            s, d, i = t.project(*info["pose"][:2])
+            assert -t.w_right[i] - 1e-6 < d < t.w_left[i] + 1e-6, f"car outside the walls at step {k}"
+            contacts += info["contact"]
+            fastest = max(fastest, info["speed"])
+    assert contacts > 100  # it did hit the walls, many times
+    assert fastest <= v_top + (params.max_accel + params.mu * G) * dt
+
+
+# ---------------------------------------------------------------------- ended episodes
+
+def test_stepping_an_ended_episode_raises_until_reset():
+    env = gym.make("racelab/F1Tenth-v0", track="default")
+    env.reset(seed=0)
+    terminated = truncated = False
+    for _ in range(2000):  # full throttle, wheel turned: into the wall
+        _, _, terminated, truncated, info = env.step(np.array([1.0, 0.6], dtype=np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and info["contact"]
+    for _ in range(3):
+        with pytest.raises(RuntimeError, match="episode has ended .*terminated.*call reset"):
+            env.step(np.zeros(2, dtype=np.float32))
+    env.reset(seed=1)
+    env.step(np.zeros(2, dtype=np.float32))
+    short = RaceEnv(max_time_s=0.03)
+    short.reset(seed=0)
+    assert [short.step([0.0, 0.0])[3] for _ in range(3)] == [False, False, True]
+    with pytest.raises(RuntimeError, match="truncated"):
+        short.step([0.0, 0.0])
+
+
+@pytest.mark.parametrize("vector", [gym.vector.SyncVectorEnv, gym.vector.AsyncVectorEnv])
+def test_vector_envs_reset_ended_episodes_themselves(vector):
+    envs = vector([lambda: gym.make("racelab/Race-v0", sensors=("velocity",), max_time_s=0.05)] * 2)
+    envs.reset(seed=[1, 2])
+    ended = 0
+    for _ in range(30):
+        _, _, terminated, truncated, _ = envs.step(np.tile([0.5, 0.0], (2, 1)).astype(np.float32))
+        ended += int(np.sum(terminated | truncated))
+    assert ended >= 8
+    envs.close()
+
+
+def test_sb3_learns_with_short_episodes_in_a_dummy_vec_env():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    make = lambda: Monitor(RaceEnv(sensors=("velocity", "yaw_error"), obs_format="flat", max_time_s=0.3))  # noqa: E731
+    sb3_check_env(make().unwrapped, warn=False)
+    venv = DummyVecEnv([make, make])
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=384)
+    assert model.num_timesteps >= 384
+    assert len(model.ep_info_buffer) >= 10  # many episodes ended and were reset by the VecEnv
+
+
+# ---------------------------------------------------------------------- docs and sensors
+
+def _arguments_table() -> dict:
+    doc = RaceEnv.__doc__
+    table = doc[doc.index("## Arguments"):doc.index("**No tunnelling.**")]
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in table.splitlines()
+            if line.strip().startswith("|")]
+    return {row[0]: row for row in rows[2:]}
+
+
+def test_docstring_arguments_table_lists_every_keyword_with_its_default():
+    table = _arguments_table()
+    parameters = {k: p.default for k, p in inspect.signature(RaceEnv.__init__).parameters.items() if k != "self"}
+    assert list(table) == list(parameters)
+    for name, default in parameters.items():
+        assert ast.literal_eval(table[name][3]) == default, name
+        assert all(table[name][1:]), name  # a type, a unit, a default and a meaning
+
+
+def test_sensor_registry_gives_each_sensor_its_name_description_space_and_reading():
+    doc = RaceEnv.__doc__
+    for name, sensor in SENSORS.items():
+        assert isinstance(sensor, Sensor) and sensor.name == name and len(sensor.description) > 10
+        assert f"| {name} |" in doc
+    env = RaceEnv(sensors=("lidar", "curvature_preview"), lidar_rays=7, preview_points=4, lidar_range=(0.5, 5.0),
+                  lidar_normalize=True)
+    assert env.observation_space["lidar"] == gym.spaces.Box(0.1, 1.0, (7,), np.float32)
+    assert env.observation_space["curvature_preview"].shape == (4,)
+    with pytest.raises(ValueError, match="already registered"):
+        register(SENSORS["lidar"])
+
+
+def test_a_new_sensor_is_one_registration():
+    speed = Sensor("speed_test", "the car's speed (m/s)", lambda env: gym.spaces.Box(0.0, np.inf, (1,), np.float32),
+                   lambda env: (float(np.hypot(*env._velocity[:2])),))
+    register(speed)
+    try:
+        env = RaceEnv(sensors=("speed_test", "velocity"), obs_format="flat")
+        obs, _ = env.reset(seed=0, options={"speed": 2.0})
+        assert obs.shape == (4,) and obs[0] == pytest.approx(2.0)
+    finally:
+        del SENSORS["speed_test"]

@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import pymunk
 import pytest
@@ -105,3 +106,51 @@ def test_deepracer_motor_is_a_speed_command():
 def test_unknown_preset_lists_the_known_ones():
     with pytest.raises(ValueError, match="deepracer, f1tenth"):
         vehicle_preset("kart")
+
+
+def _single_track_derivatives(v, beta, r, delta, accel, p, h=0.0):
+    """(dv/dt, dbeta/dt, dr/dt) of the dynamic single-track model, written out from its published
+    equations: CommonRoad's vehicle models (Althoff et al., "CommonRoad: Vehicle Models", ST model)
+    as used by the F1TENTH gym (github.com/f1tenth/f1tenth_gym, gym/f110_gym/envs/dynamic_models.py,
+    `vehicle_dynamics_st`, the branch for |v| >= 0.5 m/s). State: speed v, side-slip angle beta at
+    the centre of gravity, yaw rate r, steering angle delta; input: longitudinal acceleration.
+    The axle forces are F_yf = mu C_Sf F_zf alpha_f, F_yr = mu C_Sr F_zr alpha_r with
+    F_zf = m (g l_r - a h) / L, F_zr = m (g l_f + a h) / L and the small-angle slip angles
+    alpha_f = delta - beta - l_f r / v, alpha_r = -beta + l_r r / v."""
+    mu, m, inertia, lf, lr, c_sf, c_sr = p.mu, p.mass, p.inertia, p.lf, p.lr, p.c_sf, p.c_sr
+    L = lf + lr
+    front, rear = G * lr - accel * h, G * lf + accel * h
+    dr = (-mu * m / (v * inertia * L) * (lf ** 2 * c_sf * front + lr ** 2 * c_sr * rear) * r
+          + mu * m / (inertia * L) * (lr * c_sr * rear - lf * c_sf * front) * beta
+          + mu * m / (inertia * L) * lf * c_sf * front * delta)
+    dbeta = ((mu / (v ** 2 * L) * (c_sr * rear * lr - c_sf * front * lf) - 1.0) * r
+             - mu / (v * L) * (c_sr * rear + c_sf * front) * beta
+             + mu / (v * L) * c_sf * front * delta)
+    return accel, dbeta, dr
+
+
+def _racelab_derivatives(v, beta, r, delta, p):
+    """The same three derivatives from racelab's body forces: in the rotating body frame
+    dvx/dt = F_x/m + r vy and dvy/dt = F_y/m - r vx, so dv/dt = (vx F_x + vy F_y) / (m v),
+    dbeta/dt = (vx F_y - vy F_x) / (m v^2) - r and dr/dt = M_z / I."""
+    vx, vy = v * math.cos(beta), v * math.sin(beta)
+    fx, fy, mz = body_forces(vx, vy, r, delta, 0.0, p, 0.01)
+    return (vx * fx + vy * fy) / (p.mass * v), (vx * fy - vy * fx) / (p.mass * v * v) - r, mz / p.inertia
+
+
+# Small slip (the ST model's slip angles are the small-angle form of racelab's), speeds above
+# v_low and 0.5 m/s (no low-speed handling in either), tire forces well inside the friction circle.
+STATES = [(3.0, 0.004, 0.02, 0.01), (6.0, -0.003, -0.05, -0.008), (10.0, 0.001, 0.03, 0.004)]
+
+
+@pytest.mark.parametrize("preset", [F1TENTH, DEEPRACER], ids=lambda p: p.name)
+@pytest.mark.parametrize("state", STATES)
+def test_tire_forces_match_the_published_single_track_model(preset, state):
+    # No drive force, drag or rolling resistance, and the motor as a force command: the ST model's
+    # input is an acceleration, here 0.
+    p = replace(preset, drag=0.0, rolling_resistance=0.0, speed_command=False)
+    expected = _single_track_derivatives(*state, accel=0.0, p=p)
+    got = _racelab_derivatives(*state, p)
+    assert got[1] == pytest.approx(expected[1], rel=2e-4)  # without mu in F_y the f1tenth car is 5 % off
+    assert got[2] == pytest.approx(expected[2], rel=2e-4)
+    assert abs(got[0] - expected[0]) < 2e-3  # m/s^2: the turned front tire's drag, second order in the slip

@@ -9,10 +9,22 @@ frame; its slip angle is ``alpha = -atan2(v_lateral, max(|v_longitudinal|, v_low
 ``v_low`` keeps the stiff tire from oscillating at walking pace (an explicit step of a very
 stiff lateral spring), the usual fix that f1tenth_gym makes by switching to a kinematic model.
 
-Tire forces. Linear in slip and load, as in the F1TENTH gym single-track model:
-``F_y = C_S * F_z * alpha`` with static axle loads ``F_zf = m g l_r / L``, ``F_zr = m g l_f / L``,
-then saturated by the friction circle ``sqrt(F_x^2 + F_y^2) <= mu F_z``. At the limit the car
-slides.
+Tire forces. Linear in slip and load, as in the F1TENTH gym single-track model
+(f1tenth_gym ``dynamic_models.vehicle_dynamics_st``, from the CommonRoad single-track model):
+``F_y = mu * C_S * F_z * alpha`` with static axle loads ``F_zf = m g l_r / L``,
+``F_zr = m g l_f / L``, then saturated by the friction circle ``sqrt(F_x^2 + F_y^2) <= mu F_z``.
+At the limit the car slides.
+
+Where this differs from that model, on purpose: (1) slip angles are exact (``atan2`` of the
+contact point's velocity, the front force rotated by ``delta``), where the ST model uses their
+small-angle linearisation; (2) static axle loads, no load transfer (its ``h`` term with the
+longitudinal acceleration); (3) the friction circle caps the forces (the ST model is linear at
+any slip); (4) below ``v_low`` the slip angle's speed is floored, where the ST model switches
+to the kinematic model below 0.5 m/s; (5) the drive is a force from the motor command with
+brakes, drag and rolling resistance (below), where the ST model takes an acceleration input;
+(6) pymunk integrates the rigid body and resolves contacts. At small slip, speed above
+``v_low``, no drive force and no drag the two agree (tests/test_vehicle.py checks the state
+derivatives against the published equations).
 
 Longitudinal. The motor command u in [-1, 1]: u > 0 drives all four wheels (split evenly between the axles) with
 ``F = u m a_max min(1, v_switch / v)`` (constant force, then constant power), none above
@@ -155,8 +167,8 @@ def body_forces(vx: float, vy: float, r: float, delta: float, command: float, p:
     vfx, vfy = vx, vy + p.lf * r
     alpha_front = slip_angle(cos_d * vfx + sin_d * vfy, -sin_d * vfx + cos_d * vfy, p.v_low)
     alpha_rear = slip_angle(vx, vy - p.lr * r, p.v_low)
-    fx_front, fy_front = friction_circle(fx_front, p.c_sf * fz_front * alpha_front, p.mu * fz_front)
-    fx_rear, fy_rear = friction_circle(fx_rear, p.c_sr * fz_rear * alpha_rear, p.mu * fz_rear)
+    fx_front, fy_front = friction_circle(fx_front, p.mu * p.c_sf * fz_front * alpha_front, p.mu * fz_front)
+    fx_rear, fy_rear = friction_circle(fx_rear, p.mu * p.c_sr * fz_rear * alpha_rear, p.mu * fz_rear)
     # Front tire forces act in the wheel frame: rotate them by delta into the body frame.
     front_x = cos_d * fx_front - sin_d * fy_front
     front_y = sin_d * fx_front + cos_d * fy_front
