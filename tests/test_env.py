@@ -458,9 +458,10 @@ def test_docstring_arguments_table_lists_every_keyword_with_its_default():
 
 def test_sensor_registry_gives_each_sensor_its_name_description_space_and_reading():
     doc = RaceEnv.__doc__
+    table = doc[doc.index("| sensor | shape | meaning |"):doc.index("## Rewards")]
+    assert [line.split("|")[1].strip() for line in table.strip().splitlines()[2:]] == list(SENSORS)
     for name, sensor in SENSORS.items():
         assert isinstance(sensor, Sensor) and sensor.name == name and len(sensor.description) > 10
-        assert f"| {name} |" in doc
     env = RaceEnv(sensors=("lidar", "curvature_preview"), lidar_rays=7, preview_points=4, lidar_range=(0.5, 5.0),
                   lidar_normalize=True)
     assert env.observation_space["lidar"] == gym.spaces.Box(0.1, 1.0, (7,), np.float32)
