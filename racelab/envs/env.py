@@ -178,9 +178,11 @@ class RaceEnv(gym.Env):
     ## Version history
 
     - v0 (``racelab/Race-v0``, ``F1Tenth-v0``, ``SparseRace-v0``, ``DeepRacer-v0``,
-      ``TileRace-v0``): the first version. Within v0: the lateral tire force is multiplied by
-      mu as in the F1TENTH gym model (about 5 % stiffer tires with the f1tenth car, mu = 1.0489);
-      every argument is validated; stepping an ended episode raises.
+      ``TileRace-v0``): the first version. Changed within v0: the lateral tire force is
+      multiplied by mu as in the F1TENTH gym model (about 5 % stiffer tires with the f1tenth
+      car, mu = 1.0489), so episodes of the four ids that drive it differ from those recorded
+      before (data/results/determinism_traces.json; DeepRacer-v0, mu = 1, is unchanged); every
+      argument is validated; stepping an ended episode raises.
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
