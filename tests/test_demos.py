@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 
-from racelab.experiments.demos import (DEMO_SCHEMA, SCHEMA_VERSION, collect_demonstrations, lap_time_stats,
-                           load_demonstrations, save_demonstrations)
+from racelab.experiments.demos import (DEMO_SCHEMA, SCHEMA_VERSION, collect_mpc_demonstrations, lap_time_stats,
+                                      load_demonstrations, save_demonstrations)
 
 
 @pytest.fixture(scope="module")
 def demos():
-    return collect_demonstrations("ciirc", episodes=2, seed=0, progress=False)
+    return collect_mpc_demonstrations("ciirc", episodes=2, seed=0, progress=False)
 
 
 def test_mpc_demonstrations_complete_laps_in_the_sparse_race_layout(demos):

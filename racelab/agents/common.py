@@ -27,7 +27,9 @@ import numpy as np
 import torch
 from torch import nn
 
-DEMO_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episode_id")
+from racelab.rollout import TRANSITION_KEYS, record_transitions, rollout
+
+DEMO_KEYS = (*TRANSITION_KEYS, "episode_id")
 BATCH_KEYS = ("obs", "action", "reward", "next_obs", "terminated")  # what `ReplayBuffer.sample` returns
 
 # Transition labels stored in ReplayBuffer.label.
@@ -183,16 +185,7 @@ def evaluate(policy: Callable, env: gym.Env, episodes: int = 10, seed: int = 0) 
     Episode ``i`` starts from ``env.reset(seed=seed + i)``, so results do not depend on how many
     episodes were run before.
     """
-    returns = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    return returns
+    return [rollout(env, lambda obs, info: policy(obs), seed=seed + i).total_reward for i in range(episodes)]
 
 
 def first_lap_time(info: dict) -> float | None:
@@ -202,23 +195,9 @@ def first_lap_time(info: dict) -> float | None:
 
 
 def collect_demonstrations(policy: Callable, env: gym.Env, episodes: int, seed: int = 0) -> dict:
-    """Run ``policy(obs) -> action`` for ``episodes`` episodes into a demonstration set."""
-    rows = {k: [] for k in DEMO_KEYS}
-    lap_time = np.full(episodes, np.nan)
-    for e in range(episodes):
-        obs, _ = env.reset(seed=seed + e)
-        done = False
-        while not done:
-            action = np.asarray(policy(obs), np.float32)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            for k, v in zip(DEMO_KEYS, (obs, action, reward, next_obs, terminated, truncated, e)):
-                rows[k].append(v)
-            obs, done = next_obs, terminated or truncated
-        lap = first_lap_time(info)
-        lap_time[e] = np.nan if lap is None else lap
-    demos = {k: np.asarray(v) for k, v in rows.items()}
-    demos["episode_lap_time"] = lap_time
-    return demos
+    """Run ``policy(obs) -> action`` for ``episodes`` episodes into a demonstration set; episode
+    ``e`` starts from ``env.reset(seed=seed + e)``."""
+    return record_transitions(env, lambda obs, info: np.asarray(policy(obs), np.float32), episodes, seed)
 
 
 def check_demonstrations(demos: dict) -> int:

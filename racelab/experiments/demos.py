@@ -23,7 +23,6 @@ meta                   () str (JSON)           schema version, env id, track, se
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import gymnasium as gym
@@ -31,6 +30,7 @@ import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
 from racelab.experiments.drive import controller_policy
+from racelab.rollout import record_transitions
 
 SCHEMA_VERSION = 1
 DEMO_SCHEMA = {
@@ -41,28 +41,14 @@ DEMO_SCHEMA = {
 ENV_ID = "racelab/SparseRace-v0"
 
 
-def collect_demonstrations(track: str, episodes: int = 20, seed: int = 0, progress: bool = True) -> dict:
-    """Run the MPC for `episodes` episodes (random spawns, rolling starts) and return the transitions."""
-    from tqdm import tqdm
-
+def collect_mpc_demonstrations(track: str, episodes: int = 20, seed: int = 0, progress: bool = True) -> dict:
+    """Run the MPC for `episodes` episodes (random spawns, rolling starts) and return the transitions;
+    episode e starts from ``env.reset(seed=seed + e)``."""
     env = gym.make(ENV_ID, track=track)
     policy, _ = controller_policy("mpc", env, line="center")
-    columns = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episode_id")}
-    lap_times = []
-    for episode in tqdm(range(episodes), desc=f"MPC demos on {track}", disable=not progress):
-        obs, info = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            action = policy(obs, info)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            for key, value in (("obs", obs), ("action", action), ("reward", reward), ("next_obs", next_obs),
-                               ("terminated", terminated), ("truncated", truncated), ("episode_id", episode)):
-                columns[key].append(value)
-            obs, done = next_obs, terminated or truncated
-        lap_times.append(info["lap_times"][0] if info["lap_times"] else math.nan)
+    data = record_transitions(env, policy, episodes, seed, dtypes={k: dtype for k, (_, dtype) in DEMO_SCHEMA.items()},
+                              progress=f"MPC demos on {track}" if progress else None)
     env.close()
-    data = {k: np.asarray(v, dtype=DEMO_SCHEMA[k][1]) for k, v in columns.items()}
-    data["episode_lap_time"] = np.asarray(lap_times, dtype=np.float64)
     data["meta"] = {"schema_version": SCHEMA_VERSION, "env_id": ENV_ID, "track": str(track), "seed": seed,
                     "episodes": episodes, "controller": "mpc on the centerline"}
     return data
