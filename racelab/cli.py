@@ -4,7 +4,108 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
+from pathlib import Path
+
+
+# ----------------------------------------------------------------------------------------------
+# Argument checks: argparse types, so bad input is refused before any work starts
+# ----------------------------------------------------------------------------------------------
+def bounded(kind: type, low: float | None = None, high: float | None = None):
+    """An argparse type: `kind` (int or float), finite, in [low, high] (None: unbounded)."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}")
+        if not math.isfinite(value) or (low is not None and value < low) or (high is not None and value > high):
+            span = (f"between {low:g} and {high:g}" if low is not None and high is not None
+                    else f"at least {low:g}" if low is not None else f"at most {high:g}" if high is not None
+                    else "finite")
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text}")
+        return value
+    parse.__name__ = kind.__name__  # argparse names the type in some messages
+    return parse
+
+
+positive_int = bounded(int, 1)
+nonnegative_int = bounded(int, 0)
+
+
+def unwritable(folder: Path) -> str | None:
+    """Why a file cannot be made in `folder` (made first, if missing), or None if it can: the nearest
+    existing folder on the way must be a folder we can write into (tried with a temporary file)."""
+    try:
+        while not folder.exists():
+            folder = folder.parent
+        if not folder.is_dir():
+            return f"{folder} is a file, not a folder"
+        with tempfile.TemporaryFile(dir=folder):
+            return None
+    except OSError as exc:
+        return f"cannot write into the folder {folder} ({exc.strerror or exc})"
+
+
+def output_file(text: str) -> str:
+    """An argparse type: a file to write; its folder exists or can be made, and is writable."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name")
+    problem = unwritable(path.parent)
+    if problem is None and path.exists() and not os.access(path, os.W_OK):
+        problem = "the file is read-only"
+    if problem:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {problem}")
+    return text
+
+
+def output_dir(text: str) -> str:
+    """An argparse type: a folder to write into; not a file, and it exists or can be made."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file; give a folder (it is made if missing)")
+    problem = unwritable(path)
+    if problem:
+        raise argparse.ArgumentTypeError(f"cannot write into {text}: {problem}")
+    return text
+
+
+def figure_file(text: str) -> str:
+    """An argparse type: an `output_file` in a format matplotlib writes (no suffix: PNG)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    suffix = Path(text).suffix.lstrip(".").lower()
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if suffix and suffix not in formats:
+        raise argparse.ArgumentTypeError(f"{text}: cannot draw a .{suffix} figure; use one of "
+                                         f"{', '.join('.' + f for f in sorted(formats))}")
+    return output_file(text)
+
+
+def npz_file(text: str) -> str:
+    """An argparse type: an `output_file` ending in .npz (numpy would append it otherwise)."""
+    if Path(text).suffix != ".npz":
+        raise argparse.ArgumentTypeError(f"{text}: a demonstration file must end in .npz")
+    return output_file(text)
+
+
+def input_file(text: str) -> str:
+    """An argparse type: a file that exists."""
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return text
+
+
+def experiment_name(text: str) -> str:
+    """An argparse type: the name of an experiment of `racelab.experiments.sweep`."""
+    from racelab.experiments.sweep import EXPERIMENTS
+
+    if text not in EXPERIMENTS:
+        raise argparse.ArgumentTypeError(f"unknown experiment {text!r}; known: {', '.join(EXPERIMENTS)}")
+    return text
 
 
 def cmd_tracks(args) -> int:
@@ -80,7 +181,6 @@ def print_summary(result: dict, label: str, as_json: bool) -> None:
 
 def cmd_baseline(args) -> int:
     import time
-    from pathlib import Path
 
     from racelab.experiments.baseline import baseline_table, markdown_table
     from racelab.experiments.provenance import provenance
@@ -89,6 +189,7 @@ def cmd_baseline(args) -> int:
     rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed, plot=args.plot)
     if args.out:
         record = {"rows": rows, "provenance": provenance(time.perf_counter() - start, seed=args.seed)}
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(record, indent=2))
     print(json.dumps(rows, indent=2) if args.json else markdown_table(rows))
     return 0
@@ -96,29 +197,66 @@ def cmd_baseline(args) -> int:
 
 def cmd_demos(args) -> int:
     import time
-    from pathlib import Path
 
-    from racelab.experiments.demos import collect_demonstrations, lap_time_stats, save_demonstrations
+    from racelab.experiments.demos import collect_mpc_demonstrations, lap_time_stats, save_demonstrations
     from racelab.experiments.provenance import provenance
 
     start = time.perf_counter()
-    data = collect_demonstrations(args.track, episodes=args.episodes, seed=args.seed)
+    data = collect_mpc_demonstrations(args.track, episodes=args.episodes, seed=args.seed)
     record = {**lap_time_stats(data), **provenance(time.perf_counter() - start, seed=args.seed)}
     data["meta"].update(record)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     save_demonstrations(data, args.out)
     Path(args.out).with_suffix(".json").write_text(json.dumps({**data["meta"], "file": Path(args.out).name}, indent=2))
     print(json.dumps(record, indent=2))
     return 0
 
 
+def add_config_options(parser: argparse.ArgumentParser) -> None:
+    """One option per field of `racelab.agents.sac.SACConfig` (but `variant`: the algorithm sets it),
+    named after the field, with the help text and bounds of the field's metadata. An option left out
+    keeps the dataclass default."""
+    import types
+    import typing
+    from dataclasses import fields
+
+    from racelab.agents.sac import SACConfig
+
+    hints = typing.get_type_hints(SACConfig)
+    group = parser.add_argument_group("SACConfig fields (racelab/agents/sac.py); each defaults to the dataclass' value")
+    for f in fields(SACConfig):
+        if f.name == "variant":
+            continue
+        kind, extra = hints[f.name], {}
+        if isinstance(kind, types.UnionType):  # X | None: the command line can only give an X
+            kind = next(k for k in typing.get_args(kind) if k is not type(None))
+        if typing.get_origin(kind) is tuple:  # tuple[int, ...]: one or more values
+            kind, extra = typing.get_args(kind)[0], {"nargs": "+"}
+        if kind is bool:
+            extra = {"action": argparse.BooleanOptionalAction}
+        else:
+            extra["type"] = bounded(kind, f.metadata.get("min"), f.metadata.get("max"))
+            extra["metavar"] = f.name.upper()
+        help_text = f"{f.metadata['help']} (default: {f.default})".replace("%", "%%")
+        group.add_argument(f"--{f.name.replace('_', '-')}", *CONFIG_ALIASES.get(f.name, ()), dest=f"config.{f.name}",
+                           default=argparse.SUPPRESS, help=help_text, **extra)
+
+
+CONFIG_ALIASES = {"batch_size": ("--batch",)}  # option names from before every field had its own
+
+
+def config_from(args) -> dict:
+    """The SACConfig fields given on the command line."""
+    given = {k.removeprefix("config."): v for k, v in vars(args).items() if k.startswith("config.")}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}
+
+
 def cmd_train(args) -> int:
     from racelab.experiments.training import train_run
+    from racelab.sim.track import load_track
 
-    config = {"hidden": tuple(args.hidden), "batch_size": args.batch}
-    if args.lam is not None:
-        config["lam"] = args.lam
-    if args.disc_hidden is not None:
-        config["disc_hidden"] = tuple(args.disc_hidden)
+    load_track(args.track)  # an unknown track fails here, before the run directory is made
+    config = config_from(args)
     record = train_run(args.algorithm, args.env, args.track, args.steps, args.seed, args.out, demos=args.demos,
                        **config)
     print(json.dumps(record, indent=2))
@@ -142,8 +280,11 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from racelab.experiments.sweep import report
+    from racelab.experiments.sweep import RUNS_DIR, recorded_runs, report
 
+    if not recorded_runs(args.experiment):
+        raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
+                         f"python -m racelab sweep {args.experiment} makes them")
     print(report(args.experiment, figures=args.figures))
     return 0
 
@@ -161,13 +302,32 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m racelab", description=__doc__)
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), and options added when the command is used
+    (`late_options`: those that need a slow import, such as torch for SACConfig)."""
+
+    def __init__(self, *args, late_options=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.late_options = late_options
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self.late_options is not None:
+            add, self.late_options = self.late_options, None
+            add(self)
+        return super().parse_known_args(args, namespace)
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="python -m racelab", description=__doc__)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("quickstart", help="Follow the Gap and pure pursuit each drive a lap; lap times and a figure")
     p.add_argument("--track", default="default", help="track name or CSV path (default: %(default)s)")
-    p.add_argument("--out", default="quickstart.png", help="figure to write (default: %(default)s)")
+    p.add_argument("--out", type=figure_file, default="quickstart.png", help="figure to write (default: %(default)s)")
     p.set_defaults(func=cmd_quickstart)
 
     p = sub.add_parser("tracks", help="list the shipped tracks, or check track files")
@@ -179,63 +339,60 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", required=True, help="ftg, pure_pursuit or mpc")
     p.add_argument("--track", default="default", help="track name or CSV path")
     p.add_argument("--line", default="center", help="reference line for pure_pursuit/mpc: center or race")
-    p.add_argument("--episodes", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=positive_int, default=1)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--spawn", default="start", help="start (the start line) or random")
     p.add_argument("--car", default=None, help="f1tenth or deepracer (default: the track's own car)")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--plot", metavar="OUT.png", help="draw the trajectories coloured by speed")
+    p.add_argument("--plot", type=figure_file, metavar="OUT.png", help="draw the trajectories coloured by speed")
     p.set_defaults(func=cmd_drive)
 
     p = sub.add_parser("baseline", help="every controller on paper 001's four tracks")
     p.add_argument("--tracks", nargs="+", default=None, help="default: columbia austria treitlstrasse ciirc")
-    p.add_argument("--runs", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--runs", type=positive_int, default=5)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a Markdown table")
-    p.add_argument("--out", help="also write the rows and their provenance to this JSON file")
-    p.add_argument("--plot", metavar="OUT.png", help="draw Follow the Gap and pure pursuit (racing line) runs per track")
+    p.add_argument("--out", type=output_file, help="also write the rows and their provenance to this JSON file")
+    p.add_argument("--plot", type=figure_file, metavar="OUT.png",
+                   help="draw Follow the Gap and pure pursuit (racing line) runs per track")
     p.set_defaults(func=cmd_baseline)
 
     p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")
     p.add_argument("--track", required=True)
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="output .npz file")
+    p.add_argument("--episodes", type=positive_int, default=20)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--out", type=npz_file, required=True, help="output .npz file (its record: the same name, .json)")
     p.set_defaults(func=cmd_demos)
 
-    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000)")
+    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000)", late_options=add_config_options)
     p.add_argument("algorithm", help="sac, sacfd, sacbc, sac_lambda or sac_d")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", default="silverstone1967")
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="run directory (model.pt, model.json, log.csv)")
-    p.add_argument("--demos", help="demonstration file (default: data/demos/TRACK_mpc.npz)")
-    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--lam", type=float, default=None, help="sac_lambda's lambda (eq. 4)")
-    p.add_argument("--disc-hidden", type=int, nargs="+", default=None,
-                   help="sac_lambda's discriminator hidden layer sizes (default: SACConfig's (256, 256))")
+    p.add_argument("--steps", type=positive_int, default=100_000)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--out", type=output_dir, required=True, help="run directory (model.pt, model.json, log.csv)")
+    p.add_argument("--demos", type=input_file, help="demonstration file (default: data/demos/TRACK_mpc.npz)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a trained checkpoint (same JSON as drive)")
     p.add_argument("--checkpoint", required=True)
-    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--episodes", type=positive_int, default=20)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
-    p.add_argument("experiment", help="e.g. chapter08")
-    p.add_argument("--jobs", type=int, default=2, help="runs at a time (local backend)")
-    p.add_argument("--steps", type=int, default=None, help="env steps per run (default: the experiment's)")
+    p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
+    p.add_argument("--jobs", type=positive_int, default=2, help="runs at a time (local backend)")
+    p.add_argument("--steps", type=positive_int, default=None, help="env steps per run (default: the experiment's)")
     p.add_argument("--only", help="only the runs whose name contains this text")
     p.add_argument("--backend", default="local", help="local or ray")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("report", help="tabulate an experiment's recorded runs")
-    p.add_argument("experiment")
-    p.add_argument("--figures", metavar="DIR", help="also draw the figures (Fig. 4, 5b and 6 analogs) into DIR")
+    p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
+    p.add_argument("--figures", type=output_dir, metavar="DIR",
+                   help="also draw the figures (Fig. 4, 5b and 6 analogs) into DIR")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")
@@ -245,14 +402,35 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("bench", help="environment steps per second")
     p.add_argument("cases", nargs="*", help="benchmarks to run (default: all)")
-    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--steps", type=positive_int, default=20000)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
-    args = parser.parse_args(argv)
+    for p in sub.choices.values():  # --debug also after the command; SUPPRESS keeps the top level's value
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show the traceback of an error")
+    return parser
+
+
+def one_line(exc: BaseException) -> str:
+    """An error as one line: racelab's bad-input errors (ValueError, FileNotFoundError) carry their own
+    message; anything else is named, with how to see more."""
+    text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    if isinstance(exc, (ValueError, FileNotFoundError)):
+        return text
+    return f"{type(exc).__name__}: {text} (--debug shows the traceback)"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit status: 0, 2 for any error (one line on stderr, no
+    traceback unless --debug), or the command's own (tracks --check, grade)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as stop:  # --help (0), or a usage error already printed on one line (2)
+        return stop.code if isinstance(stop.code, int) else 2
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:  # bad input: one clear line, no traceback
-        print(f"error: {exc}", file=sys.stderr)
+    except (Exception, KeyboardInterrupt) as exc:
+        if args.debug:
+            raise
+        print(f"error: {'interrupted' if isinstance(exc, KeyboardInterrupt) else one_line(exc)}", file=sys.stderr)
         return 2
-

@@ -46,7 +46,7 @@ import copy
 import csv
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
@@ -71,29 +71,41 @@ class SACConfig:
     """All hyper-parameters. Defaults are scaled for a 2-core CPU; paper 000's values (Table II
     and Appendix A) are given in the comments where they differ."""
 
-    variant: str = "sac"  # one of VARIANTS
-    hidden: tuple[int, ...] = (256, 256)  # actor and critics; paper: [2048, 2048, 1024, 512]
-    disc_hidden: tuple[int, ...] = (256, 256)  # discriminator; paper: [1024, 512, 128, 64]
-    gamma: float = 0.99  # paper: 1.00
-    polyak: float = 0.995  # ρ in target ← ρ·target + (1 − ρ)·online; the paper's value
-    alpha: float = 0.2  # temperature α: fixed, or the initial value when autotune; paper: 0.01
-    autotune: bool = True  # learn α towards the target entropy −|A|
-    lr_actor: float = 3e-4  # paper: 1e-3
-    lr_critic: float = 3e-4  # paper: 1e-3
-    lr_alpha: float = 3e-4  # paper: 1e-4
-    lr_disc: float = 3e-4  # paper: 1e-4
-    batch_size: int = 256  # paper: 1024
-    buffer_size: int = 1_000_000  # paper: 1e6
-    learning_starts: int = 1000  # env steps of uniform random actions before the first update
-    update_every: int = 1  # env steps between rounds of updates; paper: 2000
-    gradient_steps: int = 1  # gradient steps per round; paper: 300
-    bc_weight: float = 1.0  # sacbc: weight of the behaviour-cloning term
-    lam: float = 0.1  # sac_lambda: λ of eq. (4); paper: 0.1
-    disc_every: int = 1  # sac_lambda: a discriminator step every k gradient steps; paper: 100 per 300 → 3
-    eta: float = 0.5  # sac_lambda: class prior η of eq. (5); the initial value when adaptive_prior
-    adaptive_prior: bool = True  # sac_lambda: promote fast agent episodes, recompute η (Sec. IV-B)
-    lap_time_threshold: float | None = None  # promotion threshold (s); None: the demos' mean lap time
-    pu_nonnegative: bool = False  # Kiryo et al.'s clamp of the negative-class risk; NOT in eq. (5)
+    variant: str = field(default="sac", metadata={"help": "one of VARIANTS"})
+    hidden: tuple[int, ...] = field(default=(256, 256), metadata={
+        "help": "actor and critic hidden layer sizes; paper: [2048, 2048, 1024, 512]", "min": 1})
+    disc_hidden: tuple[int, ...] = field(default=(256, 256), metadata={
+        "help": "sac_lambda: discriminator hidden layer sizes; paper: [1024, 512, 128, 64]", "min": 1})
+    gamma: float = field(default=0.99, metadata={"help": "discount γ; paper: 1.00", "min": 0.0, "max": 1.0})
+    polyak: float = field(default=0.995, metadata={
+        "help": "ρ in target ← ρ·target + (1 − ρ)·online; the paper's value", "min": 0.0, "max": 1.0})
+    alpha: float = field(default=0.2, metadata={
+        "help": "temperature α: fixed, or the initial value when autotune; paper: 0.01", "min": 0.0})
+    autotune: bool = field(default=True, metadata={"help": "learn α towards the target entropy −|A|"})
+    lr_actor: float = field(default=3e-4, metadata={"help": "actor learning rate; paper: 1e-3", "min": 0.0})
+    lr_critic: float = field(default=3e-4, metadata={"help": "critic learning rate; paper: 1e-3", "min": 0.0})
+    lr_alpha: float = field(default=3e-4, metadata={"help": "temperature learning rate; paper: 1e-4", "min": 0.0})
+    lr_disc: float = field(default=3e-4, metadata={"help": "discriminator learning rate; paper: 1e-4", "min": 0.0})
+    batch_size: int = field(default=256, metadata={"help": "transitions per gradient step; paper: 1024", "min": 1})
+    buffer_size: int = field(default=1_000_000, metadata={"help": "replay buffer capacity; paper: 1e6", "min": 1})
+    learning_starts: int = field(default=1000, metadata={
+        "help": "env steps of uniform random actions before the first update", "min": 0})
+    update_every: int = field(default=1, metadata={"help": "env steps between rounds of updates; paper: 2000",
+                                                   "min": 1})
+    gradient_steps: int = field(default=1, metadata={"help": "gradient steps per round; paper: 300", "min": 1})
+    bc_weight: float = field(default=1.0, metadata={"help": "sacbc: weight of the behaviour-cloning term",
+                                                    "min": 0.0})
+    lam: float = field(default=0.1, metadata={"help": "sac_lambda: λ of eq. (4); paper: 0.1", "min": 0.0})
+    disc_every: int = field(default=1, metadata={
+        "help": "sac_lambda: a discriminator step every k gradient steps; paper: 100 per 300 → 3", "min": 1})
+    eta: float = field(default=0.5, metadata={
+        "help": "sac_lambda: class prior η of eq. (5); the initial value when adaptive_prior", "min": 0.0, "max": 1.0})
+    adaptive_prior: bool = field(default=True, metadata={
+        "help": "sac_lambda: promote fast agent episodes, recompute η (Sec. IV-B)"})
+    lap_time_threshold: float | None = field(default=None, metadata={
+        "help": "promotion threshold (s); None: the demos' mean lap time", "min": 0.0})
+    pu_nonnegative: bool = field(default=False, metadata={
+        "help": "Kiryo et al.'s clamp of the negative-class risk; NOT in eq. (5)"})
 
 
 # ----------------------------------------------------------------------------------------------
