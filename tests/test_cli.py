@@ -77,3 +77,182 @@ def test_bench_prints_steps_per_second_json():
     figures = json.loads(result.stdout)
     assert set(figures) == {"physics_only", "f1tenth_lidar1080"}
     assert all(np.isfinite(f["steps_per_s"]) and f["steps_per_s"] > 0 for f in figures.values())
+
+
+# ----------------------------------------------------------------------------------------------
+# In-process: bad input is refused before any work, in one line on stderr, with exit status 2
+# ----------------------------------------------------------------------------------------------
+from racelab import cli  # noqa: E402
+from racelab.agents.sac import SACConfig  # noqa: E402
+
+WORK = {  # the function each command's work starts with
+    "racelab.experiments.drive": "drive", "racelab.experiments.baseline": "baseline_table",
+    "racelab.experiments.demos": "collect_mpc_demonstrations", "racelab.experiments.training": "train_run",
+    "racelab.experiments.bench": "run", "racelab.experiments.quickstart": "quickstart",
+    "racelab.experiments.sweep": "report",
+}
+
+
+@pytest.fixture
+def work(monkeypatch):
+    """Replace every command's work by a recorder: the list of (function, kwargs) calls it got."""
+    import importlib
+
+    calls = []
+    for module, name in WORK.items():
+        def record(*args, _name=name, **kwargs):
+            calls.append((_name, args, kwargs))
+            return {}
+        monkeypatch.setattr(importlib.import_module(module), name, record)
+    monkeypatch.setattr("racelab.experiments.training.evaluate_checkpoint", lambda *a, **k: calls.append(("evaluate",)))
+    return calls
+
+
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    status = cli.main(list(args))
+    out = capsys.readouterr()
+    return status, out.out, out.err
+
+
+def refused(capsys, work, *args) -> str:
+    """Run the command; check it failed with one line on stderr, no traceback and no work done."""
+    status, _, err = run_cli(capsys, *args)
+    assert status == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("error:") and "Traceback" not in err, err
+    assert work == [], "the work started before the input was checked"
+    return err
+
+
+@pytest.mark.parametrize("args, option", [
+    (("drive", "--controller", "ftg", "--episodes", "0"), "--episodes"),
+    (("drive", "--controller", "ftg", "--episodes", "-1"), "--episodes"),
+    (("drive", "--controller", "ftg", "--seed", "-3"), "--seed"),
+    (("baseline", "--runs", "0"), "--runs"),
+    (("bench", "--steps", "0"), "--steps"),
+    (("evaluate", "--checkpoint", "model.pt", "--episodes", "0"), "--episodes"),
+    (("demos", "--track", "ciirc", "--episodes", "0", "--out", "d.npz"), "--episodes"),
+    (("train", "sac", "--steps", "-5", "--out", "run"), "--steps"),
+    (("train", "sac", "--steps", "0", "--out", "run"), "--steps"),
+    (("sweep", "chapter08", "--jobs", "0"), "--jobs"),
+    (("train", "sac", "--out", "run", "--batch", "0"), "--batch"),
+    (("train", "sac", "--out", "run", "--gamma", "1.5"), "--gamma"),
+    (("train", "sac", "--out", "run", "--lam", "nan"), "--lam"),
+    (("train", "sac", "--out", "run", "--hidden", "64", "0"), "--hidden"),
+])
+def test_counts_out_of_range_are_refused_before_any_work(capsys, work, tmp_path, monkeypatch, args, option):
+    monkeypatch.chdir(tmp_path)
+    err = refused(capsys, work, *args)
+    assert option in err
+    assert list(tmp_path.iterdir()) == []  # no output file or run directory was made
+
+
+def test_report_of_an_unknown_experiment_names_the_known_ones(capsys, work):
+    assert "unknown experiment 'bogus'; known: chapter08" in refused(capsys, work, "report", "bogus")
+    assert "unknown experiment" in refused(capsys, work, "sweep", "bogus")
+
+
+@pytest.fixture
+def unwritable(tmp_path):
+    """A folder this process cannot write into: a read-only folder, or, for root (who writes
+    anywhere), /sys (sysfs refuses new files even to root)."""
+    folder = tmp_path / "read_only"
+    folder.mkdir()
+    folder.chmod(0o555)
+    for candidate in (folder, Path("/sys")):
+        if cli.unwritable(candidate) is not None:
+            yield candidate
+            break
+    else:
+        pytest.skip("no unwritable folder here")
+    folder.chmod(0o755)
+
+
+@pytest.mark.parametrize("command, option", [
+    (("baseline",), "--out"), (("drive", "--controller", "ftg"), "--plot"), (("demos", "--track", "ciirc"), "--out"),
+    (("quickstart",), "--out"), (("train", "sac"), "--out"), (("baseline",), "--plot"),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(capsys, work, tmp_path, unwritable, command,
+                                                                      option):
+    name = {"train": "run"}.get(command[0], "out.npz" if command[0] == "demos" else "out.png")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    err = refused(capsys, work, *command, option, str(unwritable / "new" / name))
+    assert "cannot write" in err and str(unwritable) in err
+    err = refused(capsys, work, *command, option, str(a_file / name))  # a file where a folder should be
+    assert f"{a_file} is a file" in err
+
+
+def test_train_out_that_is_a_file_is_refused_and_left_alone(capsys, work, tmp_path):
+    out = tmp_path / "model.txt"
+    out.write_text("keep me")
+    assert f"{out} is a file" in refused(capsys, work, "train", "sac", "--out", str(out))
+    assert out.read_text() == "keep me"
+
+
+def test_train_with_an_unknown_track_makes_no_run_directory(capsys, work, tmp_path):
+    assert "unknown track 'monaco'" in refused(capsys, work, "train", "sac", "--track", "monaco",
+                                                "--out", str(tmp_path / "run"))
+    assert not (tmp_path / "run").exists()
+
+
+def test_outputs_go_into_new_folders(capsys, work, monkeypatch, tmp_path):
+    monkeypatch.setattr("racelab.experiments.baseline.baseline_table", lambda **kwargs: [])
+    out = tmp_path / "new" / "sub" / "baseline.json"
+    status, _, err = run_cli(capsys, "baseline", "--out", str(out))
+    assert status == 0, err
+    assert json.loads(out.read_text())["rows"] == []
+
+
+def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(capsys, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("the simulator broke\nsecond line")
+
+    monkeypatch.setattr("racelab.experiments.drive.drive", broken)
+    status, _, err = run_cli(capsys, "drive", "--controller", "ftg")
+    assert status == 2
+    assert err == "error: RuntimeError: the simulator broke; second line (--debug shows the traceback)\n"
+    for args in (("--debug", "drive", "--controller", "ftg"), ("drive", "--controller", "ftg", "--debug")):
+        with pytest.raises(RuntimeError, match="the simulator broke"):
+            cli.main(list(args))
+
+
+def test_a_usage_error_is_one_line(capsys, work):
+    assert "--controller" in refused(capsys, work, "drive")
+    assert "invalid choice" in refused(capsys, work, "fly")
+
+
+# ----------------------------------------------------------------------------------------------
+# train: every SACConfig field is an option
+# ----------------------------------------------------------------------------------------------
+def test_every_sacconfig_field_is_a_train_option_with_the_dataclass_help(tmp_path):
+    from dataclasses import fields
+
+    train = cli.build_parser()._subparsers._group_actions[0].choices["train"]
+    train.parse_args(["sac", "--out", str(tmp_path)])  # the SACConfig options are added on first use
+    options = {action.dest: action for action in train._actions}
+    for f in fields(SACConfig):
+        if f.name == "variant":  # the positional algorithm sets it
+            assert f"config.{f.name}" not in options
+            continue
+        action = options[f"config.{f.name}"]
+        assert f"--{f.name.replace('_', '-')}" in action.option_strings
+        assert action.help.startswith(f.metadata["help"].replace("%", "%%"))
+
+
+def test_train_passes_the_given_config_fields_and_keeps_the_old_option_names(capsys, work, tmp_path):
+    status, _, err = run_cli(capsys, "train", "sac_lambda", "--out", str(tmp_path / "run"), "--steps", "500",
+                             "--hidden", "64", "64", "--batch", "32", "--lam", "0.5", "--disc-hidden", "16",
+                             "--no-autotune", "--pu-nonnegative", "--lap-time-threshold", "21.5", "--update-every", "4")
+    assert status == 0, err
+    (name, args, kwargs), = work
+    assert name == "train_run" and args[0] == "sac_lambda" and args[3] == 500
+    config = {k: v for k, v in kwargs.items() if k not in ("demos",)}
+    assert config == {"hidden": (64, 64), "batch_size": 32, "lam": 0.5, "disc_hidden": (16,), "autotune": False,
+                      "pu_nonnegative": True, "lap_time_threshold": 21.5, "update_every": 4}
+    SACConfig(**config)  # every option maps onto a field
+
+
+def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, tmp_path):
+    assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
+    (_, _, kwargs), = work
+    assert kwargs == {"demos": None}

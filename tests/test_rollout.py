@@ -1,0 +1,83 @@
+"""racelab.rollout is the one episode loop: it sees exactly what a plain Gymnasium loop sees, and
+every caller (evaluation, both demonstration collectors, drive) gets the same episodes through it."""
+import gymnasium as gym
+import numpy as np
+
+import racelab  # noqa: F401  (registers the ids)
+from racelab.agents.common import collect_demonstrations, evaluate
+from racelab.experiments.demos import DEMO_SCHEMA, ENV_ID, collect_mpc_demonstrations
+from racelab.experiments.drive import controller_policy
+from racelab.rollout import TRANSITION_KEYS, rollout
+
+
+def plain_loop(env, policy, episodes, seed):
+    """The textbook Gymnasium loop, written out: transitions, episode ids, returns, last infos."""
+    rows, returns, infos = {k: [] for k in (*TRANSITION_KEYS, "episode_id")}, [], []
+    for e in range(episodes):
+        obs, info = env.reset(seed=seed + e)
+        total, done = 0.0, False
+        while not done:
+            action = policy(obs, info)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            for key, value in zip(rows, (obs, action, reward, next_obs, terminated, truncated, e)):
+                rows[key].append(value)
+            total += float(reward)
+            obs, done = next_obs, terminated or truncated
+        returns.append(total)
+        infos.append(info)
+    return rows, returns, infos
+
+
+def pendulum_policy(obs, info=None):
+    return np.array([np.clip(-2.0 * obs[2], -2.0, 2.0)], np.float32)
+
+
+def test_evaluate_and_collect_demonstrations_equal_the_plain_loop():
+    env = gym.make("Pendulum-v1", max_episode_steps=40)
+    rows, returns, _ = plain_loop(env, pendulum_policy, episodes=3, seed=7)
+    assert evaluate(pendulum_policy, env, episodes=3, seed=7) == returns
+    demos = collect_demonstrations(pendulum_policy, env, episodes=3, seed=7)
+    for key, values in rows.items():
+        expected = np.asarray(values)
+        assert demos[key].dtype == expected.dtype
+        np.testing.assert_array_equal(demos[key], expected)
+    assert np.isnan(demos["episode_lap_time"]).all()
+
+
+def test_a_non_racelab_episode_has_no_path_and_no_progress():
+    episode = rollout(gym.make("Pendulum-v1", max_episode_steps=25), pendulum_policy, seed=0, record=True)
+    assert episode.steps == 25 and episode.xy.shape == (0, 2) and episode.speed.shape == (0,)
+    assert np.isnan(episode.progress) and not episode.completed and not episode.crashed
+    assert all(len(episode.transitions[k]) == 25 for k in TRANSITION_KEYS)
+    assert rollout(gym.make("Pendulum-v1", max_episode_steps=25), pendulum_policy, seed=0).transitions is None
+
+
+def test_mpc_demonstrations_equal_the_plain_loop_bit_for_bit():
+    data = collect_mpc_demonstrations("ciirc", episodes=1, seed=3, progress=False)
+    env = gym.make(ENV_ID, track="ciirc")
+    rows, _, infos = plain_loop(env, controller_policy("mpc", env, line="center")[0], episodes=1, seed=3)
+    for key, values in rows.items():
+        np.testing.assert_array_equal(data[key], np.asarray(values, DEMO_SCHEMA[key][1]))
+        assert data[key].dtype == DEMO_SCHEMA[key][1]
+    assert data["episode_lap_time"].tolist() == [infos[0]["lap_times"][0]]
+
+
+def test_the_shipped_demonstrations_replay_from_their_seed():
+    """The first episode of data/demos/monza_mpc.npz comes out again, bit for bit, from its seed."""
+    from racelab.experiments.demos import load_demonstrations
+    from racelab.paths import DATA_DIR
+
+    shipped = load_demonstrations(DATA_DIR / "demos" / "monza_mpc.npz")
+    again = collect_mpc_demonstrations("monza", episodes=1, seed=shipped["meta"]["seed"], progress=False)
+    first = shipped["episode_id"] == 0
+    for key in (*TRANSITION_KEYS, "episode_id"):
+        np.testing.assert_array_equal(again[key], shipped[key][first])
+    assert again["episode_lap_time"][0] == shipped["episode_lap_time"][0]
+
+
+def test_a_racelab_episode_keeps_the_path_of_the_car():
+    env = gym.make("racelab/F1Tenth-v0", track="ciirc")
+    policy, _ = controller_policy("pure_pursuit", env, line="center")
+    episode = rollout(env, policy, seed=0, max_steps=50)
+    assert episode.steps == 50 and episode.xy.shape == (51, 2) and episode.speed.shape == (51,)
+    assert 0.0 < episode.progress < 1.0
