@@ -158,12 +158,11 @@ def unwritable(tmp_path):
     folder = tmp_path / "read_only"
     folder.mkdir()
     folder.chmod(0o555)
-    for candidate in (folder, Path("/sys")):
-        if cli.unwritable(candidate) is not None:
-            yield candidate
-            break
-    else:
+    found = next((c for c in (folder, Path("/sys")) if cli.unwritable(c) is not None), None)
+    if found is None:
+        folder.chmod(0o755)
         pytest.skip("no unwritable folder here")
+    yield found
     folder.chmod(0o755)
 
 
