@@ -62,16 +62,23 @@ def test_mpc_demonstrations_equal_the_plain_loop_bit_for_bit():
     assert data["episode_lap_time"].tolist() == [infos[0]["lap_times"][0]]
 
 
-def test_the_shipped_demonstrations_replay_from_their_seed():
-    """The first episode of data/demos/monza_mpc.npz comes out again, bit for bit, from its seed."""
-    from racelab.experiments.demos import load_demonstrations
-    from racelab.paths import DATA_DIR
+def test_demonstrations_from_the_command_line_replay_from_their_seed(tmp_path):
+    """`racelab demos` in a new process writes the episode this process collects from the same seed.
 
-    shipped = load_demonstrations(DATA_DIR / "demos" / "monza_mpc.npz")
-    again = collect_mpc_demonstrations("monza", episodes=1, seed=shipped["meta"]["seed"], progress=False)
-    first = shipped["episode_id"] == 0
+    (The shipped data/demos files belong to chapter 08's recorded runs and were made before the
+    tire fix, so they are not expected to replay on today's car: see README, Demonstrations.)"""
+    import subprocess
+    import sys
+
+    from racelab.experiments.demos import load_demonstrations
+
+    out = tmp_path / "ciirc.npz"
+    subprocess.run([sys.executable, "-m", "racelab", "demos", "--track", "ciirc", "--episodes", "1", "--seed", "5",
+                    "--out", str(out)], check=True, capture_output=True, timeout=600)
+    shipped = load_demonstrations(out)
+    again = collect_mpc_demonstrations("ciirc", episodes=1, seed=5, progress=False)
     for key in (*TRANSITION_KEYS, "episode_id"):
-        np.testing.assert_array_equal(again[key], shipped[key][first])
+        np.testing.assert_array_equal(again[key], shipped[key])
     assert again["episode_lap_time"][0] == shipped["episode_lap_time"][0]
 
 
