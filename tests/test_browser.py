@@ -29,8 +29,10 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 LAB_CONFIG = {"LabApp": {"news_url": None, "check_for_updates_class": "jupyterlab.NeverCheckForUpdate"}}
 WIDGET_ERRORS = ("Error displaying widget", "Failed to load model class", "Failed to create view",
                  "Could not create a view", "Traceback (most recent call last)")
-SERVER_START_S = 60
-RUN_ALL_S = 120
+# Generous limits: on a loaded 2-core machine, with a cold numba cache (a fresh clone), everything is
+# several times slower than on an idle one.
+SERVER_START_S = 90
+RUN_ALL_S = 300
 CHANGE_S = 30
 
 
@@ -203,7 +205,7 @@ def drive(console):
 
 
 @pytest.mark.browser
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(600)
 def test_jupyterlab_runs_chapter00_and_the_console_drives(chromium, lab, tmp_path):
     from playwright.sync_api import sync_playwright
 
@@ -216,7 +218,7 @@ def test_jupyterlab_runs_chapter00_and_the_console_drives(chromium, lab, tmp_pat
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.on("console", lambda message: browser_console.append(f"{message.type}: {message.text}"))
         try:
-            page.goto(url)
+            page.goto(url, timeout=SERVER_START_S * 1000)
             run_all_cells(page, code_cells)
             console = driving_console(page)
             drive(console)
