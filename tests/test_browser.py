@@ -27,7 +27,8 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 # JupyterLab's own calls home (news feed, update check) are switched off: no network at run time.
 LAB_CONFIG = {"LabApp": {"news_url": None, "check_for_updates_class": "jupyterlab.NeverCheckForUpdate"}}
-WIDGET_ERRORS = ("Error displaying widget", "Failed to load model class", "Failed to create view",
+# What the page shows for a widget that cannot render (e.g. a JS/Python version mismatch) or a cell that raised.
+SHOWN_ERRORS = ("Error displaying widget", "Failed to load model class", "Failed to create view",
                  "Could not create a view", "Traceback (most recent call last)")
 # Generous limits: on a loaded 2-core machine, with a cold numba cache (a fresh clone), everything is
 # several times slower than on an idle one.
@@ -146,12 +147,12 @@ def driving_console(page):
     """The output of the driving-by-hand cell (the widget box with the step button), once it has rendered."""
     console = page.locator(".jp-OutputArea-output .widget-vbox").filter(has=page.locator("button", has_text="step"))
 
-    def widget_errors():
+    def shown_errors():
         notebook_text = "".join(texts(page, ".jp-Notebook"))
-        return [error for error in WIDGET_ERRORS if error in notebook_text]
+        return [error for error in SHOWN_ERRORS if error in notebook_text]
 
-    wait_until(lambda: console.count() or widget_errors(), CHANGE_S, "the driving console to render")
-    assert not widget_errors(), f"the notebook shows {widget_errors()}"
+    wait_until(lambda: console.count() or shown_errors(), CHANGE_S, "the driving console to render")
+    assert not shown_errors(), f"the notebook shows {shown_errors()}"
     console.first.locator("img").wait_for()
     console.first.scroll_into_view_if_needed()
     return console.first
