@@ -151,7 +151,7 @@ def cmd_report(args) -> int:
 def cmd_grade(args) -> int:
     from racelab.course.report import print_report
 
-    return print_report(args.chapter, args.notebook)
+    return print_report(args.chapter, args.notebook, args.reference)
 
 
 def cmd_quickstart(args) -> int:
@@ -240,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")
     p.add_argument("chapter", type=int, help="chapter number, e.g. 1")
-    p.add_argument("--notebook", help="the saved notebook to grade (default: racelab's reference solutions)")
+    p.add_argument("--notebook", metavar="PATH",
+                   help="the saved notebook to grade (default: the chapter's notebook in notebooks/)")
+    p.add_argument("--reference", action="store_true", help="grade racelab's own solutions instead")
     p.set_defaults(func=cmd_grade)
 
     p = sub.add_parser("bench", help="environment steps per second")

@@ -14,3 +14,5 @@ def pytest_collection_modifyitems(items):
 def pytest_addoption(parser):
     parser.addoption("--notebook", default=None, metavar="PATH",
                      help="tests/chapters: grade the exercises of this saved notebook instead of the references")
+    parser.addoption("--grading-seed", type=int, default=None, metavar="SEED",
+                     help="tests/chapters: the seed of the hidden cases (default: RACELAB_GRADING_SEED, else a fresh one)")

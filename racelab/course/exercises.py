@@ -3,19 +3,17 @@
 Every exercise asks for a function that racelab itself has (same name, same signature): the
 reference. The shipped notebook holds a stub that raises ``NotImplementedError("Exercise N.M")``.
 
-`load_answers` reads the *saved* .ipynb as JSON and runs, in a fresh module, only the cells
-that import things and the cells that define an exercise's function, so a grader never
-runs a training loop or opens a widget. A cell that does not compile or raises is recorded
-against the exercises it defines, with the student's own line, and never stops the grader.
+`notebook_cells` reads the *saved* .ipynb as JSON and picks only the cells that import things
+and the cells that define an exercise's function, so a grader never runs a training loop or
+opens a widget; `racelab.course.sandbox` runs them in a child process. A cell that does not
+compile or raises is recorded against the exercises it defines, with the student's own line,
+and never stops the grader.
 """
 from __future__ import annotations
 
 import ast
 import importlib
 import json
-import linecache
-import traceback
-import types
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,12 +66,20 @@ def exercises(chapter: int) -> tuple[Exercise, ...]:
     return EXERCISES[chapter]
 
 
-@dataclass
-class Answers:
-    """What a notebook defines: the functions found, and the errors met while defining them."""
+@dataclass(frozen=True)
+class Cell:
+    index: int  # 0-based position in the notebook
+    filename: str  # "NAME.ipynb, cell N": what a traceback shows
+    source: str
+    defines: frozenset  # the exercise functions it defines (empty for an import-only cell)
+
+
+@dataclass(frozen=True)
+class NotebookCells:
+    """The cells of a notebook the grader runs, and the exercises whose cell does not even parse."""
     notebook: Path
-    functions: dict
-    errors: dict  # exercise name -> the message (with the student's line) of the cell that broke
+    cells: list
+    errors: dict  # exercise name -> message (with the student's line)
 
 
 def _cell_kind(tree: ast.Module, names: set[str]) -> set[str] | None:
@@ -86,39 +92,39 @@ def _cell_kind(tree: ast.Module, names: set[str]) -> set[str] | None:
     return None
 
 
-def load_answers(notebook: str | Path, chapter: int) -> Answers:
-    notebook = Path(notebook)
-    if not notebook.exists():
+def _read_cells(notebook: Path) -> list:
+    if not notebook.is_file():
         raise FileNotFoundError(f"{notebook}: no such notebook")
     try:
-        cells = json.loads(notebook.read_text())["cells"]
-    except (json.JSONDecodeError, KeyError) as exc:
-        raise ValueError(f"{notebook}: not a Jupyter notebook ({exc})") from exc
+        cells = json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+        sources = [(c.get("cell_type"), "".join(c.get("source", []))) for c in cells]
+    except (UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
+        reason = str(exc) if isinstance(exc, (json.JSONDecodeError, UnicodeDecodeError)) else "no list of cells"
+        raise ValueError(f"{notebook}: not a Jupyter notebook ({reason}); save it again from Jupyter") from None
+    return sources
+
+
+def notebook_cells(notebook: str | Path, chapter: int) -> NotebookCells:
+    """The cells `AnswerProcess` runs: those that import things and those that define an exercise's function.
+
+    Reads the *saved* .ipynb as JSON (never runs it); a cell that does not parse is recorded
+    against the exercises it was meant to define, with the student's line.
+    """
+    notebook = Path(notebook)
     names = {e.name for e in exercises(chapter)}
-    module = types.ModuleType(f"student_chapter_{chapter}")
-    errors: dict[str, str] = {}
-    for index, cell in enumerate(cells):
-        if cell.get("cell_type") != "code":
+    cells, errors = [], {}
+    for index, (cell_type, source) in enumerate(_read_cells(notebook)):
+        if cell_type != "code":
             continue
-        source = "".join(cell.get("source", []))
         filename = f"{notebook.name}, cell {index + 1}"
         try:
             tree = ast.parse(source, filename)
         except SyntaxError as exc:
-            # A broken cell counts against the exercise it was meant to define (if we can tell).
-            for name in names:
+            for name in names:  # a broken cell counts against the exercise it was meant to define
                 if f"def {name}(" in source:
                     errors[name] = f"SyntaxError in {filename}, line {exc.lineno}: {exc.msg}\n    {exc.text or ''}"
             continue
         kind = _cell_kind(tree, names)
-        if kind is None:
-            continue
-        linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
-        try:
-            exec(compile(tree, filename, "exec"), module.__dict__)
-        except Exception:  # noqa: BLE001 - any error in the student's cell is reported, not raised
-            message = traceback.format_exc(limit=-2)
-            for name in kind or names:
-                errors.setdefault(name, message)
-    functions = {name: module.__dict__[name] for name in names if callable(module.__dict__.get(name))}
-    return Answers(notebook, functions, errors)
+        if kind is not None:
+            cells.append(Cell(index, filename, source, frozenset(kind)))
+    return NotebookCells(notebook, cells, errors)

@@ -1,24 +1,36 @@
 """Grading: compare a student's function with racelab's reference on many inputs.
 
 The chapter tests (tests/chapters/test_chNN.py) draw hidden random inputs from a seed that
-changes every run, plus edge cases, so an answer that hard-codes the visible examples fails.
-Three outcomes, worded for a student:
+changes every run, plus the boundary cases of each exercise's spec, so an answer that
+hard-codes the visible examples fails. The student's function runs in a child process
+(`racelab.course.sandbox`); the reference runs here, in the grader's own process, so a
+notebook that patches racelab changes nothing. Three outcomes, worded for a student:
 
 - PASSED: every case agrees with the reference (to the stated tolerance);
-- FAILED: the first case that disagrees, with its input, the expected and the returned
-  value, or the student's own traceback when the code raised;
+- FAILED: the first case that disagrees, shrunk to a small one that still disagrees, with its
+  input, the first value that differs and the tolerance; or the student's own traceback when
+  the code raised; or that it ran past the time limit or ended the grading process;
 - UNFINISHED: the function still raises NotImplementedError (the shipped stub).
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
+import inspect
 import os
 import secrets
-import traceback
+import textwrap
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+from racelab.course.exercises import Exercise
+from racelab.course.sandbox import AnswerProcess, Other, Stopped, plain
+
 UNFINISHED = "UNFINISHED"
+TIME_LIMIT_S = 10.0  # for all the cases of one exercise
+MAX_SHRINKS = 24  # trials to find a smaller failing case
 
 
 def grading_seed() -> int:
@@ -26,40 +38,222 @@ def grading_seed() -> int:
     return int(os.environ.get("RACELAB_GRADING_SEED") or secrets.randbelow(2**31))
 
 
-def _close(returned, expected, rtol: float, atol: float) -> bool:
+@dataclass
+class Answer:
+    """One exercise's answer: run by `process` (the notebook's, or racelab's own), compared with the reference here."""
+    exercise: Exercise
+    process: AnswerProcess
+
+    @property
+    def label(self) -> str:
+        return f"exercise {self.exercise.number} ({self.exercise.name})"
+
+
+# ----------------------------------------------------------------------------------------------
+# Comparing and showing values
+# ----------------------------------------------------------------------------------------------
+def difference(returned, expected, rtol: float, atol: float) -> str | None:
+    """None when `returned` matches `expected`; otherwise one line: the first index that differs, both values there."""
     if isinstance(expected, (tuple, list)):
-        return (isinstance(returned, (tuple, list, np.ndarray)) and len(returned) == len(expected)
-                and all(_close(r, e, rtol, atol) for r, e in zip(returned, expected)))
+        if not isinstance(returned, (tuple, list, np.ndarray)) or len(returned) != len(expected):
+            return f"returned {describe(returned)}, expected {len(expected)} values: {describe(expected)}"
+        for k, (r, e) in enumerate(zip(returned, expected)):
+            found = difference(r, e, rtol, atol)
+            if found:
+                return f"value {k} of the {len(expected)} returned: {found}"
+        return None
     try:
-        returned = np.asarray(returned, dtype=np.float64)
+        got = np.asarray(returned, dtype=np.float64)
     except (TypeError, ValueError):
+        return f"returned {describe(returned)}, expected {describe(expected)}"
+    want = np.asarray(expected, dtype=np.float64)
+    if got.shape != want.shape:
+        return f"returned {describe(returned)}, expected {describe(expected)}"
+    wrong = ~np.isclose(got, want, rtol=rtol, atol=atol, equal_nan=True)
+    if not wrong.any():
+        return None
+    tolerance = f"(rtol {rtol:g}, atol {atol:g})"
+    if want.ndim == 0:
+        return f"expected {_number(expected, ())}, returned {_number(returned, ())} {tolerance}"
+    index = tuple(int(i) for i in np.argwhere(wrong)[0])
+    at = index[0] if len(index) == 1 else index
+    return (f"first difference at index {at} ({int(wrong.sum())} of {wrong.size} differ): expected "
+            f"{_number(expected, index)}, returned {_number(returned, index)} {tolerance}")
+
+
+def _number(value, index) -> str:
+    """One element, written as its own dtype reads back (float32 values without float64 noise)."""
+    array = np.asarray(value)
+    element = array[index]
+    if array.dtype == np.float32:
+        return str(np.float32(element))
+    return repr(element.item() if isinstance(element, np.generic) else element)
+
+
+def describe(value) -> str:
+    """A value in a few words: numbers in full, arrays by shape unless tiny."""
+    if isinstance(value, Other):
+        return f"a {value.type_name} ({value.text})"
+    if isinstance(value, np.ndarray):
+        return show(value) if value.size <= 6 else f"an array of shape {value.shape}"
+    if isinstance(value, (tuple, list)):
+        return show(value) if len(show(value)) <= 80 else f"a {type(value).__name__} of {len(value)} values"
+    return show(value)
+
+
+def show(value, known: dict | None = None) -> str:
+    """`value` as Python that rebuilds it (short arrays and tensors in full, long ones by shape only)."""
+    known = known or {}
+    for name, constant in known.items():
+        if value is constant or (type(value) is type(constant) and _equal(value, constant)):
+            return name
+        if isinstance(value, dict) and isinstance(constant, dict) and value.keys() == constant.keys():
+            changed = {k: v for k, v in value.items() if not _equal(v, constant[k])}
+            return f"dict({name}, {', '.join(f'{k}={show(v)}' for k, v in changed.items())})"
+    if hasattr(value, "detach") and hasattr(value, "dtype"):  # a torch tensor
+        items = _items(np.asarray(value.detach().cpu()))
+        return f"torch.tensor({items})" if items else f"a tensor of shape {tuple(value.shape)}"
+    if isinstance(value, np.ndarray):
+        items = _items(value)
+        return f"np.array({items})" if items else f"an array of shape {value.shape}"
+    if isinstance(value, (tuple, list)):
+        inner = ", ".join(show(v, known) for v in value)
+        if isinstance(value, list) and len(value) > 12:
+            return f"a list of {len(value)} values"
+        return f"({inner},)" if isinstance(value, tuple) and len(value) == 1 else (
+            f"({inner})" if isinstance(value, tuple) else f"[{inner}]")
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = ", ".join(f"{f.name}={show(getattr(value, f.name))}" for f in dataclasses.fields(value))
+        return f"{type(value).__name__}({fields})"
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    return repr(value)
+
+
+def _items(array: np.ndarray) -> str | None:
+    """The elements as a (nested) list, exact enough to rebuild `array` (None when it has more than 12)."""
+    if array.size > 12:
+        return None
+    if array.dtype.kind == "f":
+        kind = np.float32 if array.dtype == np.float32 else float
+        text = lambda v: str(kind(v))  # noqa: E731 - shortest text that reads back to the same number
+    else:
+        text = lambda v: repr(v.item())  # noqa: E731
+    def nest(a):
+        return "[" + ", ".join(nest(v) if np.ndim(v) else text(v) for v in a) + "]"
+    return nest(array) if array.ndim else text(array)
+
+
+def _equal(a, b) -> bool:
+    try:
+        return bool(a == b)
+    except Exception:  # noqa: BLE001 - arrays and other values without a plain ==
         return False
-    expected = np.asarray(expected, dtype=np.float64)
-    return returned.shape == expected.shape and bool(np.allclose(returned, expected, rtol=rtol, atol=atol,
-                                                                  equal_nan=True))
 
 
-def _show(value) -> str:
-    text = np.array2string(value, precision=6, threshold=12) if isinstance(value, np.ndarray) else repr(value)
-    return text if len(text) < 400 else text[:400] + " ..."
+# ----------------------------------------------------------------------------------------------
+# Checking an answer on the cases of one exercise
+# ----------------------------------------------------------------------------------------------
+def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, normalise=None,
+                known: dict | None = None, time_limit: float = TIME_LIMIT_S) -> None:
+    """Run the answer on every args tuple in `cases` and fail (pytest) on the first that disagrees with the reference.
+
+    `normalise(args, result)`, if given, is applied to both results before comparing (e.g. s modulo
+    the lap length); `known` names constants so a failing input prints as `F1TENTH`, not its fields.
+    """
+    cases = list(cases)
+    reference = answer.exercise.reference_function()
+    expected = [_expected(reference, args, normalise) for args in cases]
+    outcomes, stopped = answer.process.run(answer.exercise.name, cases, time_limit)
+    failure = _first_failure(cases, expected, outcomes, rtol, atol, normalise)
+    if failure is None and stopped is None:
+        return
+    if failure is None:
+        pytest.fail(_stopped_message(answer, cases[len(outcomes)], stopped, known), pytrace=False)
+    index, kind, detail = failure
+    if kind == "unfinished":
+        pytest.skip(f"{UNFINISHED}: {answer.label} still raises NotImplementedError")
+    shrunk_args, detail = _shrink(answer, cases[index], kind, detail, reference, rtol, atol, normalise)
+    where = f"case {index + 1} of {len(cases)}" + (", shrunk to a smaller input that fails the same way"
+                                                   if shrunk_args is not cases[index] else "")
+    what = "raised an error" if kind == "raised" else "is wrong"
+    pytest.fail(f"{answer.label} {what} on {where}:\n{_call(answer.exercise, shrunk_args, known)}\n"
+                f"{textwrap.indent(detail.rstrip(), '    ')}", pytrace=False)
 
 
-def check_cases(label: str, student, reference, cases, rtol: float = 1e-6, atol: float = 1e-9) -> None:
-    """Call `student(*args)` and `reference(*args)` for each args tuple in `cases`; fail on the first mismatch."""
-    for args in cases:
-        expected = reference(*_copy(args))
-        try:
-            returned = student(*_copy(args))
-        except NotImplementedError:
-            pytest.skip(f"{UNFINISHED}: {label} still raises NotImplementedError")
-        except Exception:  # noqa: BLE001 - the student's error becomes the failure message
-            pytest.fail(f"{label} raised an error for input {', '.join(map(_show, args))}:\n"
-                        f"{traceback.format_exc(limit=-3)}", pytrace=False)
-        if not _close(returned, expected, rtol, atol):
-            pytest.fail(f"{label} is wrong for input {', '.join(map(_show, args))}\n"
-                        f"    expected: {_show(expected)}\n    returned: {_show(returned)}", pytrace=False)
+def _expected(reference, args, normalise):
+    value = plain(reference(*copy.deepcopy(args)))
+    return normalise(args, value) if normalise else value
 
 
-def _copy(args):
-    """Fresh copies of array (and torch tensor) arguments, so an answer that modifies its input cannot spoil the comparison."""
-    return tuple(a.copy() if isinstance(a, np.ndarray) else a.clone() if hasattr(a, "clone") else a for a in args)
+def _first_failure(cases, expected, outcomes, rtol, atol, normalise):
+    """(index, kind, detail) of the first outcome that is not a correct return, or None."""
+    for index, (kind, value) in enumerate(outcomes):
+        if kind != "returned":
+            return index, kind, value
+        if normalise:
+            try:
+                value = normalise(cases[index], value)
+            except Exception:  # noqa: BLE001 - a value of the wrong kind cannot be normalised
+                return index, "returned", f"returned {describe(value)}, expected {describe(expected[index])}"
+        found = difference(value, expected[index], rtol, atol)
+        if found:
+            return index, "returned", found
+    return None
+
+
+def _shrink(answer, args, kind, detail, reference, rtol, atol, normalise):
+    """A smaller input that fails the same way: halve the longest array arguments while the answer still fails."""
+    for _ in range(MAX_SHRINKS):
+        for smaller in _halves(args):
+            try:
+                expected = _expected(reference, smaller, normalise)
+            except Exception:  # noqa: BLE001 - too small for the reference: not a valid case
+                continue
+            outcomes, stopped = answer.process.run(answer.exercise.name, [smaller], TIME_LIMIT_S)
+            if stopped is not None:
+                return args, detail
+            failure = _first_failure([smaller], [expected], outcomes, rtol, atol, normalise)
+            if failure is not None and failure[1] == kind:
+                args, detail = smaller, failure[2]
+                break
+        else:
+            return args, detail
+    return args, detail
+
+
+def _halves(args) -> list[tuple]:
+    """The two halves of the longest array/tensor/list arguments (those of the same length cut together)."""
+    lengths = [len(a) for a in args if _is_sequence(a)]
+    n = max(lengths, default=0)
+    if n < 2:
+        return []
+    def cut(part):
+        return tuple(_slice(a, part) if _is_sequence(a) and len(a) == n else a for a in args)
+    return [cut(slice(0, n // 2)), cut(slice(n // 2, n))]
+
+
+def _is_sequence(value) -> bool:
+    return isinstance(value, list) or (np.ndim(value) >= 1 if hasattr(value, "shape") else False)
+
+
+def _slice(value, part: slice):
+    piece = value[part]
+    return piece.clone() if hasattr(piece, "clone") else piece.copy() if hasattr(piece, "copy") else piece
+
+
+def _call(exercise: Exercise, args, known) -> str:
+    names = list(inspect.signature(exercise.reference_function()).parameters)
+    text = f"{exercise.name}({', '.join(f'{n}={show(a, known)}' for n, a in zip(names, args))})"
+    return textwrap.indent(textwrap.fill(text, 110, subsequent_indent="    ", break_long_words=False), "    ")
+
+
+def _stopped_message(answer: Answer, args, stopped: Stopped, known) -> str:
+    call = _call(answer.exercise, args, known)
+    if stopped.reason == "timeout":
+        return (f"{answer.label} ran longer than {stopped.seconds:g} s, the time limit for all its hidden cases "
+                f"(an endless loop, or far too slow?); it was still running on:\n{call}")
+    if stopped.reason == "garbled":
+        return f"{answer.label} sent the grader something that is not an answer, on:\n{call}"
+    return (f"{answer.label} ended the grading process (exit code {stopped.code}) before returning a result, "
+            f"on:\n{call}\nRemove the os._exit / sys.exit (or whatever ends Python) from the function.")

@@ -1,0 +1,302 @@
+"""Running a notebook's exercise functions in a child process the notebook cannot reach past.
+
+The grader never runs a student's code in its own process. `AnswerProcess` starts a child
+Python (``python -m racelab.course.sandbox``), sends it the notebook's import and exercise
+cells (or asks for racelab's references), then the cases of one exercise at a time; the
+child sends back, case by case, what the function returned. So the notebook can neither
+patch the reference the grader compares with (that lives in the grader's process) nor end
+the grading quietly: a child that exits early, or runs past the time limit, is noticed
+because its answer never arrives.
+
+The channel is the child's original stdin/stdout pair; the child points fds 0, 1 and 2 at
+/dev/null, so a student's prints go nowhere. The child's messages are decoded with an
+unpickler that refuses every global: only numbers, strings, bytes, tuples, lists and dicts
+(arrays travel as dtype, shape and bytes), so a notebook cannot make the grader run code.
+"""
+from __future__ import annotations
+
+import copy
+import io
+import linecache
+import os
+import pickle
+import subprocess
+import sys
+import time
+import traceback
+import types
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+import numpy as np
+
+from racelab.course.exercises import NotebookCells, exercises
+
+LOAD_LIMIT_S = 120.0  # for one cell to run (an import of torch on a busy machine takes a while)
+
+
+@dataclass(frozen=True)
+class Other:
+    """A returned value that is not a number, an array or a tuple/list of them (shown by type and repr)."""
+    type_name: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """Why a run ended without all its answers: "timeout" (after `seconds`), "exited" (with `code`), or
+    "garbled" (the child sent something that is not an answer)."""
+    reason: str
+    seconds: float = 0.0
+    code: int | None = None
+
+
+def encode(value):
+    """`value` as builtins only: arrays (and torch tensors) become ("array", dtype, shape, bytes)."""
+    if isinstance(value, (tuple, list)):
+        return (type(value).__name__, [encode(v) for v in value])
+    for kind in (bool, int, float):  # exactly these types: a subclass could not be unpickled by the grader
+        if isinstance(value, kind) and not isinstance(value, np.generic):
+            return ("scalar", kind(value))
+    if value is None:
+        return ("scalar", None)
+    if hasattr(value, "detach") and hasattr(value, "numpy"):  # a torch tensor, without importing torch
+        try:
+            value = value.detach().cpu().numpy()
+        except (TypeError, RuntimeError):
+            pass
+    if isinstance(value, (np.ndarray, np.generic)) and np.asarray(value).dtype.kind in "biuf":
+        array = np.array(value, order="C")  # a copy that keeps a 0-d shape
+        return ("array", array.dtype.str, array.shape, array.tobytes())
+    return ("other", type(value).__name__, _short_repr(value))
+
+
+def decode(message):
+    kind = message[0]
+    if kind in ("tuple", "list"):
+        items = [decode(m) for m in message[1]]
+        return tuple(items) if kind == "tuple" else items
+    if kind == "scalar":
+        return message[1]
+    if kind == "array":
+        dtype = np.dtype(message[1])
+        if dtype.kind not in "biuf":
+            raise ValueError(f"the grading process sent an array of dtype {dtype}")
+        return np.frombuffer(message[3], dtype=dtype).reshape(message[2]).copy()
+    return Other(str(message[1]), str(message[2]))
+
+
+def plain(value):
+    """What the grader compares: the value as it would arrive from the child."""
+    return decode(encode(value))
+
+
+def _short_repr(value) -> str:
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - a broken __repr__ is the student's, not ours
+        text = "?"
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+class _BuiltinsOnly(pickle.Unpickler):
+    def find_class(self, module, name):
+        raise pickle.UnpicklingError(f"the grading process sent a {module}.{name}")
+
+
+def _receive(connection: Connection):
+    message = _BuiltinsOnly(io.BytesIO(connection.recv_bytes())).load()
+    if message[0] == "returned":
+        return message[0], decode(message[1])
+    return message
+
+
+class _Child:
+    """One child process and its two ends of the channel."""
+
+    def __init__(self, cwd):
+        self.process = subprocess.Popen([sys.executable, "-m", "racelab.course.sandbox"], cwd=cwd,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self.to_child = Connection(os.dup(self.process.stdin.fileno()), readable=False)
+        self.from_child = Connection(os.dup(self.process.stdout.fileno()), writable=False)
+        self.process.stdin.close()
+        self.process.stdout.close()
+
+    def send(self, message) -> bool:
+        try:
+            self.to_child.send_bytes(pickle.dumps(message))  # plain pickle: torch's own reducers share memory
+            return True
+        except (BrokenPipeError, OSError):
+            return False
+
+    def receive(self, seconds: float):
+        """The next message, or a `Stopped` when none came within `seconds` or the child ended."""
+        try:
+            if self.from_child.poll(max(seconds, 0.0)):
+                return _receive(self.from_child)
+        except (EOFError, OSError):
+            return Stopped("exited", code=self.close())
+        except Exception:  # noqa: BLE001 - whatever the child sent that is not our protocol
+            return Stopped("garbled", code=self.close())
+        self.close()
+        return Stopped("timeout", seconds=seconds)
+
+    def close(self) -> int | None:
+        if self.process.poll() is None:
+            self.process.kill()
+        self.to_child.close()
+        self.from_child.close()
+        return self.process.wait()
+
+
+class AnswerProcess:
+    """The answers of one chapter: a notebook's functions (`cells`), or racelab's references (`cells=None`).
+
+    `problem(name)` is why exercise `name` cannot be graded (a cell that does not run, no such
+    function), or None; `run(name, cases, time_limit)` returns the child's outcomes, one per case
+    until the first that is not ("returned", value), and a `Stopped` if the child ended or ran out
+    of time. A child that died is started again for the next run.
+    """
+
+    def __init__(self, chapter: int, cells: NotebookCells | None):
+        self.chapter = chapter
+        self.cells = cells
+        self.names = [e.name for e in exercises(chapter)]
+        self.cell_errors: dict[int, str] = {}  # cells that ended or hung the child: left out from then on
+        self.problems: dict[str, str] = dict(cells.errors) if cells else {}
+        self._child: _Child | None = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        if self._child is not None:
+            self._child.close()
+            self._child = None
+
+    def problem(self, name: str) -> str | None:
+        self._ensure()
+        return self.problems.get(name)
+
+    def run(self, name: str, cases: list, time_limit: float):
+        child = self._ensure()
+        if not child.send(("run", name, cases)) or not isinstance(child.receive(LOAD_LIMIT_S), tuple):
+            self._child = None
+            return [], Stopped("exited", code=child.close())
+        outcomes, deadline = [], time.monotonic() + time_limit
+        while len(outcomes) < len(cases):
+            message = child.receive(deadline - time.monotonic())
+            if isinstance(message, Stopped):
+                self._child = None
+                return outcomes, Stopped(message.reason, time_limit, message.code)
+            outcomes.append(message)
+            if message[0] != "returned":
+                break
+        return outcomes, None
+
+    def _ensure(self) -> _Child:
+        while self._child is None:
+            self._child = self._load()
+        return self._child
+
+    def _load(self) -> _Child | None:
+        """Start a child and run the cells; a cell that ends or hangs it is left out and the child started again."""
+        cells = None if self.cells is None else [c for c in self.cells.cells if c.index not in self.cell_errors]
+        cwd = None if self.cells is None else self.cells.notebook.parent
+        child, running = _Child(cwd), None
+        child.send(("load", self.chapter, cells))
+        while True:
+            message = child.receive(LOAD_LIMIT_S)
+            if isinstance(message, Stopped):
+                if running is None:
+                    raise RuntimeError(f"the grading process ended before it ran any cell ({message})")
+                self._leave_out(running, message)
+                return None
+            if message[0] == "cell":
+                running = next(c for c in cells if c.index == message[1])
+            else:  # ("loaded", errors, defined)
+                errors, defined = message[1], set(message[2])
+                for name in self.names:
+                    if name in errors:
+                        self.problems.setdefault(name, f"the notebook cell that defines it does not run:\n{errors[name]}")
+                    elif name not in defined:
+                        where = self.cells.notebook if self.cells else "racelab"
+                        self.problems.setdefault(name, f"{where} defines no function {name}")
+                return child
+
+    def _leave_out(self, cell, stopped: Stopped):
+        if stopped.reason == "timeout":
+            what = f"was still running after {stopped.seconds:.0f} s"
+        else:
+            what = f"ended the grading process (exit code {stopped.code}) before it finished"
+        message = (f"{cell.filename} {what}: the grader runs your import cells and the cells that define the "
+                   "exercise functions, so keep long runs, os._exit and sys.exit out of them")
+        self.cell_errors[cell.index] = message
+        for name in cell.defines or self.names:
+            self.problems.setdefault(name, message)
+
+
+# ----------------------------------------------------------------------------------------------
+# The child's side
+# ----------------------------------------------------------------------------------------------
+def _load_functions(chapter: int, cells, send) -> dict:
+    names = [e.name for e in exercises(chapter)]
+    if cells is None:
+        functions = {e.name: e.reference_function() for e in exercises(chapter)}
+        send(("loaded", {}, sorted(functions)))
+        return functions
+    module = types.ModuleType(f"student_chapter_{chapter}")
+    errors: dict[str, str] = {}
+    for cell in cells:
+        send(("cell", cell.index))
+        linecache.cache[cell.filename] = (len(cell.source), None, cell.source.splitlines(True), cell.filename)
+        try:
+            exec(compile(cell.source, cell.filename, "exec"), module.__dict__)
+        except BaseException:  # noqa: BLE001 - any error in the student's cell (SystemExit too) is reported
+            message = traceback.format_exc(limit=-2)
+            for name in cell.defines or names:
+                errors.setdefault(name, message)
+    functions = {name: module.__dict__[name] for name in names if callable(module.__dict__.get(name))}
+    send(("loaded", errors, sorted(functions)))
+    return functions
+
+
+def _run_cases(function, cases, send) -> None:
+    send(("started",))
+    for args in cases:
+        try:
+            value = function(*copy.deepcopy(args))  # a copy per call: an answer that edits its input spoils nothing
+        except NotImplementedError as exc:
+            send(("unfinished", str(exc)))
+            return
+        except BaseException:  # noqa: BLE001 - the student's error becomes the failure message
+            send(("raised", traceback.format_exc(limit=-3)))
+            return
+        send(("returned", encode(value)))
+
+
+def main() -> None:
+    from_parent = Connection(os.dup(0), writable=False)
+    to_parent = Connection(os.dup(1), readable=False)
+    quiet = os.open(os.devnull, os.O_RDWR)
+    for fd in (0, 1, 2):
+        os.dup2(quiet, fd)
+
+    def send(message):
+        to_parent.send_bytes(pickle.dumps(message))
+
+    _, chapter, cells = pickle.loads(from_parent.recv_bytes())
+    functions = _load_functions(chapter, cells, send)
+    while True:
+        try:
+            _, name, cases = pickle.loads(from_parent.recv_bytes())
+        except EOFError:
+            return
+        _run_cases(functions[name], cases, send)
+
+
+if __name__ == "__main__":
+    main()
