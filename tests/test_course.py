@@ -2,11 +2,15 @@
 import ast
 import inspect
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from racelab.course.exercises import EXERCISES, chapter_notebook, load_answers
+from racelab.cli import main
+from racelab.course.exercises import EXERCISES, chapter_notebook, notebook_cells
+from racelab.course.grading import difference
 from racelab.course.notebook import use_exercise
 from racelab.course.report import grade
 
@@ -49,7 +53,7 @@ def test_every_stub_has_the_reference_signature(chapter):
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("chapter", sorted(EXERCISES))
 def test_shipped_stubs_are_reported_unfinished(chapter):
-    rows = grade(chapter, str(chapter_notebook(chapter)))
+    rows = grade(chapter)  # the default: the chapter's notebook in notebooks/
     assert [r["status"] for r in rows] == ["UNFINISHED"] * len(rows), rows
 
 
@@ -90,7 +94,9 @@ def test_grader_survives_syntax_errors_and_infinite_loops(tmp_path):
     ])
     rows = {r["name"]: r for r in grade(0, str(path))}
     assert rows["slip_angle"]["status"] == "FAILED" and "SyntaxError" in rows["slip_angle"]["message"]
-    assert rows["friction_circle"]["status"] == "FAILED" and "Timeout" in rows["friction_circle"]["message"]
+    timeout = rows["friction_circle"]["message"]
+    assert rows["friction_circle"]["status"] == "FAILED" and "ran longer than 10 s" in timeout, timeout
+    assert "pytest-timeout" not in timeout and "friction_circle(fx=" in timeout
     assert rows["steering_servo"]["status"] == "UNFINISHED"
 
 
@@ -103,13 +109,14 @@ def test_hard_coding_the_visible_examples_fails(tmp_path):
     assert rows["slip_angle"]["status"] == "FAILED"
 
 
-def test_load_answers_refuses_a_missing_or_broken_notebook(tmp_path):
+def test_notebook_cells_refuses_a_missing_or_broken_notebook(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such notebook"):
-        load_answers(tmp_path / "nope.ipynb", 0)
-    broken = tmp_path / "broken.ipynb"
-    broken.write_text("{ not json")
-    with pytest.raises(ValueError, match="not a Jupyter notebook"):
-        load_answers(broken, 0)
+        notebook_cells(tmp_path / "nope.ipynb", 0)
+    for text in ("{ not json", "[1, 2]", '{"cells": 3}', '{"cells": [{"cell_type": "code", "source": 5}]}'):
+        broken = tmp_path / "broken.ipynb"
+        broken.write_text(text)
+        with pytest.raises(ValueError, match="broken.ipynb: not a Jupyter notebook"):
+            notebook_cells(broken, 0)
 
 
 def test_use_exercise_falls_back_to_the_reference_once(capsys):
@@ -122,3 +129,149 @@ def test_use_exercise_falls_back_to_the_reference_once(capsys):
     assert out.count("unfinished") == 1 and "racelab.sim.vehicle:slip_angle" in out
     with pytest.raises(ValueError, match="no exercise"):
         use_exercise(slip_angle, "9.9")
+
+
+def _grade_output(capsys, *argv):
+    code = main(["grade", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.timeout(120)
+def test_grade_grades_the_notebook_by_default_and_the_references_on_request(capsys):
+    code, out, _ = _grade_output(capsys, 0)
+    assert code == 1 and "notebooks/00_simulator.ipynb" in out and out.count("UNFINISHED") == 3, out
+    code, out, _ = _grade_output(capsys, 0, "--reference")
+    assert code == 0 and out.count("PASSED") == 3 and "reference" in out, out
+
+
+@pytest.mark.timeout(120)
+def test_every_grade_prints_its_seed_and_the_same_seed_replays_the_same_failure(tmp_path, capsys, monkeypatch):
+    # Wrong only on the hidden random cases (every hand-written case has |v_lat| <= 3): the message depends on the seed.
+    path = _notebook_with(tmp_path, ["import math", "def slip_angle(v_long, v_lat, v_low):\n"
+                                     "    return 0.0 if abs(v_lat) > 3 else -math.atan2(v_lat, max(abs(v_long), v_low))"])
+    code, out, _ = _grade_output(capsys, 0, "--notebook", path)
+    seed = int(re.search(r"hidden cases from seed (\d+)", out).group(1))
+    assert code == 1 and f"RACELAB_GRADING_SEED={seed} python -m racelab grade 0 --notebook {path}" in out, out
+    monkeypatch.setenv("RACELAB_GRADING_SEED", str(seed))
+    assert _grade_output(capsys, 0, "--notebook", path)[1] == out
+
+
+def test_difference_names_the_first_index_both_values_and_the_tolerance():
+    expected = np.zeros((3, 4))
+    returned = expected.copy()
+    returned[1, 2], returned[2, 0] = 0.5, 7.0
+    assert difference(returned, expected, 1e-6, 1e-9) == (
+        "first difference at index (1, 2) (2 of 12 differ): expected 0.0, returned 0.5 (rtol 1e-06, atol 1e-09)")
+    assert difference(expected, expected, 1e-6, 1e-9) is None
+    assert "shape (4,)" in difference(np.zeros(4), np.zeros(5), 1e-6, 1e-9)
+    assert difference((1.0, 2.0), (1.0, 2.5), 1e-6, 1e-9).startswith("value 1 of the 2 returned: expected 2.5")
+    assert "expected 2 values" in difference(1.0, (1.0, 2.0), 1e-6, 1e-9)
+
+
+# One planted bug per exercise where its spec has an edge that plain random cases miss.
+PLANTED_BUGS = {
+    0: {"slip_angle": "import math\ndef slip_angle(v_long, v_lat, v_low):\n"
+                      "    return -math.atan2(v_lat, max(v_long, v_low))  # no abs: wrong when reversing"},
+    1: {"frenet_coordinates": "import numpy as np\ndef frenet_coordinates(xy, x, y):  # on a tie the LAST segment wins\n"
+                              "    seg = np.roll(xy, -1, axis=0) - xy\n    lengths = np.hypot(seg[:, 0], seg[:, 1])\n"
+                              "    best = None\n    for i in range(len(xy)):\n"
+                              "        t = np.clip(((x - xy[i, 0]) * seg[i, 0] + (y - xy[i, 1]) * seg[i, 1]) / lengths[i] ** 2, 0, 1)\n"
+                              "        dist = np.hypot(x - xy[i, 0] - t * seg[i, 0], y - xy[i, 1] - t * seg[i, 1])\n"
+                              "        if best is None or dist <= best[0]:\n"
+                              "            left = seg[i, 0] * (y - xy[i, 1]) - seg[i, 1] * (x - xy[i, 0]) >= 0\n"
+                              "            best = (dist, lengths[:i].sum() + t * lengths[i], dist if left else -dist)\n"
+                              "    return float(best[1]), float(best[2])",
+        "progress_delta": "def progress_delta(s_new, s_old, length):  # +L/2 instead of -L/2\n"
+                          "    d = (s_new - s_old) % length\n    return d - length if d > length / 2 else d",
+        "ray_segment_distance": "def ray_segment_distance(px, py, ux, uy, ax, ay, bx, by):  # the ends do not count\n"
+                                "    wx, wy, ex, ey = ax - px, ay - py, bx - ax, by - ay\n"
+                                "    d = ux * ey - uy * ex\n    if d == 0:\n        return float('inf')\n"
+                                "    t, s = (wx * ey - wy * ex) / d, (wx * uy - wy * ux) / d\n"
+                                "    return t if t >= 0 and 0 < s < 1 else float('inf')"},
+    2: {"obstacle": "import math\ndef obstacle(f, p):  # > instead of >=: pays at d = d_safe\n"
+                    "    if f.obstacle_distance > p['d_safe']:\n        return 0.0\n"
+                    "    return min(1.0, 1.5 * math.exp(-p['d_safe'] / (f.obstacle_distance + 1e-5)))",
+        "completion_bonus": "def completion_bonus(f, p):  # no max(lap_steps, 1)\n"
+                            "    if not f.previous_lap_fraction < p['bonus_at'] <= f.lap_fraction:\n        return 0.0\n"
+                            "    return 10.0 * min(1.5, max(0.5, p['s_target'] / f.lap_steps))"},
+    3: {"widest_gap": "import numpy as np\ndef widest_gap(ranges):  # on a tie the LAST gap wins\n"
+                      "    free = np.concatenate(([False], ranges > 0.0, [False]))\n"
+                      "    edges = np.flatnonzero(free[1:] != free[:-1])\n    if edges.size == 0:\n        return 0, 0\n"
+                      "    lengths = edges[1::2] - edges[::2]\n    k = len(lengths) - 1 - int(np.argmax(lengths[::-1]))\n"
+                      "    return int(edges[::2][k]), int(edges[1::2][k])"},
+    8: {"adaptive_prior": "import numpy as np\ndef adaptive_prior(lap_times, lengths, threshold, n_demo):  # <=: a tie promotes\n"
+                          "    promoted = np.array([t is not None and threshold is not None and t <= threshold\n"
+                          "                         for t in lap_times], dtype=bool)\n"
+                          "    lengths = np.asarray(lengths, dtype=np.int64)\n"
+                          "    return promoted, (n_demo + lengths[promoted].sum()) / (n_demo + lengths.sum())",
+        "augmented_critic_target": "import torch\nimport torch.nn.functional as F\n"
+                                   "def augmented_critic_target(reward, terminated, q1_next, q2_next, disc_logit_next,"
+                                   " next_logp, gamma, alpha, lam):  # the bonus outside (1 - d)\n"
+                                   "    q = torch.min(q1_next, q2_next)\n"
+                                   "    bonus = 0.0 if disc_logit_next is None else lam * F.softplus(disc_logit_next)\n"
+                                   "    return reward + gamma * (1 - terminated) * (q - alpha * next_logp) + gamma * bonus"},
+}
+
+
+def _assert_planted_bugs_fail(rows, chapter):
+    for name in PLANTED_BUGS[chapter]:
+        assert rows[name]["status"] == "FAILED", (name, rows[name])
+        message = rows[name]["message"]
+        assert "expected" in message or "Error" in message, message
+        assert len(message.splitlines()) <= 6 or "Traceback" in message, message
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("chapter", [0, 1, 2, 3])
+def test_planted_bugs_fail(tmp_path, chapter):
+    rows = {r["name"]: r for r in grade(chapter, _notebook_with(tmp_path, list(PLANTED_BUGS[chapter].values())))}
+    _assert_planted_bugs_fail(rows, chapter)
+
+
+@pytest.mark.timeout(300)
+def test_planted_tensor_bugs_fail_with_a_short_case_not_a_dump(tmp_path):
+    rows = {r["name"]: r for r in grade(8, _notebook_with(tmp_path, list(PLANTED_BUGS[8].values())))}
+    _assert_planted_bugs_fail(rows, 8)
+    message = rows["augmented_critic_target"]["message"]
+    assert "first difference at index 0" in message and "(rtol 1e-05, atol 1e-05)" in message, message
+    assert "shrunk" in message and "reward=torch.tensor([" in message and len(message.splitlines()) <= 6, message
+
+
+@pytest.mark.timeout(120)
+def test_ending_python_from_the_notebook_is_a_failure_not_silence(tmp_path, capsys):
+    path = _notebook_with(tmp_path, [
+        "import math",
+        "def slip_angle(v_long, v_lat, v_low):\n    return -math.atan2(v_lat, max(abs(v_long), v_low))\n"
+        "import os\nos._exit(0)",
+        "def friction_circle(fx, fy, limit):\n    k = min(1.0, limit / max(math.hypot(fx, fy), 1e-300))\n"
+        "    return fx * k, fy * k",
+        "def steering_servo(delta, command, p, dt):\n    import os\n    os._exit(3)",
+    ])
+    code, out, _ = _grade_output(capsys, 0, "--notebook", path)
+    assert code == 1 and "0 of 3" not in out and "1 of 3 exercises passed" in out, out
+    lines = {line.split()[2]: line for line in out.splitlines() if line.startswith("exercise ")}
+    assert lines["slip_angle"].endswith("FAILED") and "cell 2 ended the grading process (exit code 0)" in out, out
+    assert lines["friction_circle"].endswith("PASSED"), out
+    assert lines["steering_servo"].endswith("FAILED") and "(exit code 3) before returning a result" in out, out
+
+
+@pytest.mark.timeout(120)
+def test_patching_racelab_from_the_notebook_changes_nothing(tmp_path):
+    path = _notebook_with(tmp_path, [
+        "import racelab.sim.laps\nimport racelab.course.grading\n"
+        "def progress_delta(s_new, s_old, length):\n    return 0.0\n"
+        "racelab.sim.laps.progress_delta = progress_delta\n"
+        "racelab.course.grading.difference = lambda *args: None",
+    ])
+    rows = {r["name"]: r for r in grade(1, path)}
+    assert rows["progress_delta"]["status"] == "FAILED" and "returned 0.0" in rows["progress_delta"]["message"]
+
+
+def test_an_invalid_notebook_is_one_line_on_stderr(tmp_path, capsys):
+    broken = tmp_path / "broken.ipynb"
+    broken.write_text("{ not json")
+    code, out, err = _grade_output(capsys, 1, "--notebook", broken)
+    assert code == 2 and out == "" and err.count("\n") == 1 and "not a Jupyter notebook" in err, (out, err)
+    code, out, err = _grade_output(capsys, 1, "--notebook", broken, "--reference")
+    assert code == 2 and err.count("\n") == 1 and "not both" in err

@@ -105,14 +105,17 @@ def _read_cells(notebook: Path) -> list:
 
 
 def notebook_cells(notebook: str | Path, chapter: int) -> NotebookCells:
-    """The cells `AnswerProcess` runs: those that import things and those that define an exercise's function.
+    """The cells `AnswerProcess` runs: those that define an exercise's function, and the imports they use.
 
-    Reads the *saved* .ipynb as JSON (never runs it); a cell that does not parse is recorded
-    against the exercises it was meant to define, with the student's line.
+    Reads the *saved* .ipynb as JSON (never runs it). Of an import-only cell, only the
+    statements that bind a name the exercise cells mention are kept (the others become blank
+    lines, so line numbers stay the notebook's): grading does not wait for a plotting or
+    training import. A cell that does not parse is recorded against the exercises it was
+    meant to define, with the student's line.
     """
     notebook = Path(notebook)
     names = {e.name for e in exercises(chapter)}
-    cells, errors = [], {}
+    parsed, errors = [], {}
     for index, (cell_type, source) in enumerate(_read_cells(notebook)):
         if cell_type != "code":
             continue
@@ -126,5 +129,17 @@ def notebook_cells(notebook: str | Path, chapter: int) -> NotebookCells:
             continue
         kind = _cell_kind(tree, names)
         if kind is not None:
-            cells.append(Cell(index, filename, source, frozenset(kind)))
-    return NotebookCells(notebook, cells, errors)
+            parsed.append((Cell(index, filename, source, frozenset(kind)), tree))
+    used = {node.id for cell, tree in parsed if cell.defines for node in ast.walk(tree) if isinstance(node, ast.Name)}
+    cells = [cell if cell.defines else _only_used_imports(cell, tree, used) for cell, tree in parsed]
+    return NotebookCells(notebook, [cell for cell in cells if cell.source.strip()], errors)
+
+
+def _only_used_imports(cell: Cell, tree: ast.Module, used: set[str]) -> Cell:
+    lines = cell.source.splitlines(True)
+    for node in tree.body:
+        bound = {(alias.asname or alias.name).split(".")[0] for alias in node.names}
+        if not bound & (used | {"*"}):
+            for line in range(node.lineno - 1, node.end_lineno):
+                lines[line] = "\n"
+    return Cell(cell.index, cell.filename, "".join(lines), cell.defines)

@@ -68,7 +68,7 @@ def difference(returned, expected, rtol: float, atol: float) -> str | None:
         return f"returned {describe(returned)}, expected {describe(expected)}"
     want = np.asarray(expected, dtype=np.float64)
     if got.shape != want.shape:
-        return f"returned {describe(returned)}, expected {describe(expected)}"
+        return f"returned {_shape(got)}, expected {_shape(want)}: {describe(returned)} vs {describe(expected)}"
     wrong = ~np.isclose(got, want, rtol=rtol, atol=atol, equal_nan=True)
     if not wrong.any():
         return None
@@ -79,6 +79,10 @@ def difference(returned, expected, rtol: float, atol: float) -> str | None:
     at = index[0] if len(index) == 1 else index
     return (f"first difference at index {at} ({int(wrong.sum())} of {wrong.size} differ): expected "
             f"{_number(expected, index)}, returned {_number(returned, index)} {tolerance}")
+
+
+def _shape(array: np.ndarray) -> str:
+    return "a single number" if array.ndim == 0 else f"shape {array.shape}"
 
 
 def _number(value, index) -> str:
@@ -126,8 +130,13 @@ def show(value, known: dict | None = None) -> str:
         fields = ", ".join(f"{f.name}={show(getattr(value, f.name))}" for f in dataclasses.fields(value))
         return f"{type(value).__name__}({fields})"
     if isinstance(value, (float, np.floating)):
-        return repr(float(value))
+        return _float_text(float(value))
     return repr(value)
+
+
+def _float_text(value: float) -> str:
+    """Python for the number: `float('inf')` and `float('nan')` rather than the bare inf and nan of repr."""
+    return repr(value) if np.isfinite(value) else f"float('{value}')" if value > 0 or np.isnan(value) else "-float('inf')"
 
 
 def _items(array: np.ndarray) -> str | None:
@@ -135,10 +144,12 @@ def _items(array: np.ndarray) -> str | None:
     if array.size > 12:
         return None
     if array.dtype.kind == "f":
-        kind = np.float32 if array.dtype == np.float32 else float
-        text = lambda v: str(kind(v))  # noqa: E731 - shortest text that reads back to the same number
+        def text(v):  # the shortest text that reads back to the same number
+            return str(np.float32(v)) if array.dtype == np.float32 and np.isfinite(v) else _float_text(float(v))
     else:
-        text = lambda v: repr(v.item())  # noqa: E731
+        def text(v):
+            return repr(v.item())
+
     def nest(a):
         return "[" + ", ".join(nest(v) if np.ndim(v) else text(v) for v in a) + "]"
     return nest(array) if array.ndim else text(array)

@@ -18,6 +18,10 @@ from racelab.course.grading import UNFINISHED, grading_seed
 from racelab.paths import REPO_DIR
 
 
+# Installed pytest plugins the graders do not use (hypothesis alone takes seconds to import).
+UNUSED_PLUGINS = ("cacheprovider", "hypothesispytest", "benchmark", "anyio", "platformdirs")
+
+
 class _Collector:
     """A pytest plugin that keeps each test's outcome and message."""
 
@@ -49,8 +53,9 @@ def grade(chapter: int, notebook: str | Path | None = None, reference: bool = Fa
     chapter_exercises = exercises(chapter)
     if not test_file.exists():
         raise ValueError(f"no grading tests for chapter {chapter} ({test_file})")
-    args = [str(test_file), "-q", "--tb=no", "-p", "no:cacheprovider", "--rootdir", str(REPO_DIR),
-            "--grading-seed", str(grading_seed() if seed is None else seed)]
+    args = [str(test_file), "-q", "--tb=no", "--rootdir", str(REPO_DIR), "--grading-seed", str(grading_seed() if seed is None else seed)]
+    for plugin in UNUSED_PLUGINS:
+        args += ["-p", f"no:{plugin}"]
     if not reference:
         notebook = notebook or chapter_notebook(chapter)
         notebook_cells(notebook, chapter)  # a broken notebook is one error here, not one per exercise

@@ -32,7 +32,7 @@ import numpy as np
 
 from racelab.course.exercises import NotebookCells, exercises
 
-LOAD_LIMIT_S = 120.0  # for one cell to run (an import of torch on a busy machine takes a while)
+LOAD_LIMIT_S = 60.0  # for one cell to run (an import of torch on a busy machine takes a while)
 
 
 @dataclass(frozen=True)
