@@ -86,12 +86,8 @@ def _shape(array: np.ndarray) -> str:
 
 
 def _number(value, index) -> str:
-    """One element, written as its own dtype reads back (float32 values without float64 noise)."""
     array = np.asarray(value)
-    element = array[index]
-    if array.dtype == np.float32:
-        return str(np.float32(element))
-    return repr(element.item() if isinstance(element, np.generic) else element)
+    return _element_text(array[index], array.dtype)
 
 
 def describe(value) -> str:
@@ -120,12 +116,13 @@ def show(value, known: dict | None = None) -> str:
     if isinstance(value, np.ndarray):
         items = _items(value)
         return f"np.array({items})" if items else f"an array of shape {value.shape}"
+    if isinstance(value, list) and len(value) > 12:
+        return f"a list of {len(value)} values"
     if isinstance(value, (tuple, list)):
         inner = ", ".join(show(v, known) for v in value)
-        if isinstance(value, list) and len(value) > 12:
-            return f"a list of {len(value)} values"
-        return f"({inner},)" if isinstance(value, tuple) and len(value) == 1 else (
-            f"({inner})" if isinstance(value, tuple) else f"[{inner}]")
+        if isinstance(value, list):
+            return f"[{inner}]"
+        return f"({inner},)" if len(value) == 1 else f"({inner})"
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         fields = ", ".join(f"{f.name}={show(getattr(value, f.name))}" for f in dataclasses.fields(value))
         return f"{type(value).__name__}({fields})"
@@ -143,16 +140,19 @@ def _items(array: np.ndarray) -> str | None:
     """The elements as a (nested) list, exact enough to rebuild `array` (None when it has more than 12)."""
     if array.size > 12:
         return None
-    if array.dtype.kind == "f":
-        def text(v):  # the shortest text that reads back to the same number
-            return str(np.float32(v)) if array.dtype == np.float32 and np.isfinite(v) else _float_text(float(v))
-    else:
-        def text(v):
-            return repr(v.item())
 
     def nest(a):
-        return "[" + ", ".join(nest(v) if np.ndim(v) else text(v) for v in a) + "]"
-    return nest(array) if array.ndim else text(array)
+        return "[" + ", ".join(nest(v) if np.ndim(v) else _element_text(v, array.dtype) for v in a) + "]"
+    return nest(array) if array.ndim else _element_text(array[()], array.dtype)
+
+
+def _element_text(element, dtype: np.dtype) -> str:
+    """One array element as the shortest text that reads back to it (float32 without float64 digits)."""
+    if dtype.kind != "f":
+        return repr(element.item())
+    if dtype == np.float32 and np.isfinite(element):
+        return str(np.float32(element))
+    return _float_text(float(element))
 
 
 def _equal(a, b) -> bool:

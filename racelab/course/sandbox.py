@@ -114,8 +114,8 @@ def _receive(connection: Connection):
 class _Child:
     """One child process and its two ends of the channel."""
 
-    def __init__(self, cwd):
-        self.process = subprocess.Popen([sys.executable, "-m", "racelab.course.sandbox"], cwd=cwd,
+    def __init__(self):
+        self.process = subprocess.Popen([sys.executable, "-m", "racelab.course.sandbox"],
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self.to_child = Connection(os.dup(self.process.stdin.fileno()), readable=False)
         self.from_child = Connection(os.dup(self.process.stdout.fileno()), writable=False)
@@ -205,8 +205,7 @@ class AnswerProcess:
     def _load(self) -> _Child | None:
         """Start a child and run the cells; a cell that ends or hangs it is left out and the child started again."""
         cells = None if self.cells is None else [c for c in self.cells.cells if c.index not in self.cell_errors]
-        cwd = None if self.cells is None else self.cells.notebook.parent
-        child, running = _Child(cwd), None
+        child, running = _Child(), None
         child.send(("load", self.chapter, cells))
         while True:
             message = child.receive(LOAD_LIMIT_S)
@@ -232,8 +231,8 @@ class AnswerProcess:
             what = f"was still running after {stopped.seconds:.0f} s"
         else:
             what = f"ended the grading process (exit code {stopped.code}) before it finished"
-        message = (f"{cell.filename} {what}: the grader runs your import cells and the cells that define the "
-                   "exercise functions, so keep long runs, os._exit and sys.exit out of them")
+        message = (f"{cell.filename} {what}.\nThe grader runs the cells that define the exercise functions and "
+                   "the imports they use: keep long runs, os._exit and sys.exit out of them.")
         self.cell_errors[cell.index] = message
         for name in cell.defines or self.names:
             self.problems.setdefault(name, message)
@@ -255,13 +254,18 @@ def _load_functions(chapter: int, cells, send) -> dict:
         linecache.cache[cell.filename] = (len(cell.source), None, cell.source.splitlines(True), cell.filename)
         try:
             exec(compile(cell.source, cell.filename, "exec"), module.__dict__)
-        except BaseException:  # noqa: BLE001 - any error in the student's cell (SystemExit too) is reported
-            message = traceback.format_exc(limit=-2)
+        except BaseException as exc:  # noqa: BLE001 - any error in the student's cell (SystemExit too) is reported
+            message = _students_traceback(exc, 2)
             for name in cell.defines or names:
                 errors.setdefault(name, message)
     functions = {name: module.__dict__[name] for name in names if callable(module.__dict__.get(name))}
     send(("loaded", errors, sorted(functions)))
     return functions
+
+
+def _students_traceback(exc: BaseException, frames: int) -> str:
+    """The last `frames` frames of the traceback, without the grader's own frame that called the student's code."""
+    return "".join(traceback.format_exception(type(exc), exc, exc.__traceback__.tb_next, limit=-frames))
 
 
 def _run_cases(function, cases, send) -> None:
@@ -272,8 +276,8 @@ def _run_cases(function, cases, send) -> None:
         except NotImplementedError as exc:
             send(("unfinished", str(exc)))
             return
-        except BaseException:  # noqa: BLE001 - the student's error becomes the failure message
-            send(("raised", traceback.format_exc(limit=-3)))
+        except BaseException as exc:  # noqa: BLE001 - the student's error becomes the failure message
+            send(("raised", _students_traceback(exc, 3)))
             return
         send(("returned", encode(value)))
 
