@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Callable
 
@@ -26,6 +25,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+
+from racelab.atomic import atomic_write
 
 DEMO_KEYS = ("obs", "action", "reward", "next_obs", "terminated", "truncated", "episode_id")
 BATCH_KEYS = ("obs", "action", "reward", "next_obs", "terminated")  # what `ReplayBuffer.sample` returns
@@ -154,6 +155,25 @@ class ReplayBuffer:
         rows = self.positive_slots()[pick] if source == "positive" else offset + pick
         return {k: torch.from_numpy(getattr(self, k)[rows]) for k in BATCH_KEYS}
 
+    ARRAYS = ("obs", "action", "reward", "next_obs", "terminated", "episode", "label")
+
+    def state_dict(self) -> dict:
+        """The filled slots, counters and sampler state, as tensors and plain values (what
+        ``torch.load(weights_only=True)`` reads back)."""
+        used = self.demo_capacity + self.n_main
+        return {"arrays": {k: torch.from_numpy(getattr(self, k)[:used].copy()) for k in self.ARRAYS},
+                "n_demo": self.n_demo, "n_main": self.n_main, "next": self._next,
+                "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore `state_dict` into a buffer of the same capacities and dimensions."""
+        for k in self.ARRAYS:
+            values = state["arrays"][k].numpy()
+            getattr(self, k)[:len(values)] = values
+        self.n_demo, self.n_main, self._next = state["n_demo"], state["n_main"], state["next"]
+        self.rng.bit_generator.state = state["rng"]
+        self._positives = None
+
 
 # ----------------------------------------------------------------------------------------------
 # Networks, seeding, evaluation
@@ -248,11 +268,9 @@ def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: 
     """
     path = Path(path)
     metadata = json.loads(json.dumps(metadata or {}, allow_nan=True))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
-                "metadata": metadata, **extra}, tmp)
-    os.replace(tmp, path)
+    with atomic_write(path, "wb") as fh:
+        torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
+                    "metadata": metadata, **extra}, fh)
     return path
 
 

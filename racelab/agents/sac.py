@@ -44,8 +44,11 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import math
+import random
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Callable
@@ -59,11 +62,15 @@ from tqdm.auto import tqdm
 
 from racelab.agents.common import (PROMOTED, ReplayBuffer, check_demonstrations, first_lap_time, flat_dim,
                                    load_checkpoint, mlp, save_checkpoint, seed_everything)
+from racelab.atomic import append_line, atomic_write, truncate, write_text
 
 VARIANTS = ("sac", "sacfd", "sacbc", "sac_lambda")
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 ATANH_EPS = 1e-3  # |a| <= 1 - eps before atanh, so log π of a saturated action stays finite
 CSV_COLUMNS = ("env_step", "episode", "return", "length", "lap_completed", "lap_time_s", "wall_s")
+# losses.csv, beside the log: one row per episode that had gradient steps, each loss averaged over them.
+LOSS_COLUMNS = ("env_step", "episode", "updates", "loss_q", "loss_pi", "alpha", "loss_alpha", "loss_disc", "loss_bc",
+                "q_mean")
 
 
 @dataclass
@@ -107,6 +114,20 @@ def tanh_gaussian_log_prob(mu: torch.Tensor, log_std: torch.Tensor, u: torch.Ten
     """
     gauss = -0.5 * ((u - mu) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
     return (gauss - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+
+
+@contextmanager
+def frozen(*modules):
+    """No gradients into ``modules``' parameters inside the block (None entries are skipped): the actor
+    step differentiates through the critics (and discriminator) without writing their ``.grad``."""
+    params = [p for m in modules if m is not None for p in m.parameters()]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
 
 
 class Actor(nn.Module):
@@ -338,14 +359,15 @@ class SAC:
             return augmented_critic_target(batch["reward"], batch["terminated"], q1_next, q2_next, logit, next_logp,
                                            self.config.gamma, self.alpha, self.config.lam)
 
-    def critic_loss(self, batch: dict) -> torch.Tensor:
+    def critic_loss(self, batch: dict) -> tuple[torch.Tensor, float]:
         """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2). With D fixed, Q̃_φi − Q_φi does not
-        depend on φ_i: it shifts each regression target by a constant."""
+        depend on φ_i: it shifts each regression target by a constant. Returns (L_Q, mean Q_φ1 on the batch)."""
         obs, action = batch["obs"], batch["action"]
         y = self.critic_target(batch)
         with torch.no_grad():
             shift = self.augmented_q(torch.zeros_like(y), obs, action, self.actor.log_prob(obs, action))
-        return F.mse_loss(self.q1(obs, action) + shift, y) + F.mse_loss(self.q2(obs, action) + shift, y)
+        q1 = self.q1(obs, action)
+        return F.mse_loss(q1 + shift, y) + F.mse_loss(self.q2(obs, action) + shift, y), q1.detach().mean().item()
 
     def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
         """L_π = E_B[α·log π(â|o) − min_i Q̃_φi(o, â)] (Sec. IV-C step 3; eq. (4) without its last
@@ -370,7 +392,8 @@ class SAC:
 
     def update(self, batch: dict, demo: dict | None = None) -> dict[str, float]:
         """One gradient step in Algorithm 1's order: discriminator (sac_lambda, every disc_every
-        steps), critics, actor, temperature α, target critics, class prior η."""
+        steps), critics, actor (with the critics and D frozen: L_π moves θ only), temperature α,
+        target critics, class prior η. Returns the losses, α and the batch's mean Q_φ1."""
         c, info = self.config, {}
         if demo is None and c.variant in ("sacbc", "sac_lambda"):
             raise ValueError(f"variant {c.variant!r} needs a demonstration batch: update(batch, demo)")
@@ -381,14 +404,15 @@ class SAC:
             self.disc_opt.step()
             info["loss_disc"] = loss_d.item()
 
-        loss_q = self.critic_loss(batch)
+        loss_q, info["q_mean"] = self.critic_loss(batch)
         self.critic_opt.zero_grad()
         loss_q.backward()
         self.critic_opt.step()
 
-        loss_pi, logp, bc = self.actor_loss(batch["obs"], demo)
-        self.actor_opt.zero_grad()
-        loss_pi.backward()
+        with frozen(self.q1, self.q2, self.disc):
+            loss_pi, logp, bc = self.actor_loss(batch["obs"], demo)
+            self.actor_opt.zero_grad()
+            loss_pi.backward()
         self.actor_opt.step()
 
         if self.alpha_opt is not None:  # J(α) = E[−α·(log π + target entropy)], minimised in log α
@@ -396,6 +420,7 @@ class SAC:
             self.alpha_opt.zero_grad()
             loss_alpha.backward()
             self.alpha_opt.step()
+            info["loss_alpha"] = loss_alpha.item()
 
         with torch.no_grad():  # φ̄ ← ρ·φ̄ + (1 − ρ)·φ
             for net, target in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
@@ -425,47 +450,216 @@ class SAC:
 
     # --- checkpoints --------------------------------------------------------------------------
     MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
+    NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "disc")
+
+    def _modules(self) -> tuple[str, ...]:
+        return self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
 
     def save(self, path, metadata: dict | None = None) -> Path:
         """Save config, networks, optimisers, α, η and spaces (not the replay buffer)."""
-        names = self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
         spaces = {name: {"low": s.low.tolist(), "high": s.high.tolist(), "dtype": str(s.dtype)}
                   for name, s in (("observation", self.observation_space), ("action", self.action_space))}
-        return save_checkpoint(path, self.kind, asdict(self.config), {n: getattr(self, n).state_dict() for n in names},
-                               metadata, spaces=spaces, log_alpha=self.log_alpha.detach(), eta=self.eta,
-                               n_updates=self.n_updates, lap_time_threshold=self.lap_time_threshold)
+        return save_checkpoint(path, self.kind, asdict(self.config),
+                               {n: getattr(self, n).state_dict() for n in self._modules()}, metadata, spaces=spaces,
+                               log_alpha=self.log_alpha.detach(), eta=self.eta, n_updates=self.n_updates,
+                               lap_time_threshold=self.lap_time_threshold)
 
     @classmethod
     def load(cls, path) -> "SAC":
-        """Rebuild an agent saved by `save`; errors name the file and what is wrong."""
+        """Rebuild an agent saved by `save`. A checkpoint is data: its config and spaces are checked
+        (types and bounds) before any network is built, and its weights must be finite; errors name
+        the file and what is wrong."""
         ckpt = load_checkpoint(path, cls.kind, keys=("spaces", "log_alpha", "eta", "n_updates", "lap_time_threshold"),
                                state_dicts=cls.MODULES)
-        known = {f.name for f in fields(SACConfig)}
-        if not set(ckpt["config"]) <= known:
-            raise ValueError(f"checkpoint {path} has unknown config keys {sorted(set(ckpt['config']) - known)}")
-        config = SACConfig(**ckpt["config"])
-        spaces = {k: gym.spaces.Box(np.array(v["low"], v["dtype"]), np.array(v["high"], v["dtype"]), dtype=v["dtype"])
-                  for k, v in ckpt["spaces"].items()}
+        config = config_from_checkpoint(path, ckpt["config"])
+        if not isinstance(ckpt["spaces"], dict):
+            raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
+        spaces = {k: box_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
         agent = cls(spaces["observation"], spaces["action"], config)
-        for name, state in ckpt["state_dicts"].items():
-            try:
-                getattr(agent, name).load_state_dict(state)
-            except (AttributeError, RuntimeError, ValueError, KeyError) as err:
-                raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
-        with torch.no_grad():
-            agent.log_alpha.copy_(ckpt["log_alpha"])
-        agent.eta, agent.n_updates = ckpt["eta"], ckpt["n_updates"]
-        agent.lap_time_threshold = ckpt["lap_time_threshold"]
+        unknown = set(ckpt["state_dicts"]) - set(agent._modules())
+        if unknown:
+            raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that a {config.variant!r} agent "
+                             f"does not have (it has {list(agent._modules())})")
+        agent.load_training_state({**ckpt, "buffer": None}, path)
         agent.metadata = ckpt["metadata"]
         return agent
+
+    def training_state(self) -> dict:
+        """Everything `act` and `update` depend on, the replay buffer included (what resuming needs)."""
+        return {"state_dicts": {n: getattr(self, n).state_dict() for n in self._modules()},
+                "log_alpha": self.log_alpha.detach().clone(), "eta": self.eta, "n_updates": self.n_updates,
+                "lap_time_threshold": self.lap_time_threshold, "buffer": self.buffer.state_dict()}
+
+    def load_training_state(self, state: dict, path) -> None:
+        """Restore `training_state` (``buffer`` None: keep this agent's buffer); ``path`` names the file
+        in errors. Refuses non-finite weights, α or η."""
+        for name, values in state["state_dicts"].items():
+            try:
+                getattr(self, name).load_state_dict(values)
+            except (AttributeError, RuntimeError, ValueError, KeyError, TypeError) as err:
+                raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
+        for name in self.NETWORKS:
+            for key, tensor in (getattr(self, name).state_dict().items() if getattr(self, name) is not None else ()):
+                if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                    raise ValueError(f"checkpoint {path}: {name}.{key} holds NaN or infinite weights (the run that "
+                                     "wrote it diverged); use an earlier checkpoint")
+        numbers = {"log_alpha": state["log_alpha"], "eta": state["eta"]}
+        for name, value in numbers.items():
+            if not (isinstance(value, (float, int, torch.Tensor)) and torch.isfinite(torch.as_tensor(value)).all()
+                    and torch.as_tensor(value).numel() == 1):
+                raise ValueError(f"checkpoint {path}: {name} must be one finite number, got {value!r}")
+        with torch.no_grad():
+            self.log_alpha.copy_(torch.as_tensor(state["log_alpha"]).reshape(()))
+        self.eta, self.n_updates = float(state["eta"]), int(state["n_updates"])
+        self.lap_time_threshold = state["lap_time_threshold"]
+        if state["buffer"] is not None:
+            self.buffer.load_state_dict(state["buffer"])
+
+
+# Bounds a checkpoint's config must keep before any network or buffer is built (a stranger's file could
+# ask for a layer 10^9 wide); each is far beyond what a CPU run uses.
+CONFIG_BOUNDS = {"hidden": (1, 4096), "disc_hidden": (1, 4096), "batch_size": (1, 65_536), "buffer_size": (1, 10**8),
+                 "learning_starts": (0, 10**9), "update_every": (1, 10**9), "gradient_steps": (1, 10_000),
+                 "disc_every": (1, 10**6)}
+MAX_LAYERS = 8
+MAX_SPACE_SIZE = 10**6  # entries of an observation or action vector
+
+
+def _config_value_ok(name: str, value, default) -> bool:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, int):
+        low, high = CONFIG_BOUNDS[name]
+        return number and int(value) == value and low <= value <= high
+    if isinstance(default, tuple):
+        return (isinstance(value, (tuple, list)) and 1 <= len(value) <= MAX_LAYERS
+                and all(_config_value_ok(name, v, 1) for v in value))
+    if isinstance(default, str):
+        return value in VARIANTS
+    return (value is None and default is None) or (number and math.isfinite(value))
+
+
+def config_from_checkpoint(path, values) -> SACConfig:
+    """A SACConfig from a checkpoint's config dict, every field's type and bounds checked."""
+    known = {f.name: getattr(SACConfig, f.name) for f in fields(SACConfig)}
+    if not isinstance(values, dict) or not set(values) <= set(known):
+        raise ValueError(f"checkpoint {path} has unknown config keys "
+                         f"{sorted(set(values) - set(known)) if isinstance(values, dict) else values!r}")
+    for name, value in values.items():
+        if not _config_value_ok(name, value, known[name]):
+            bounds = f" within {CONFIG_BOUNDS[name]}" if name in CONFIG_BOUNDS else ""
+            raise ValueError(f"checkpoint {path}: config {name} = {value!r} is not a valid "
+                             f"{type(known[name]).__name__}{bounds}")
+    return SACConfig(**{k: tuple(int(x) for x in v) if isinstance(known[k], tuple) else v for k, v in values.items()})
+
+
+def box_from_checkpoint(path, name: str, spec) -> gym.spaces.Box:
+    """The Box space a checkpoint records as {low, high, dtype}, checked: float dtype, equal shapes,
+    at most `MAX_SPACE_SIZE` entries, no NaN, low <= high."""
+    try:
+        low, high = np.asarray(spec["low"], np.float64), np.asarray(spec["high"], np.float64)
+        dtype = {"float32": np.float32, "float64": np.float64}[spec["dtype"]]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"checkpoint {path}: its {name} space is not a Box of float32 or float64 "
+                         f"{{low, high, dtype}} ({type(err).__name__}: {err})") from err
+    if low.shape != high.shape or low.ndim == 0 or low.size > MAX_SPACE_SIZE or np.isnan(low).any() \
+            or np.isnan(high).any() or (low > high).any():
+        raise ValueError(f"checkpoint {path}: its {name} space (low shape {low.shape}, high shape {high.shape}) needs "
+                         f"equal shapes of 1 to {MAX_SPACE_SIZE} entries and low <= high without NaN")
+    return gym.spaces.Box(low.astype(dtype), high.astype(dtype), dtype=dtype)
 
 
 # ----------------------------------------------------------------------------------------------
 # Training loop
 # ----------------------------------------------------------------------------------------------
+RESUME_FORMAT = "racelab-resume"
+
+
+def _csv_line(columns, row: dict | None = None) -> str:
+    text = io.StringIO()
+    if row is None:
+        csv.writer(text).writerow(columns)
+    else:
+        csv.DictWriter(text, columns).writerow(row)
+    return text.getvalue()
+
+
+class TrainingLogs:
+    """``log.csv`` (`CSV_COLUMNS`) and ``losses.csv`` beside it (`LOSS_COLUMNS`), appended one whole
+    line at a time; a resumed run cuts them back to the lengths its resume checkpoint recorded."""
+
+    def __init__(self, log_csv):
+        self.files = () if log_csv is None else ((Path(log_csv), CSV_COLUMNS),
+                                                  (Path(log_csv).with_name("losses.csv"), LOSS_COLUMNS))
+
+    def start(self) -> None:
+        for path, columns in self.files:
+            write_text(path, _csv_line(columns))
+
+    def write(self, row: dict, loss_row: dict | None) -> None:
+        for (path, columns), values in zip(self.files, (row, loss_row)):
+            if values is not None:
+                append_line(path, _csv_line(columns, values))
+
+    def sizes(self) -> list[int]:
+        return [path.stat().st_size for path, _ in self.files]
+
+    def restore(self, sizes: list[int], resume_file) -> None:
+        for (path, _), size in zip(self.files, sizes):
+            if not path.exists() or path.stat().st_size < size:
+                raise ValueError(f"{path} is shorter than resume checkpoint {resume_file} recorded ({size} bytes): "
+                                 "the log was edited or replaced; start the run again")
+            truncate(path, size)
+
+
+def loss_row(step: int, episode: int, losses: dict[str, list[float]]) -> dict | None:
+    """The episode's losses.csv row: each of `update`'s outputs averaged over its gradient steps."""
+    if not losses:
+        return None
+    return {"env_step": step, "episode": episode, "updates": len(losses["loss_q"]),
+            **{k: float(np.mean(losses[k])) if k in losses else "" for k in LOSS_COLUMNS[3:]}}
+
+
+def save_resume(path, agent: SAC, rng: np.random.Generator, env: gym.Env, logs: TrainingLogs, loop: dict,
+                extra: dict | None) -> None:
+    """Write the whole training state at an episode boundary (see `train`), atomically."""
+    state = {"format": RESUME_FORMAT, "loop": loop, "agent": agent.training_state(), "log_sizes": logs.sizes(),
+             "extra": dict(extra or {}),
+             "rng": {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state, "python": random.getstate(),
+                     "env": env.unwrapped.np_random.bit_generator.state}}
+    with atomic_write(path, "wb") as fh:
+        torch.save(state, fh)
+
+
+def load_resume(path, agent: SAC, rng: np.random.Generator, env: gym.Env, logs: TrainingLogs, seed: int,
+                extra: dict | None) -> dict:
+    """Restore what `save_resume` wrote into a freshly built agent, RNGs, env and logs; returns the loop state."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a damaged file
+        raise ValueError(f"resume checkpoint {path} cannot be read (truncated or corrupt?): {err}") from err
+    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
+        raise ValueError(f"{path} is not a racelab resume checkpoint (no 'format': {RESUME_FORMAT!r} entry)")
+    if state["loop"]["seed"] != seed:
+        raise ValueError(f"resume checkpoint {path} is of seed {state['loop']['seed']}, not {seed}")
+    agent.load_training_state(state["agent"], path)
+    torch.set_rng_state(state["rng"]["torch"])
+    rng.bit_generator.state = state["rng"]["numpy"]
+    random.setstate(state["rng"]["python"])
+    env.unwrapped.np_random = np.random.Generator(np.random.PCG64())
+    env.unwrapped.np_random.bit_generator.state = state["rng"]["env"]
+    logs.restore(state["log_sizes"], path)
+    if extra is not None:
+        extra.clear()
+        extra.update(state["extra"])
+    return state["loop"]
+
+
 def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_000, seed: int = 0,
           demonstrations: dict | None = None, log_csv=None, progress: bool = True,
-          callback: Callable | None = None, threads: int | None = 1):
+          callback: Callable | None = None, threads: int | None = 1, resume_file=None,
+          resume_every: int | None = None, resume_extra: dict | None = None):
     """Train a SAC agent on ``env`` for ``total_steps`` env steps (Algorithm 1's outer loop).
 
     The first ``learning_starts`` steps use uniform random actions; afterwards, every
@@ -474,9 +668,19 @@ def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_0
     ``info["lap_times"]`` when the env reports laps), which may promote it to the positives.
 
     ``log_csv``: path of a CSV log, one row per finished episode (`CSV_COLUMNS`); the lap columns
-    are empty when the env does not report ``lap_times``. ``callback(agent, row)`` is called after
-    each episode; returning True stops training. ``threads``: torch threads during training
-    (restored afterwards); None leaves torch's setting alone.
+    are empty when the env does not report ``lap_times``. Beside it, ``losses.csv``: one row per
+    episode with gradient steps, `update`'s losses, α and mean Q averaged over them (`LOSS_COLUMNS`).
+    ``callback(agent, row)`` is called after each episode; returning True stops training.
+    ``threads``: torch threads during training (restored afterwards); None leaves torch's setting alone.
+
+    Resuming: with ``resume_file`` and ``resume_every``, at the end of the first episode after every
+    ``resume_every`` env steps (only at episode boundaries, so no env state of an episode in progress
+    needs saving), the whole training state goes to ``resume_file``: the agent (networks, optimisers,
+    α, η, the replay buffer), the RNG states (torch's, the warm-up generator's, the buffer sampler's,
+    Python's ``random``, the env's ``np_random``), the step, episode counter, history, wall time, the
+    logs' lengths and ``resume_extra`` (a dict of the caller's own state, e.g. its callback's). When
+    ``resume_file`` exists at the start, training continues from it (and ``resume_extra`` is refilled
+    in place): the logs (but their wall_s) and the weights come out bit for bit as if never stopped.
 
     Deterministic given ``seed``: torch's generator, the numpy generator of the warm-up actions,
     the replay buffer's sampler and the first ``env.reset`` are all seeded from it.
@@ -488,19 +692,22 @@ def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_0
     previous_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
-    log_file = None
     try:
         rng = seed_everything(seed)
         agent = SAC(env.observation_space, env.action_space, config, demonstrations, seed=seed)
-        if log_csv is not None:
-            Path(log_csv).parent.mkdir(parents=True, exist_ok=True)
-            log_file = open(log_csv, "w", newline="")
-            writer = csv.DictWriter(log_file, CSV_COLUMNS)
-            writer.writeheader()
-        history, episode, ep_return, ep_length, start = [], 0, 0.0, 0, time.perf_counter()
+        logs = TrainingLogs(log_csv)
+        if resume_file is not None and Path(resume_file).exists():
+            loop = load_resume(resume_file, agent, rng, env, logs, seed, resume_extra)
+            obs, _ = env.reset()  # the env's np_random is where it was at the saved episode's end
+        else:
+            loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0}
+            logs.start()
+            obs, _ = env.reset(seed=seed)
+        history, episode, saved_at = loop["history"], loop["episode"], loop["step"]
+        ep_return, ep_length, losses, start = 0.0, 0, {}, time.perf_counter() - loop["wall_s"]
         act_dim = flat_dim(env.action_space)
-        obs, _ = env.reset(seed=seed)
-        bar = tqdm(range(1, total_steps + 1), disable=not progress, desc=f"{config.variant} seed {seed}")
+        bar = tqdm(range(loop["step"] + 1, total_steps + 1), disable=not progress, desc=f"{config.variant} seed {seed}",
+                   initial=loop["step"], total=total_steps)
         for step in bar:
             if step <= config.learning_starts:
                 action = agent.to_env_action(rng.uniform(-1, 1, act_dim).astype(np.float32))
@@ -512,7 +719,8 @@ def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_0
 
             if step > config.learning_starts and step % config.update_every == 0:
                 for _ in range(config.gradient_steps):
-                    agent.update(*agent.sample_batches())
+                    for key, value in agent.update(*agent.sample_batches()).items():
+                        losses.setdefault(key, []).append(value)
 
             if terminated or truncated:
                 lap_time = first_lap_time(info)
@@ -523,16 +731,16 @@ def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_0
                        "wall_s": round(time.perf_counter() - start, 3)}
                 agent.end_episode(episode, lap_time)
                 history.append(row)
-                if log_file is not None:
-                    writer.writerow(row)
-                    log_file.flush()
+                logs.write(row, loss_row(step, episode, losses))
                 bar.set_postfix(episode=episode, ret=f"{ep_return:.1f}")
                 if callback is not None and callback(agent, row):
                     break
+                episode, ep_return, ep_length, losses = episode + 1, 0.0, 0, {}
+                if resume_file is not None and resume_every and step - saved_at >= resume_every and step < total_steps:
+                    save_resume(resume_file, agent, rng, env, logs, {"seed": seed, "step": step, "episode": episode,
+                                "history": history, "wall_s": time.perf_counter() - start}, resume_extra)
+                    saved_at = step
                 obs, _ = env.reset()
-                episode, ep_return, ep_length = episode + 1, 0.0, 0
         return agent, history
     finally:
-        if log_file is not None:
-            log_file.close()
         torch.set_num_threads(previous_threads)

@@ -37,7 +37,7 @@ def test_every_variant_runs_without_nans(variant, demos, tiny_config):
     info = agent.update(*agent.sample_batches())
     assert all(np.isfinite(v) for v in info.values()), info
     extra = {"sacbc": {"loss_bc"}, "sac_lambda": {"loss_disc"}}.get(variant, set())
-    assert set(info) == {"loss_q", "loss_pi", "alpha"} | extra
+    assert set(info) == {"loss_q", "loss_pi", "alpha", "loss_alpha", "q_mean"} | extra
 
 
 def test_demonstrations_variant_needs_demos(tiny_config):

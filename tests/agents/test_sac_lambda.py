@@ -85,7 +85,7 @@ def test_critic_target_and_loss_use_the_augmented_q(demos, tiny_config):
     torch.testing.assert_close(y, expected, rtol=1e-4, atol=1e-4)
     assert (y[:10] == batch["reward"][:10]).all()  # no bootstrapping from terminal states
     torch.manual_seed(2)
-    loss = agent.critic_loss(batch)
+    loss, _ = agent.critic_loss(batch)
     hand = sum(((qt - expected) ** 2).mean() for qt in q_tilde)
     assert loss.item() == pytest.approx(hand.item(), rel=1e-4)
 
