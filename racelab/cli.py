@@ -112,15 +112,26 @@ def cmd_demos(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from racelab.experiments.training import train_run
+    from racelab.experiments.training import resume_run, train_run
 
+    every = {} if args.checkpoint_every is None else {"resume_every": args.checkpoint_every}
+    if args.resume is not None:
+        if args.algorithm is not None or args.out is not None:
+            raise ValueError("--resume DIR continues the run in DIR with its own configuration: give no algorithm "
+                             "or --out with it")
+        print(json.dumps(resume_run(args.resume, **every), indent=2))
+        return 0
+    if args.algorithm is None or args.out is None:
+        raise ValueError("give an algorithm and --out DIR (or --resume DIR)")
     config = {"hidden": tuple(args.hidden), "batch_size": args.batch}
     if args.lam is not None:
         config["lam"] = args.lam
     if args.disc_hidden is not None:
         config["disc_hidden"] = tuple(args.disc_hidden)
+    if args.learning_starts is not None:
+        config["learning_starts"] = args.learning_starts
     record = train_run(args.algorithm, args.env, args.track, args.steps, args.seed, args.out, demos=args.demos,
-                       **config)
+                       replace=args.replace, **every, **config)
     print(json.dumps(record, indent=2))
     return 0
 
@@ -128,7 +139,7 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from racelab.experiments.training import evaluate_checkpoint
 
-    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes)
+    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, track=args.track)
     print_summary(result, result["checkpoint"], args.json)
     return 0
 
@@ -137,7 +148,7 @@ def cmd_sweep(args) -> int:
     from racelab.experiments.sweep import sweep
 
     sweep(args.experiment, jobs=args.jobs, steps=args.steps, only=args.only, backend=args.backend,
-          dry_run=args.dry_run)
+          dry_run=args.dry_run, replace=args.replace)
     return 0
 
 
@@ -204,23 +215,32 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("train", help="train an agent of the SAC family (paper 000)")
-    p.add_argument("algorithm", help="sac, sacfd, sacbc, sac_lambda or sac_d")
+    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda or sac_d")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", default="silverstone1967")
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="run directory (model.pt, model.json, log.csv)")
+    p.add_argument("--out", help="run directory (model.pt, model.json, log.csv); an interrupted run of the same "
+                   "configuration there continues")
     p.add_argument("--demos", help="demonstration file (default: data/demos/TRACK_mpc.npz)")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layer sizes")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--lam", type=float, default=None, help="sac_lambda's lambda (eq. 4)")
     p.add_argument("--disc-hidden", type=int, nargs="+", default=None,
                    help="sac_lambda's discriminator hidden layer sizes (default: SACConfig's (256, 256))")
+    p.add_argument("--learning-starts", type=int, default=None,
+                   help="env steps of random actions before the first update (default: SACConfig's 1000)")
+    p.add_argument("--resume", metavar="DIR", help="continue the interrupted run in DIR with its own configuration")
+    p.add_argument("--replace", action="store_true",
+                   help="replace a run of another configuration recorded in --out (kept until the new run ends)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                   help="env steps between resume checkpoints (written at an episode's end; default: 5000)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a trained checkpoint (same JSON as drive)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--track", help="evaluate on this track name or CSV file (default: the checkpoint's, if shipped)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 
@@ -231,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", help="only the runs whose name contains this text")
     p.add_argument("--backend", default="local", help="local or ray")
     p.add_argument("--dry-run", action="store_true", help="list what would run")
+    p.add_argument("--replace", action="store_true", help="run again the runs whose directories record another configuration")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("report", help="tabulate an experiment's recorded runs")

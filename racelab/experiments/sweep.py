@@ -8,19 +8,31 @@ directory under ``data/runs/EXPERIMENT/`` already holds ``eval.json`` is skipped
 be stopped, resumed, or split over machines (give each machine ``--only`` a part of the grid and
 copy the run directories back). With ``--backend ray`` the runs go to a Ray cluster instead
 (Ray is optional: ``pip install ray``; it is not in requirements.txt).
+
+Crash safety: a run cut short (even by ``kill -9`` of the sweep) continues from its last resume
+checkpoint when the sweep is started again (`racelab.experiments.training`), and every file is
+written atomically. The sweep's children run in their own process group and die with the sweep:
+on Linux the kernel kills them when the sweep dies, however it dies (``PR_SET_PDEATHSIG``), and an
+interrupted sweep (Ctrl-C, SIGTERM, an error) kills them itself. A run's budget is part of its
+name when it is not the experiment's (``sac_monza_s0_3000steps``), so another budget is another
+run; a directory recording another configuration is refused unless ``--replace``.
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import os
+import signal
 import subprocess
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from racelab.atomic import remove_temporaries, write_text
 from racelab.experiments.demos import ENV_ID
 from racelab.paths import DATA_DIR, REPO_DIR
 from racelab.rollout import rollout
@@ -30,6 +42,8 @@ RUNS_DIR = DATA_DIR / "runs"
 
 # Networks and batch scaled to a 2-core CPU (paper 000: [2048, 2048, 1024, 512], batch 1024, on a GPU).
 NETWORK = ("--hidden", "64", "64", "--batch", "64")
+TRAIN_OPTIONS: tuple[str, ...] = ()  # any further `racelab train` options for every run
+EVAL_EPISODES = 20
 
 
 @dataclass(frozen=True)
@@ -39,18 +53,29 @@ class Run:
     seed: int
     steps: int
     lam: float | None = None  # sac_lambda's λ when it differs from the default
+    default_steps: int | None = None  # the experiment's budget; another budget is named in `name`
 
     @property
     def name(self) -> str:
-        return f"{self.algorithm}_{self.track}_s{self.seed}" + ("" if self.lam is None else f"_lam{self.lam:g}")
+        budget = "" if self.default_steps in (None, self.steps) else f"_{self.steps}steps"
+        return f"{self.algorithm}_{self.track}_s{self.seed}" + ("" if self.lam is None else f"_lam{self.lam:g}") + budget
+
+    @property
+    def identity(self) -> dict:
+        """The fields of `racelab.experiments.training.run_config` the sweep decides."""
+        return {"algorithm": self.algorithm, "env_id": ENV_ID, "track": self.track, "steps": self.steps,
+                "seed": self.seed}
 
 
-def chapter08(steps: int = 100_000) -> list[Run]:
+CHAPTER08_STEPS = 100_000
+
+
+def chapter08(steps: int = CHAPTER08_STEPS) -> list[Run]:
     """Paper 000's comparison scaled to a CPU: five algorithms x two tracks x three seeds, and a λ sweep."""
     # Seed by seed, so a sweep cut short still has every algorithm on both tracks.
-    runs = [Run(a, t, s, steps) for s in (0, 1, 2) for t in ("silverstone1967", "monza")
+    runs = [Run(a, t, s, steps, default_steps=CHAPTER08_STEPS) for s in (0, 1, 2) for t in ("silverstone1967", "monza")
             for a in ("sac_lambda", "sacfd", "sac", "sacbc", "sac_d")]
-    runs += [Run("sac_lambda", "silverstone1967", 0, steps, lam) for lam in (0.0, 0.01, 1.0, 20.0)]
+    runs += [Run("sac_lambda", "silverstone1967", 0, steps, lam, CHAPTER08_STEPS) for lam in (0.0, 0.01, 1.0, 20.0)]
     return runs
 
 
@@ -61,15 +86,15 @@ def run_directory(experiment: str, run: Run) -> Path:
     return RUNS_DIR / experiment / run.name
 
 
-def train_command(experiment: str, run: Run) -> list[str]:
+def train_command(experiment: str, run: Run, replace: bool = False) -> list[str]:
     return [sys.executable, "-m", "racelab", "train", run.algorithm, "--track", run.track, "--steps", str(run.steps),
             "--seed", str(run.seed), "--out", str(run_directory(experiment, run)), *NETWORK,
-            *(() if run.lam is None else ("--lam", str(run.lam)))]
+            *(() if run.lam is None else ("--lam", str(run.lam))), *TRAIN_OPTIONS, *(("--replace",) if replace else ())]
 
 
-def evaluate_command(checkpoint: Path, episodes: int = 20) -> list[str]:
+def evaluate_command(checkpoint: Path, episodes: int | None = None) -> list[str]:
     return [sys.executable, "-m", "racelab", "evaluate", "--checkpoint", str(checkpoint), "--episodes",
-            str(episodes), "--json"]
+            str(episodes or EVAL_EPISODES), "--json"]
 
 
 # Which checkpoint each evaluation file holds; eval.json comes last because it marks the run recorded.
@@ -78,61 +103,175 @@ EVALUATIONS = (("best.pt", "eval_best.json"), ("model.pt", "eval.json"))
 
 THREADS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
+# ----------------------------------------------------------------------------------------------
+# Children that die with the sweep
+# ----------------------------------------------------------------------------------------------
+PR_SET_PDEATHSIG = 1
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
+_children: set[subprocess.Popen] = set()
+_children_lock = threading.Lock()
 
+
+def _die_with(parent: int):
+    """A preexec_fn: the kernel sends the child SIGKILL when the thread that started it dies (Linux)."""
+    def preexec() -> None:
+        if _PRCTL is not None:
+            _PRCTL(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() != parent:  # the sweep died before prctl took effect
+            os._exit(1)
+    return preexec
+
+
+def run_child(command: list[str], stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> tuple[int, str, str]:
+    """Run one of the sweep's commands in its own process group; returns (exit code, stdout, stderr)."""
+    process = subprocess.Popen(command, cwd=REPO_DIR, env={**os.environ, **THREADS}, stdout=stdout, stderr=stderr,
+                               text=True, start_new_session=True, preexec_fn=_die_with(os.getpid()))
+    with _children_lock:
+        _children.add(process)
+    try:
+        out, err = process.communicate()
+    finally:
+        with _children_lock:
+            _children.discard(process)
+    return process.returncode, out or "", err or ""
+
+
+def kill_children() -> None:
+    """SIGKILL every running child's process group."""
+    with _children_lock:
+        for process in _children:
+            try:
+                os.killpg(process.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _raise_exit(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+# ----------------------------------------------------------------------------------------------
+# Running the grid
+# ----------------------------------------------------------------------------------------------
 def _evaluate_missing(out: Path) -> None:
     """Evaluate each checkpoint of `out` that has no evaluation file yet (no best.pt when no training
     episode lapped)."""
+    remove_temporaries(out)
     for checkpoint, evaluation in EVALUATIONS:
         if (out / checkpoint).exists() and not (out / evaluation).exists():
-            result = subprocess.run(evaluate_command(out / checkpoint), cwd=REPO_DIR, env={**os.environ, **THREADS},
-                                    capture_output=True, text=True, check=True)
-            (out / evaluation).write_text(result.stdout)
+            code, stdout, stderr = run_child(evaluate_command(out / checkpoint))
+            if code != 0:
+                last = (stderr.strip().splitlines() or ["no output"])[-1]
+                raise ValueError(f"evaluating {out / checkpoint} failed (exit {code}): {last}")
+            json.loads(stdout)  # a whole JSON document, or an error before anything is written
+            write_text(out / evaluation, stdout)
 
 
-def _execute(experiment: str, run: Run) -> str:
+def _trained(out: Path, run: Run) -> bool:
+    from racelab.experiments.training import IN_PROGRESS, recorded_config
+
+    recorded = recorded_config(out)
+    return recorded is not None and _differences(recorded, run) == [] and not (out / IN_PROGRESS).exists()
+
+
+def _differences(recorded: dict, run: Run) -> list[str]:
+    from racelab.experiments.training import differences
+
+    return differences({k: recorded.get(k) for k in run.identity}, run.identity)
+
+
+def _execute(experiment: str, run: Run, replace: bool = False) -> str:
     out = run_directory(experiment, run)
     out.mkdir(parents=True, exist_ok=True)
-    for _, evaluation in EVALUATIONS:  # a rerun's evaluations are of its own checkpoints
-        (out / evaluation).unlink(missing_ok=True)
-    with open(out / "train.log", "w") as log:
-        subprocess.run(train_command(experiment, run), cwd=REPO_DIR, env={**os.environ, **THREADS}, stdout=log,
-                       stderr=subprocess.STDOUT, check=True)
+    if not _trained(out, run):
+        with open(out / "train.log", "a") as log:
+            code, _, _ = run_child(train_command(experiment, run, replace), stdout=log, stderr=subprocess.STDOUT)
+        if code != 0:
+            log_text = (out / "train.log").read_text().strip().splitlines() or ["no output"]
+            raise ValueError(f"run {run.name} failed (train exited with {code}): {log_text[-1]} (see {out / 'train.log'})")
     _evaluate_missing(out)
     return run.name
 
 
-def pending(experiment: str, runs: list[Run]) -> list[Run]:
-    return [r for r in runs if not (run_directory(experiment, r) / "eval.json").exists()]
+def pending(experiment: str, runs: list[Run], replace: bool = False) -> list[Run]:
+    """The runs without eval.json, and with ``replace`` those recording another configuration; without
+    it, a directory recording another configuration is an error."""
+    from racelab.experiments.training import recorded_config
+
+    todo, conflicts = [], []
+    for run in runs:
+        out = run_directory(experiment, run)
+        recorded = recorded_config(out)
+        diff = _differences(recorded, run) if recorded is not None else []
+        if diff and not replace:
+            conflicts.append(f"{out} ({', '.join(diff)})")
+        elif diff or not (out / "eval.json").exists():
+            todo.append(run)
+    if conflicts:
+        raise ValueError(f"{len(conflicts)} run directories record another configuration: {'; '.join(conflicts)}; "
+                         "pass --replace to run them again")
+    return todo
 
 
 def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | None = None,
-          backend: str = "local", dry_run: bool = False) -> list[str]:
+          backend: str = "local", dry_run: bool = False, replace: bool = False) -> list[str]:
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; known: {', '.join(EXPERIMENTS)}")
     runs = EXPERIMENTS[experiment](**({"steps": steps} if steps else {}))
     if only:
         runs = [r for r in runs if only in r.name]
-    todo = pending(experiment, runs)
+    todo = pending(experiment, runs, replace)
     print(f"{experiment}: {len(runs)} runs, {len(runs) - len(todo)} already recorded, {len(todo)} to run")
     if dry_run:
         for run in todo:
-            print("  " + " ".join(train_command(experiment, run)[1:]))
+            print("  " + " ".join(train_command(experiment, run, replace)[1:]))
         return [r.name for r in todo]
-    for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
-        if run not in todo:
-            _evaluate_missing(run_directory(experiment, run))
-    if backend == "ray":
-        try:
-            import ray
-        except ImportError as exc:
-            raise ValueError("backend 'ray' needs Ray: pip install ray (it is optional, not in requirements.txt)") from exc
-        ray.init(ignore_reinit_error=True)
-        remote = ray.remote(num_cpus=1)(_execute)
-        return ray.get([remote.remote(experiment, r) for r in todo])
-    if backend != "local":
+    if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_exit) if main_thread else None
+    try:
+        for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
+            if run not in todo:
+                _evaluate_missing(run_directory(experiment, run))
+        if backend == "ray":
+            return _sweep_ray(experiment, todo, replace)
+        return _sweep_local(experiment, todo, jobs, replace)
+    finally:
+        kill_children()  # nothing the sweep started outlives it
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _sweep_local(experiment: str, todo: list[Run], jobs: int, replace: bool) -> list[str]:
+    """Every run, `jobs` at a time; a failed run does not stop the others, and is reported at the end."""
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(lambda r: _execute(experiment, r), todo))
+        futures = [pool.submit(_execute, experiment, r, replace) for r in todo]
+        try:
+            names, errors = [], []
+            for future in futures:
+                try:
+                    names.append(future.result())
+                except ValueError as err:
+                    errors.append(str(err))
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            kill_children()
+            raise
+    if errors:
+        raise ValueError(f"{len(errors)} of {len(todo)} runs failed: " + " | ".join(errors))
+    return names
+
+
+def _sweep_ray(experiment: str, todo: list[Run], replace: bool) -> list[str]:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ValueError("backend 'ray' needs Ray: pip install ray (it is optional, not in requirements.txt)") from exc
+    ray.init(ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=1)(_execute)
+    return ray.get([remote.remote(experiment, r, replace) for r in todo])
 
 
 # Paper 000 Table I: best lap time (s) of each algorithm's best model, 20 evaluation laps.
@@ -161,7 +300,7 @@ def recorded_runs(experiment: str) -> list[dict]:
         best = directory / "eval_best.json"
         lam = record["command"].split("--lam ")[1].split()[0] if "--lam " in record["command"] else None
         runs.append({"name": directory.name, "directory": directory, "record": record, "log": log,
-                     "track": record["env_kwargs"]["track"], "algorithm": record["algorithm"],
+                     "track": record["env_kwargs"]["track"], "algorithm": record["algorithm"], "steps": record["steps"],
                      "lam": None if lam is None else float(lam), "eval": json.loads(evaluation.read_text()),
                      "eval_best": json.loads(best.read_text()) if best.exists() else None})
     return runs
@@ -193,6 +332,54 @@ def _best_of(members: list[dict]) -> dict:
     return min(members, key=lambda r: (-len(eval_laps(r["eval_best"])), np.mean(eval_laps(r["eval_best"]) or [np.inf])))
 
 
+def unrecorded_runs(experiment: str, recorded: list[dict]) -> list[dict]:
+    """The experiment's runs with no eval.json: those of its grid (at its own budget) and any other
+    run directory; each as {name, track, algorithm, steps, seed, lam, state}, state saying how far it got."""
+    from racelab.experiments.training import IN_PROGRESS, recorded_config
+
+    done = {r["name"] for r in recorded}
+    grid = {r.name: r for r in EXPERIMENTS[experiment]()} if experiment in EXPERIMENTS else {}
+    directories = {p.name: p for p in (RUNS_DIR / experiment).glob("*") if p.is_dir()}
+    missing = []
+    for name in sorted((set(grid) | set(directories)) - done):
+        directory = RUNS_DIR / experiment / name
+        config = recorded_config(directory) or _in_progress(directory / IN_PROGRESS) or {}
+        run = grid.get(name)
+        fields = ({"track": run.track, "algorithm": run.algorithm, "steps": run.steps, "seed": run.seed, "lam": run.lam}
+                  if run else {"track": config.get("track"), "algorithm": config.get("algorithm"),
+                               "steps": config.get("steps"), "seed": config.get("seed"), "lam": _lam_of(name)})
+        state = ("trained, not evaluated" if (directory / "model.json").exists() else
+                 "in progress" if (directory / IN_PROGRESS).exists() else "not run")
+        missing.append({"name": name, **fields, "state": state})
+    return missing
+
+
+def _in_progress(partial: Path) -> dict | None:
+    from racelab.experiments.training import RUN_FILE
+
+    return json.loads((partial / RUN_FILE).read_text()) if (partial / RUN_FILE).exists() else None
+
+
+def _lam_of(name: str) -> float | None:
+    part = next((p for p in name.split("_") if p.startswith("lam")), None)
+    return float(part[3:]) if part else None
+
+
+def _seeds_text(members: list[dict], missing: list[dict]) -> str:
+    """'3', or '2 of 3 (missing: s2, in progress)' when some of the grid's seeds have no evaluation."""
+    if not missing:
+        return str(len(members))
+    gaps = ", ".join(f"s{m['seed']} {m['state']}" for m in sorted(missing, key=lambda m: m["seed"] or 0))
+    return f"{len(members)} of {len(members) + len(missing)} (missing: {gaps})"
+
+
+def main_budget(experiment: str, runs: list[dict]) -> int | None:
+    """The experiment's own budget (env steps per run), else the largest one recorded."""
+    if experiment in EXPERIMENTS:
+        return EXPERIMENTS[experiment]()[0].steps
+    return max((r["steps"] for r in runs), default=None)
+
+
 def _paper_ratio(track: str, algorithm: str) -> str:
     paper = PAPER000_TABLE1[track]
     if paper.get(algorithm, "fail") == "fail":
@@ -208,40 +395,39 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
     from racelab.experiments.training import default_demos
 
     runs = recorded_runs(experiment)
+    missing = unrecorded_runs(experiment, runs)
     main = [r for r in runs if r["lam"] is None]
+    budget = main_budget(experiment, runs)
     tracks = sorted({r["track"] for r in runs})
     demos = {t: lap_time_stats(load_demonstrations(default_demos(t))) for t in tracks}
     out = ["### Table I analog: each algorithm's best model (best.pt of its best seed), 20 evaluation episodes",
-           "", "| track | algorithm | seeds | first training lap at env step, per seed (mean) | best model: eval laps, "
-           "lap s (mean ± std) | ratio to demos | eval laps of each seed's best model | paper 000 (s) | paper ratio |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+           "", "| track | algorithm | env steps per run | seeds | first training lap at env step, per seed (mean) "
+           "| best model: eval laps, lap s (mean ± std) | ratio to demos | eval laps of each seed's best model "
+           "| paper 000 (s) | paper ratio |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for track in tracks:
         for algorithm in ALGORITHM_ORDER:
-            members = sorted((r for r in main if r["track"] == track and r["algorithm"] == algorithm),
-                             key=lambda r: r["record"]["seed"])
-            if not members:
-                continue
-            steps = [r["record"]["first_lap_step"] for r in members]
-            firsts = [str(step or "never") for step in steps]
-            if len([x for x in steps if x]) > 1:  # the mean over the seeds that lapped
-                firsts[-1] += f" (mean {np.mean([x for x in steps if x]):.0f})"
-            laps = eval_laps(_best_of(members)["eval_best"])
-            ratio = f"{np.mean(laps) / demos[track]['mean_lap_time_s']:.3f}" if laps else "-"
-            per_seed = ", ".join(str(len(eval_laps(r["eval_best"]))) for r in members)
-            out.append(f"| {track} | {algorithm} | {len(members)} | {', '.join(firsts)} | {_lap_text(laps)} | {ratio} "
-                       f"| {per_seed} | {PAPER000_TABLE1[track].get(algorithm, '-')} | {_paper_ratio(track, algorithm)} |")
+            budgets = {r["steps"] for r in main + [m for m in missing if m["lam"] is None]
+                       if r["track"] == track and r["algorithm"] == algorithm}
+            for steps in sorted(budgets, reverse=True):
+                out.append(_table1_row(track, algorithm, steps, main, missing, demos[track]))
         d = demos[track]
-        out.append(f"| {track} | demos (MPC) | 20 episodes | - | {d['completed']}/20, {d['mean_lap_time_s']:.2f} ± "
+        out.append(f"| {track} | demos (MPC) | - | 20 episodes | - | {d['completed']}/20, {d['mean_lap_time_s']:.2f} ± "
                    f"{d['std_lap_time_s']:.2f} | 1.000 | - | {PAPER000_TABLE1[track]['demos']} | 1.000 |")
+    if missing:
+        out += ["", "Not recorded (no eval.json), so in no table: " + ", ".join(f"{m['name']} ({m['state']})" for m in missing)
+                + "."]
     out += ["", "### Every run: cost on this machine and outcome", "",
-            "| run | wall (min) | env steps/s | first lap at step | training laps | fastest training lap (s) "
-            "| best model: eval laps, lap s | final model: eval laps, lap s |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| run | env steps | wall (min) | env steps/s | first lap at step | training laps | fastest training lap (s) "
+            "| best model: eval laps, lap s | final model: eval laps, lap s |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in runs:
-        out.append(f"| {r['name']} | {r['record']['wall_s'] / 60:.1f} | {r['record']['env_steps_per_s']:.0f} "
+        out.append(f"| {r['name']} | {r['steps']} | {r['record']['wall_s'] / 60:.1f} | {r['record']['env_steps_per_s']:.0f} "
                    f"| {_training_text(r)} | {_best_text(r)} | {_lap_text(eval_laps(r['eval']))} |")
-    sweep_runs = _lambda_sweep(runs)
+    main = [r for r in main if r["steps"] == budget]  # the figures and the λ sweep: the experiment's own budget
+    sweep_runs = _lambda_sweep([r for r in runs if r["steps"] == budget])
     if sweep_runs:
-        out += ["", "### λ sweep (Fig. 5b analog): SAC(λ) on silverstone1967, seed 0", "",
+        out += ["", f"### λ sweep (Fig. 5b analog): SAC(λ) on silverstone1967, seed 0, {budget} env steps", "",
                 "| λ | first lap at step | training laps | fastest training lap (s) | best model: eval laps, lap s |",
                 "| --- | --- | --- | --- | --- |"]
         for lam, r in sweep_runs:
@@ -253,6 +439,25 @@ def report(experiment: str, figures: str | Path | None = None) -> str:
             _plot_lambda_sweep(sweep_runs, figures / FIGURES["fig5b"])
         _plot_best_laps(main, tracks, figures / FIGURES["fig6"], figures / FIGURES["fig6_speed"])
     return "\n".join(out)
+
+
+def _table1_row(track: str, algorithm: str, steps: int, main: list[dict], missing: list[dict], demo: dict) -> str:
+    """One Table I row: the recorded seeds of (track, algorithm, budget), and those missing."""
+    members = sorted((r for r in main if (r["track"], r["algorithm"], r["steps"]) == (track, algorithm, steps)),
+                     key=lambda r: r["record"]["seed"])
+    gaps = [m for m in missing if (m["track"], m["algorithm"], m["steps"], m["lam"]) == (track, algorithm, steps, None)]
+    paper = f"{PAPER000_TABLE1[track].get(algorithm, '-')} | {_paper_ratio(track, algorithm)} |"
+    if not members:
+        return f"| {track} | {algorithm} | {steps} | {_seeds_text(members, gaps)} | - | - | - | - | {paper}"
+    firsts = [str(r["record"]["first_lap_step"] or "never") for r in members]
+    lapped = [r["record"]["first_lap_step"] for r in members if r["record"]["first_lap_step"]]
+    if len(lapped) > 1:  # the mean over the seeds that lapped
+        firsts[-1] += f" (mean {np.mean(lapped):.0f})"
+    laps = eval_laps(_best_of(members)["eval_best"])
+    ratio = f"{np.mean(laps) / demo['mean_lap_time_s']:.3f}" if laps else "-"
+    per_seed = ", ".join(str(len(eval_laps(r["eval_best"]))) for r in members)
+    return (f"| {track} | {algorithm} | {steps} | {_seeds_text(members, gaps)} | {', '.join(firsts)} | {_lap_text(laps)} "
+            f"| {ratio} | {per_seed} | {paper}")
 
 
 def _lambda_sweep(runs: list[dict]) -> list[tuple[float, dict]]:
@@ -346,6 +551,7 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
     from racelab.agents.sac import SAC
     from racelab.experiments.drive import controller_policy
     from racelab.experiments.plots import plot_trajectories
+    from racelab.experiments.training import env_from_metadata
 
     panels = []
     fig, axes = plt.subplots(len(tracks), 1, figsize=(12, 3.5 * len(tracks)), squeeze=False)
@@ -357,7 +563,8 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
         if candidates:
             best = _best_of(candidates)
             agent = SAC.load(best["directory"] / "best.pt")
-            agent_env = gym.make(best["record"]["env_id"], **best["record"]["env_kwargs"])
+            env_id, kwargs = env_from_metadata(best["directory"] / "model.json", best["record"])
+            agent_env = gym.make(env_id, **kwargs)
             episode = next(e for e in (rollout(agent_env, lambda o, i: agent.act(o, deterministic=True),
                                                seed=best["eval_best"].get("seed", 10_000) + k) for k in range(20))
                            if e.completed)

@@ -7,11 +7,26 @@ shipped demonstrations and an agent meet. A run directory holds:
 - ``best.pt`` / ``best.json``: the checkpoint at the end of the episode with the fastest training
   lap (paper 000 evaluates each algorithm's best model), when any episode lapped;
 - ``log.csv``: one row per episode (env step, return, length, lap completed, lap time, wall time);
-- ``model.json``: the command, seed, steps, wall time, env steps per second and commit.
+- ``losses.csv``: one row per episode with gradient steps, the losses averaged over them;
+- ``model.json``: the command, seed, steps, wall time, env steps per second, commit, and under
+  ``run`` the run's configuration (algorithm, env, track, steps, seed, demonstrations, SACConfig).
+
+Crash safety: a run in progress lives in ``DIR/in_progress/`` (its logs, best model and
+``resume.pt``, the resume checkpoint written every ``resume_every`` env steps at an episode's end;
+kept out of git). Nothing recorded in ``DIR`` is touched until the run has finished; `commit` then
+moves the new files into place, ``model.json`` last. Running again into ``DIR`` continues an
+interrupted run of the same configuration (``train --resume DIR`` reads it from ``DIR``), refuses a
+run of another configuration unless ``replace``, and leaves no ``best.pt`` of an earlier run.
+
+Checkpoints are data: `evaluate_checkpoint` builds only a registered ``racelab/`` env, from
+metadata whose every field is checked first, on a shipped track unless the user names one.
 """
 from __future__ import annotations
 
 import json
+import math
+import os
+import shutil
 import time
 from pathlib import Path
 
@@ -19,14 +34,21 @@ import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
+from racelab.atomic import remove_temporaries, write_json
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR
 from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
-from racelab.sim.track import load_track
+from racelab.sim.track import load_track, track_names
 
 ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d")
 DEMO_DIR = DATA_DIR / "demos"
+IN_PROGRESS, RESUME_FILE, RUN_FILE = "in_progress", "resume.pt", "run.json"
+# What a finished run moves from in_progress/ into its directory; model.json last, as it marks the run trained.
+RUN_FILES = ("log.csv", "losses.csv", "best.pt", "best.json", "model.pt", "model.json")
+RESUME_EVERY = 5000  # env steps between resume checkpoints
+ENV_KWARGS = ("track", "reward", "reference_line")  # every key `env_kwargs` writes, so all a checkpoint may hold
+MAX_LINE_POINTS = 100_000
 
 
 def env_kwargs(algorithm: str, track: str) -> dict:
@@ -45,58 +67,211 @@ def default_demos(track: str) -> Path:
     return DEMO_DIR / f"{load_track(track).name}_mpc.npz"
 
 
+# ----------------------------------------------------------------------------------------------
+# Run directories
+# ----------------------------------------------------------------------------------------------
+def run_config(algorithm: str, env_id: str, track: str, steps: int, seed: int, demos=None, **config) -> dict:
+    """What makes a run this run: two runs with equal configs write the same files (but wall times)."""
+    return json.loads(json.dumps({"algorithm": algorithm, "env_id": env_id, "track": str(track), "steps": steps,
+                                  "seed": seed, "demos": None if demos is None else str(demos), "config": config}))
+
+
+def recorded_config(directory: Path) -> dict | None:
+    """The configuration of the run recorded in ``directory`` (model.json): its ``run`` entry, or for a
+    run recorded before that entry existed, its algorithm, env, track, steps and seed."""
+    path = Path(directory) / "model.json"
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    if "run" in record:
+        return record["run"]
+    return {"algorithm": record["algorithm"], "env_id": record["env_id"], "track": record["env_kwargs"]["track"],
+            "steps": record["steps"], "seed": record["seed"]}
+
+
+def in_progress_config(directory: Path) -> dict | None:
+    path = Path(directory) / IN_PROGRESS / RUN_FILE
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def differences(recorded: dict, wanted: dict) -> list[str]:
+    """The fields (of those ``recorded`` has) where the two configurations differ, e.g. 'steps 100000 != 3000'."""
+    return [f"{key} {value!r} != {wanted.get(key)!r}" for key, value in recorded.items() if wanted.get(key) != value]
+
+
+def check_run_directory(out: Path, wanted: dict, replace: bool) -> None:
+    """Refuse to run into a directory that records, or has in progress, a run of another configuration."""
+    for kind, recorded in (("recorded", recorded_config(out)), ("in-progress", in_progress_config(out))):
+        diff = differences(recorded, wanted) if recorded is not None else []
+        if diff and not replace:
+            raise ValueError(f"{out} holds a {kind} run of another configuration ({', '.join(diff)}); give another "
+                             "--out, or pass --replace to replace it (the recorded files stay until the new run ends)")
+
+
+def commit(out: Path) -> dict:
+    """Move a finished run from ``in_progress/`` into ``out``; safe to repeat after a crash part-way.
+
+    The evaluations of the previous run and its model.json go first (they describe other
+    checkpoints), then the new files, model.json last; a run that never lapped leaves no best.pt.
+    """
+    partial = out / IN_PROGRESS
+    record = json.loads((partial / "model.json").read_text())
+    for name in ("eval.json", "eval_best.json", "model.json"):
+        (out / name).unlink(missing_ok=True)
+    if record["fastest_training_lap"] is None:
+        for name in ("best.pt", "best.json"):
+            (out / name).unlink(missing_ok=True)
+    for name in RUN_FILES:
+        if (partial / name).exists():
+            os.replace(partial / name, out / name)
+    shutil.rmtree(partial)  # what is left: run.json, resume.pt
+    return record
+
+
 def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, out: str | Path,
-              demos: str | Path | None = None, progress: bool = True, **config) -> dict:
+              demos: str | Path | None = None, progress: bool = True, replace: bool = False,
+              resume_every: int = RESUME_EVERY, **config) -> dict:
+    """Train one run into ``out`` (see the module docstring); returns its model.json record."""
     from racelab.agents.sac import SACConfig, train
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    wanted = run_config(algorithm, env_id, track, steps, seed, demos, **config)
+    check_run_directory(out, wanted, replace)
+    partial = out / IN_PROGRESS
+    if replace and in_progress_config(out) not in (None, wanted):
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    for directory in (out, partial):
+        remove_temporaries(directory)
+    if (partial / "model.json").exists():  # trained; the commit was cut short
+        return commit(out)
+    write_json(partial / RUN_FILE, wanted)
     kwargs = env_kwargs(algorithm, track)
     env = gym.make(env_id, **kwargs)
     variant = "sac" if algorithm == "sac_d" else algorithm
     demonstrations = None
     if variant != "sac":
         demonstrations = load_demonstrations(demos or default_demos(track))
-    start = time.perf_counter()
-    fastest = {"lap_time_s": float("inf")}
     base = {"algorithm": algorithm, "env_id": env_id, "env_kwargs": kwargs, "seed": seed}
+    # The callback's state, saved in and restored from the resume checkpoint with the training state.
+    state = {"lap_time_s": math.inf, "env_step": None, "wall_s": 0.0}
+    clock = {"start": time.perf_counter(), "last_row": None}
 
     def keep_fastest(agent, row) -> bool:
-        if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < fastest["lap_time_s"]:
-            fastest.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
+        state["wall_s"], clock["last_row"] = row["wall_s"], time.perf_counter()
+        if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < state["lap_time_s"]:
+            state.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
             meta = {**base, "training_lap_time_s": row["lap_time_s"], "env_step": row["env_step"]}
-            agent.save(out / "best.pt", metadata=meta)
-            (out / "best.json").write_text(json.dumps(meta, indent=2))
+            agent.save(partial / "best.pt", metadata=meta)
+            write_json(partial / "best.json", meta)
         return False
 
     agent, history = train(env, SACConfig(variant=variant, **config), total_steps=steps, seed=seed,
-                           demonstrations=demonstrations, log_csv=out / "log.csv", progress=progress,
-                           callback=keep_fastest)
-    wall = time.perf_counter() - start
+                           demonstrations=demonstrations, log_csv=partial / "log.csv", progress=progress,
+                           callback=keep_fastest, resume_file=partial / RESUME_FILE, resume_every=resume_every,
+                           resume_extra=state)
+    # Training wall time, over every process that worked on the run (the rows' wall_s is cumulative).
+    wall = state["wall_s"] + time.perf_counter() - (clock["last_row"] or clock["start"])
     call = (f"racelab.experiments.training.train_run({algorithm!r}, {env_id!r}, {track!r}, steps={steps}, seed={seed}, "
             f"out={str(out)!r}" + (f", demos={str(demos)!r}" if demos else "") + "".join(f", {k}={v!r}" for k, v in config.items()) + ")")
-    record = provenance(wall, call=call, **base, steps=steps, fastest_training_lap=fastest if "env_step" in fastest else None,
+    fastest = {"lap_time_s": state["lap_time_s"], "env_step": state["env_step"]} if state["env_step"] else None
+    record = provenance(wall, call=call, **base, steps=steps, fastest_training_lap=fastest,
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
-                        first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None))
-    agent.save(out / "model.pt", metadata=record)
-    (out / "model.json").write_text(json.dumps(record, indent=2))
+                        first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None),
+                        run=wanted)
+    agent.save(partial / "model.pt", metadata=record)
+    write_json(partial / "model.json", record)
     env.close()
-    return record
+    return commit(out)
 
 
-def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000) -> dict:
-    """Deterministic-policy episodes from the checkpoint's own env; the same JSON shape as `drive`."""
+def resume_run(out: str | Path, progress: bool = True, resume_every: int = RESUME_EVERY) -> dict:
+    """Continue the run in progress in ``out`` with its own configuration (``train --resume DIR``)."""
+    wanted = in_progress_config(Path(out))
+    if wanted is None:
+        raise FileNotFoundError(f"{out} has no run in progress to resume (no {Path(out) / IN_PROGRESS / RUN_FILE}); "
+                                "start one with racelab train ALGORITHM --out DIR")
+    keys = ("algorithm", "env_id", "track", "steps", "seed")
+    return train_run(*(wanted[k] for k in keys), out=out, demos=wanted["demos"], progress=progress,
+                     resume_every=resume_every, **{k: tuple(v) if isinstance(v, list) else v
+                                                   for k, v in wanted["config"].items()})
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints are data
+# ----------------------------------------------------------------------------------------------
+def validate_env_kwargs(env_id: str, kwargs: dict) -> None:
+    """Check the env keyword arguments a checkpoint records before any env is built.
+
+    A stand-in, for the arguments `env_kwargs` writes (track, reward, reference_line), until
+    racelab.envs.env validates every RaceEnv argument itself; then this calls that validator."""
+    if not isinstance(kwargs.get("track"), str):
+        raise ValueError(f"env_kwargs.track must be a track name or path, got {kwargs.get('track')!r}")
+    if not isinstance(kwargs.get("reward", ""), str):
+        raise ValueError(f"env_kwargs.reward must be a reward name, got {kwargs.get('reward')!r}")
+    if "reference_line" in kwargs:
+        line = kwargs["reference_line"]
+        ok = isinstance(line, list) and 3 <= len(line) <= MAX_LINE_POINTS and all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                        and math.isfinite(v) for v in p) for p in line)
+        if not ok:
+            raise ValueError(f"env_kwargs.reference_line must be a list of 3 to {MAX_LINE_POINTS} [x, y] pairs of "
+                             "finite numbers")
+
+
+def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str, dict]:
+    """The (env id, keyword arguments) a checkpoint's metadata (or a run's model.json) names, every
+    field checked before anything is built; ``source`` names the file in errors.
+
+    The id must be a registered ``racelab/`` id (``gym.make("module:Env-v0")`` would import
+    ``module``); the keyword arguments only those `env_kwargs` writes, within the env's bounds; the
+    track a shipped name, unless the user passes ``track`` (a name or a path they trust)."""
+    if not isinstance(meta, dict):
+        raise ValueError(f"{source}: its metadata is not a dict")
+    env_id, kwargs = meta.get("env_id"), meta.get("env_kwargs")
+    if not isinstance(env_id, str) or env_id not in racelab.ENV_IDS:
+        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(racelab.ENV_IDS)})")
+    if meta.get("algorithm") not in ALGORITHMS:
+        raise ValueError(f"{source}: algorithm {meta.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
+    if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):
+        raise ValueError(f"{source}: env_kwargs must be a dict with keys among {ENV_KWARGS} (what racelab train "
+                         f"records), got {sorted(kwargs) if isinstance(kwargs, dict) else kwargs!r}")
+    if track is not None:
+        kwargs = {**kwargs, "track": str(track)}
+    elif kwargs.get("track") not in track_names():
+        raise ValueError(f"{source}: its track {kwargs.get('track')!r} is not a shipped track ({', '.join(track_names())}); "
+                         "a checkpoint never chooses a file to read: to evaluate on a track file, pass --track PATH")
+    validate_env_kwargs(env_id, kwargs)
+    return env_id, kwargs
+
+
+def check_spaces_fit(checkpoint, agent, env: gym.Env, env_id: str) -> None:
+    """Refuse a checkpoint whose observation or action space is not the env's."""
+    for name, ours, theirs in (("observation", agent.observation_space, env.observation_space),
+                               ("action", agent.action_space, env.action_space)):
+        if not isinstance(theirs, gym.spaces.Box) or ours != theirs:
+            detail = (f"shape {ours.shape} against the env's {getattr(theirs, 'shape', theirs)}"
+                      if getattr(theirs, "shape", None) != ours.shape else "same shape, other bounds or dtype")
+            raise ValueError(f"checkpoint {checkpoint} does not fit {env_id}: its {name} space differs ({detail})")
+
+
+def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000,
+                        track: str | None = None) -> dict:
+    """Deterministic-policy episodes from the checkpoint's own env (on ``track`` when given); the same
+    JSON shape as `drive`."""
     from racelab.agents.sac import SAC
     from racelab.experiments.drive import summarise
 
     agent = SAC.load(checkpoint)
     meta = agent.metadata
-    env = gym.make(meta["env_id"], **meta["env_kwargs"])
+    env_id, kwargs = env_from_metadata(f"checkpoint {checkpoint}", meta, track)
+    env = gym.make(env_id, **kwargs)
+    check_spaces_fit(checkpoint, agent, env, env_id)
     runs = [rollout(env, lambda obs, info: agent.act(obs, deterministic=True), seed=seed + k) for k in range(episodes)]
     env.close()
-    result = summarise(load_track(meta["env_kwargs"]["track"]).name, meta["algorithm"], None, runs)
+    result = summarise(load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
     result["checkpoint"] = str(checkpoint)
     result["seed"] = seed  # episode k is reset with seed + k
     result["returns"] = [float(np.round(r.total_reward, 3)) for r in runs]
