@@ -7,7 +7,7 @@ from racelab.experiments.sweep import Run, chapter08, pending, report, sweep
 
 
 def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
-    runs = chapter08(steps=1000)
+    runs = chapter08()
     names = {r.name for r in runs}
     for algorithm in ("sac_lambda", "sac", "sacfd", "sacbc", "sac_d"):
         for track in ("silverstone1967", "monza"):
@@ -47,7 +47,7 @@ def test_report_takes_the_best_model_of_the_best_seed(tmp_path, monkeypatch):
         directory.mkdir(parents=True)
         command = "python -m racelab train sac_lambda" + ("" if lam is None else f" --lam {lam}")
         (directory / "model.json").write_text(json.dumps(
-            {"command": command, "algorithm": "sac_lambda", "env_id": "racelab/SparseRace-v0", "seed": seed,
+            {"command": command, "algorithm": "sac_lambda", "env_id": "racelab/SparseRace-v0", "seed": seed, "steps": 1000,
              "env_kwargs": {"track": "silverstone1967"}, "wall_s": 600.0, "env_steps_per_s": 150.0,
              "first_lap_step": 19000}))
         (directory / "log.csv").write_text("env_step,episode,return,length,lap_completed,lap_time_s,wall_s\n"
@@ -72,3 +72,103 @@ def test_unknown_experiment_and_backend_are_clear_errors():
         sweep("chapter09")
     with pytest.raises(ValueError, match="local or 'ray'|'local' or 'ray'"):
         sweep("chapter08", backend="slurm", only="no run has this name")
+
+
+def test_another_budget_is_another_run():
+    """Issue 11, finding 4: a --steps 3000 sweep does not write into the 100k-step runs' directories."""
+    assert {r.name for r in chapter08()} == {r.name for r in chapter08(steps=100_000)}
+    assert "sac_monza_s0" in {r.name for r in chapter08()}
+    short = {r.name for r in chapter08(steps=3000)}
+    assert "sac_monza_s0_3000steps" in short and "sac_lambda_silverstone1967_s0_lam1_3000steps" in short
+    assert not short & {r.name for r in chapter08()}
+
+
+def record_run(root, name, seed, steps, best_laps=(20.0,), final_laps=(None,)):
+    directory = root / name
+    directory.mkdir(parents=True)
+    (directory / "model.json").write_text(json.dumps(
+        {"command": "python -m racelab train sacfd", "algorithm": "sacfd", "env_id": "racelab/SparseRace-v0",
+         "seed": seed, "steps": steps, "env_kwargs": {"track": "silverstone1967"}, "wall_s": 60.0,
+         "env_steps_per_s": 150.0, "first_lap_step": 900}))
+    (directory / "log.csv").write_text("env_step,episode,return,length,lap_completed,lap_time_s,wall_s\n"
+                                       "900,0,5.0,900,1,19.5,6.0\n")
+    for file, laps in (("eval_best.json", best_laps), ("eval.json", final_laps)):
+        (directory / file).write_text(json.dumps({"episodes": [{"completed": t is not None, "lap_time_s": t}
+                                                               for t in laps]}))
+
+
+def test_report_states_each_rows_budget_and_marks_missing_seeds(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setitem(sweep_module.EXPERIMENTS, "grid", lambda steps=1000: [
+        Run("sacfd", "silverstone1967", s, steps, default_steps=1000) for s in (0, 1, 2)])
+    record_run(tmp_path / "grid", "sacfd_silverstone1967_s0", 0, 1000)
+    record_run(tmp_path / "grid", "sacfd_silverstone1967_s1", 1, 1000)
+    record_run(tmp_path / "grid", "sacfd_silverstone1967_s0_300steps", 0, 300, best_laps=(None,))
+    (tmp_path / "grid" / "sacfd_silverstone1967_s2" / "in_progress").mkdir(parents=True)
+    table = report("grid")
+    rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
+    assert len(rows) == 2  # one row per budget, never mixed
+    assert rows[0].startswith("| silverstone1967 | sacfd | 1000 | 2 of 3 (missing: s2 in progress) |")
+    assert rows[1].startswith("| silverstone1967 | sacfd | 300 | 1 |") and "| fail |" in rows[1]
+    assert "Not recorded (no eval.json), so in no table: sacfd_silverstone1967_s2 (in progress)." in table
+    assert "| sacfd_silverstone1967_s0_300steps | 300 |" in table
+
+
+def test_a_recorded_directory_of_another_configuration_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setitem(sweep_module.EXPERIMENTS, "one", lambda steps=500: [Run("sacfd", "silverstone1967", 0, steps)])
+    record_run(tmp_path / "one", "sacfd_silverstone1967_s0", 0, 1000)
+    with pytest.raises(ValueError, match=r"record another configuration: .*\(steps 1000 != 500\); pass --replace"):
+        sweep("one", dry_run=True)
+    assert sweep("one", dry_run=True, replace=True) == ["sacfd_silverstone1967_s0"]
+
+
+def test_a_failed_run_is_one_clear_error_and_deletes_nothing(tmp_path, monkeypatch):
+    """Issue 11, finding 2: a failing train child used to delete eval_best.json, then raise CalledProcessError."""
+    import sys
+
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
+    monkeypatch.setattr(sweep_module, "train_command", lambda experiment, run, replace=False: [
+        sys.executable, "-c", "import sys; print('error: no such demonstration file'); sys.exit(2)"])
+    out = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
+    out.mkdir(parents=True)
+    (out / "eval_best.json").write_text('{"episodes": []}')
+    with pytest.raises(ValueError, match=r"run sacfd_silverstone1967_s0 failed \(train exited with 2\): error: no such "
+                                         r"demonstration file \(see .*train.log\)"):
+        sweep("tiny", jobs=1)
+    assert (out / "eval_best.json").read_text() == '{"episodes": []}'
+
+
+def test_the_sweeps_children_die_with_it_even_on_sigkill(tmp_path):
+    """Issue 11, finding 2: `kill -9` of the sweep used to leave its train child running."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    code = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+    driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.sweep as s",
+                        f"s.RUNS_DIR = Path({str(tmp_path)!r})",
+                        "s.EXPERIMENTS['slow'] = lambda steps=1: [s.Run('sac', 'monza', 0, steps)]",
+                        f"s.train_command = lambda e, r, replace=False: [sys.executable, '-c', {code!r}]",
+                        "s.sweep('slow', jobs=1)"])
+    sweep_process = subprocess.Popen([sys.executable, "-c", driver])
+    deadline = time.time() + 120
+    while not (pid_file.exists() and pid_file.read_text()) and time.time() < deadline:
+        time.sleep(0.05)
+    child = int(pid_file.read_text())
+    assert os.getpgid(child) == child  # its own process group
+    sweep_process.send_signal(signal.SIGKILL)
+    sweep_process.wait()
+    deadline = time.time() + 10
+    while os.path.exists(f"/proc/{child}") and time.time() < deadline:
+        try:
+            os.waitpid(child, os.WNOHANG)
+        except ChildProcessError:
+            pass
+        time.sleep(0.05)
+    status = open(f"/proc/{child}/stat").read().split()[2] if os.path.exists(f"/proc/{child}") else "gone"
+    assert status in ("gone", "Z"), f"the child outlived the sweep (state {status})"

@@ -50,11 +50,11 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
             saved.append((path.name, metadata))
             path.write_bytes(b"checkpoint")
 
-    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback):
-        rows = [{"env_step": 100, "lap_completed": 0, "lap_time_s": ""},
-                {"env_step": 200, "lap_completed": 1, "lap_time_s": 30.0},
-                {"env_step": 300, "lap_completed": 1, "lap_time_s": 35.0},
-                {"env_step": 400, "lap_completed": 1, "lap_time_s": 25.0}]
+    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
+        rows = [{"env_step": 100, "lap_completed": 0, "lap_time_s": "", "wall_s": 1.0},
+                {"env_step": 200, "lap_completed": 1, "lap_time_s": 30.0, "wall_s": 2.0},
+                {"env_step": 300, "lap_completed": 1, "lap_time_s": 35.0, "wall_s": 3.0},
+                {"env_step": 400, "lap_completed": 1, "lap_time_s": 25.0, "wall_s": 4.0}]
         agent = FakeAgent()
         for row in rows:
             callback(agent, row)
@@ -67,3 +67,90 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
     assert [m["training_lap_time_s"] for m in best] == [30.0, 25.0]  # saved when a lap beat the best so far
     assert record["fastest_training_lap"] == {"lap_time_s": 25.0, "env_step": 400}
     assert record["first_lap_step"] == 200
+
+
+def tiny_checkpoint(path, metadata, obs_dim=None):
+    """A SAC checkpoint with the given metadata, shaped for racelab/SparseRace-v0 unless obs_dim is given."""
+    import gymnasium as gym
+
+    from racelab.agents.sac import SAC, SACConfig
+
+    env = gym.make("racelab/SparseRace-v0", track="default")
+    obs_space = env.observation_space if obs_dim is None else gym.spaces.Box(-1, 1, (obs_dim,))
+    return SAC(obs_space, env.action_space, SACConfig(hidden=(8, 8), buffer_size=10)).save(path, metadata=metadata)
+
+
+GOOD_META = {"algorithm": "sac", "env_id": "racelab/SparseRace-v0", "env_kwargs": {"track": "default"}}
+
+
+def test_a_checkpoint_never_imports_a_module_or_chooses_a_file(tmp_path, monkeypatch):
+    """Issue 11, finding 1: the metadata's env id must be a registered racelab id, its kwargs only those
+    train records, its track a shipped one unless the user gives one."""
+    (tmp_path / "helper_mod.py").write_text("open(__file__ + '.ran', 'w').close()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    path = tiny_checkpoint(tmp_path / "evil.pt", {**GOOD_META, "env_id": "helper_mod:Foo-v0"})
+    with pytest.raises(ValueError, match="evil.pt: env_id 'helper_mod:Foo-v0' is not a racelab env id"):
+        evaluate_checkpoint(path, episodes=1)
+    assert not (tmp_path / "helper_mod.py.ran").exists()
+    path = tiny_checkpoint(tmp_path / "rays.pt", {**GOOD_META, "env_kwargs": {"track": "default", "lidar_rays": 2 * 10**9}})
+    with pytest.raises(ValueError, match=r"rays.pt: env_kwargs must be a dict with keys among .*'lidar_rays'"):
+        evaluate_checkpoint(path, episodes=1)
+    track_file = tmp_path / "my_track.csv"
+    path = tiny_checkpoint(tmp_path / "file.pt", {**GOOD_META, "env_kwargs": {"track": str(track_file)}})
+    with pytest.raises(ValueError, match="file.pt: its track .*my_track.csv' is not a shipped track.*--track PATH"):
+        evaluate_checkpoint(path, episodes=1)
+    path = tiny_checkpoint(tmp_path / "line.pt", {**GOOD_META, "env_kwargs": {"track": "default",
+                                                                              "reference_line": [[0, 0]] * 10**6}})
+    with pytest.raises(ValueError, match="reference_line must be a list of 3 to 100000"):
+        evaluate_checkpoint(path, episodes=1)
+    result = evaluate_checkpoint(tiny_checkpoint(tmp_path / "ok.pt", {**GOOD_META, "env_kwargs": {"track": "monza"}}),
+                                 episodes=1, track="default")  # the user's choice of track wins
+    assert result["track"] == "default"
+
+
+def test_a_checkpoint_that_does_not_fit_its_env_is_refused_by_name(tmp_path):
+    path = tiny_checkpoint(tmp_path / "shape.pt", GOOD_META, obs_dim=7)
+    with pytest.raises(ValueError, match=r"shape.pt does not fit racelab/SparseRace-v0: its observation space differs "
+                                         r"\(shape \(7,\) against the env's \(\d+,\)\)"):
+        evaluate_checkpoint(path, episodes=1)
+
+
+def fake_training(monkeypatch, laps, crash=False):
+    """Replace the SAC training loop with one that reports the given lap times (None: no lap)."""
+    import racelab.agents.sac as sac
+
+    class FakeAgent:
+        def save(self, path, metadata=None):
+            path.write_bytes(b"checkpoint")
+
+    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
+        rows = [{"env_step": 100 * (i + 1), "lap_completed": int(t is not None), "lap_time_s": t if t else "",
+                 "wall_s": 1.0} for i, t in enumerate(laps)]
+        log_csv.write_text("env_step\n")
+        for row in rows:
+            callback(FakeAgent(), row)
+        if crash:
+            raise RuntimeError("killed")
+        return FakeAgent(), rows
+
+    monkeypatch.setattr(sac, "train", fake_train)
+
+
+def test_a_rerun_with_another_configuration_is_refused_unless_replace_and_keeps_no_stale_best(tmp_path, monkeypatch):
+    """Issue 11, finding 2: nothing recorded goes before its replacement is complete; no best.pt of another run."""
+    fake_training(monkeypatch, [30.0])
+    train_run("sac", "racelab/SparseRace-v0", "monza", steps=400, seed=0, out=tmp_path, progress=False)
+    (tmp_path / "eval.json").write_text("{}")
+    assert (tmp_path / "best.pt").exists() and not (tmp_path / "in_progress").exists()
+    with pytest.raises(ValueError, match=r"holds a recorded run of another configuration \(steps 400 != 300\).*--replace"):
+        train_run("sac", "racelab/SparseRace-v0", "monza", steps=300, seed=0, out=tmp_path, progress=False)
+    fake_training(monkeypatch, [None], crash=True)
+    with pytest.raises(RuntimeError, match="killed"):
+        train_run("sac", "racelab/SparseRace-v0", "monza", steps=300, seed=0, out=tmp_path, progress=False, replace=True)
+    assert json.loads((tmp_path / "model.json").read_text())["steps"] == 400  # a crashed rerun changed nothing
+    assert (tmp_path / "best.pt").exists() and (tmp_path / "eval.json").exists()
+    fake_training(monkeypatch, [None])
+    record = train_run("sac", "racelab/SparseRace-v0", "monza", steps=300, seed=0, out=tmp_path, progress=False,
+                       replace=True)
+    assert record["steps"] == 300 and record["run"]["steps"] == 300
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv", "model.json", "model.pt"]  # no stale best/eval

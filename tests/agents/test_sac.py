@@ -240,3 +240,51 @@ def test_tanh_gaussian_log_prob_matches_torch_distributions(tiny_config):
     assert inside.sum() > 16
     torch.testing.assert_close(logp, reference, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(again[inside], logp[inside], rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("variant", ["sac", "sac_lambda"])
+def test_the_actor_step_writes_no_gradient_into_the_critics_or_discriminator(variant, demos, tiny_config):
+    """After `update`, the critics' (and D's) .grad are exactly those of their own losses: L_π moved only θ."""
+    import copy
+
+    agent = SAC(gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,)), tiny_config(variant=variant),
+                demonstrations=demos, seed=0)
+    rng = np.random.default_rng(0)
+    for i in range(100):
+        agent.buffer.add(rng.normal(size=3), rng.uniform(-1, 1, 1), -1.0, rng.normal(size=3), False, i)
+    batch, demo = agent.buffer.sample(64, "main"), agent.buffer.sample(64, "positive") if variant != "sac" else None
+    alone = copy.deepcopy(agent)
+    torch.manual_seed(0)
+    agent.update(batch, demo)
+    torch.manual_seed(0)
+    if alone.disc is not None:  # update's first step, which the critic loss then sees
+        alone.discriminator_loss(batch, demo).backward()
+        alone.disc_opt.step()
+    alone.critic_loss(batch)[0].backward()
+    for name in ("q1", "q2") + (("disc",) if variant == "sac_lambda" else ()):
+        for p, q in zip(getattr(agent, name).parameters(), getattr(alone, name).parameters()):
+            assert torch.equal(p.grad, q.grad), name
+    assert all(p.requires_grad for p in agent.q1.parameters())  # unfrozen again for the next critic step
+
+
+def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refused_by_name(tmp_path, tiny_config):
+    agent = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config())
+    with torch.no_grad():
+        agent.actor.mu.weight[0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"nan.pt: actor.mu.weight holds NaN or infinite weights"):
+        SAC.load(agent.save(tmp_path / "nan.pt"))
+
+    good = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config()).save(tmp_path / "good.pt")
+    for change, message in (({"config": {"hidden": [10**9]}}, r"wide.pt: config hidden = \[1000000000\]"),
+                            ({"config": {"buffer_size": 10**12}}, "wide.pt: config buffer_size"),
+                            ({"spaces": {"low": [0.0] * 2, "high": [1.0] * 3, "dtype": "float32"}}, "observation space"),
+                            ({"state_dicts": {"save": {}}}, r"state dicts \['save'\]")):
+        ckpt = torch.load(good, weights_only=True)
+        key, value = next(iter(change.items()))
+        if key == "spaces":
+            ckpt["spaces"]["observation"] = value
+        else:
+            ckpt[key].update(value)
+        torch.save(ckpt, tmp_path / "wide.pt")
+        with pytest.raises(ValueError, match=message):
+            SAC.load(tmp_path / "wide.pt")

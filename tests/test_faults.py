@@ -1,0 +1,137 @@
+"""Fault injection: a sweep killed with SIGKILL at 20 random moments, then run to the end, records
+exactly what a sweep never interrupted records, and never leaves a file that does not parse."""
+import csv
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import torch
+
+# A sweep of two tiny runs (400 env steps, 100 gradient steps each, a resume checkpoint at every
+# episode's end) on a short track, evaluated over one episode, in its own process so it can be killed.
+DRIVER = """
+import sys
+from pathlib import Path
+
+import racelab.experiments.sweep as s
+
+s.RUNS_DIR = Path(sys.argv[1])
+s.NETWORK = ("--hidden", "8", "8", "--batch", "8")
+s.TRAIN_OPTIONS = ("--learning-starts", "300", "--checkpoint-every", "100")
+s.EVAL_EPISODES = 1
+s.EXPERIMENTS["faults"] = lambda steps=400: [s.Run("sac", "reinvent2019_wide", seed, steps) for seed in (0, 1)]
+s.sweep("faults", jobs=2)
+"""
+KILLS = 20
+
+
+def start_sweep(runs_dir: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", DRIVER, str(runs_dir)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def processes_mentioning(text: str) -> list[int]:
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                found.append(int(proc.name))
+        except OSError:
+            continue
+    return found
+
+
+def check_every_file_parses(runs_dir: Path) -> None:
+    for path in runs_dir.rglob("*"):
+        if not path.is_file() or path.name == "train.log" or path.name.endswith(".tmp"):
+            continue  # train.log is the children's console output; .tmp files are writes a kill cut short
+        if path.suffix == ".json":
+            json.loads(path.read_text())
+        elif path.suffix == ".csv":
+            rows = list(csv.reader(open(path)))
+            assert rows and all(len(row) == len(rows[0]) for row in rows), path
+        elif path.suffix == ".pt":
+            torch.load(path, weights_only=True)
+        else:
+            raise AssertionError(f"unexpected file {path}")
+
+
+def recorded(runs_dir: Path) -> dict:
+    """What a run directory records, minus wall times and paths (which differ between the two sweeps)."""
+    result = {}
+    for run in sorted((runs_dir / "faults").iterdir()):
+        files = sorted(p.name for p in run.iterdir() if p.name != "train.log")
+        log = [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(open(run / "log.csv"))]
+        model = torch.load(run / "model.pt", weights_only=True)
+        record = json.loads((run / "model.json").read_text())
+        evaluation = json.loads((run / "eval.json").read_text())
+        evaluation.pop("checkpoint")
+        result[run.name] = {"files": files, "log": log, "losses": (run / "losses.csv").read_text(), "eval": evaluation,
+                            "record": {k: record[k] for k in ("run", "episodes", "first_lap_step", "fastest_training_lap")},
+                            "weights": {f"{net}.{k}": v for net, sd in model["state_dicts"].items() if "opt" not in net
+                                        for k, v in sd.items()}}
+    return result
+
+
+def snapshot(runs_dir: Path) -> set:
+    """(file, size, mtime) of what marks a sweep's progress."""
+    found = set()
+    for path in runs_dir.rglob("*"):
+        try:
+            # run.json is rewritten at each start, .tmp files are writes in flight
+            if path.is_file() and path.name not in ("train.log", "run.json") and not path.name.endswith(".tmp"):
+                found.add((str(path), path.stat().st_size, path.stat().st_mtime_ns))
+        except FileNotFoundError:  # renamed or removed while we looked
+            continue
+    return found
+
+
+def stage(runs_dir: Path) -> str:
+    """How far the sweep had got when it was killed."""
+    if list(runs_dir.rglob("eval.json")):
+        return "a run evaluated"
+    if list(runs_dir.rglob("model.json")):
+        return "a run trained"
+    return "training, resume.pt written" if list(runs_dir.rglob("resume.pt")) else "starting"
+
+
+@pytest.mark.timeout(900)
+def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted_sweep_does(tmp_path):
+    reference = start_sweep(tmp_path / "reference")  # beside the kills, to share the wall time
+    killed, rng, stages, t0 = tmp_path / "killed", random.Random(11), [], time.perf_counter()
+    for kill in range(KILLS):
+        before, sweep = snapshot(killed), start_sweep(killed)
+        if kill % 2:  # every other kill comes at most 2.5 s after the sweep recorded some progress
+            deadline = time.time() + 60
+            while snapshot(killed) == before and sweep.poll() is None and time.time() < deadline:
+                time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 2.5) if kill % 2 else rng.uniform(0.3, 3.0))
+        assert sweep.poll() is None, f"the sweep finished after {kill} kills; shorten the delays"
+        sweep.kill()  # SIGKILL: no handler runs; the children must die through PR_SET_PDEATHSIG
+        sweep.wait()
+        stages.append(stage(killed))
+        deadline = time.time() + 10
+        while processes_mentioning(str(killed)) and time.time() < deadline:
+            time.sleep(0.05)
+        assert processes_mentioning(str(killed)) == [], "a child of the killed sweep outlived it"
+        check_every_file_parses(killed)
+    kill_phase = time.perf_counter() - t0
+    assert "training, resume.pt written" in stages  # some kills interrupted training, after a resume checkpoint
+    assert subprocess.run([sys.executable, "-c", DRIVER, str(killed)], capture_output=True).returncode == 0
+    assert reference.wait(timeout=600) == 0
+    check_every_file_parses(killed)
+    assert not list(killed.rglob("*.tmp")) and not list(killed.rglob("in_progress"))
+    ours, theirs = recorded(killed), recorded(tmp_path / "reference")
+    assert list(ours) == ["sac_reinvent2019_wide_s0", "sac_reinvent2019_wide_s1"] == list(theirs)
+    for name in ours:
+        weights_ours, weights_theirs = ours[name].pop("weights"), theirs[name].pop("weights")
+        assert ours[name] == theirs[name], name
+        assert weights_ours.keys() == weights_theirs.keys()
+        assert all(torch.equal(weights_ours[k], weights_theirs[k]) for k in weights_ours), name
+    print(f"{KILLS} kills in {kill_phase:.1f} s, at: {dict(Counter(stages))}; whole test {time.perf_counter() - t0:.1f} s")
