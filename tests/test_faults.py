@@ -80,13 +80,13 @@ def recorded(runs_dir: Path) -> dict:
 
 
 def snapshot(runs_dir: Path) -> set:
-    """(file, size, mtime) of what marks a sweep's progress."""
+    """(file, size) of what marks a sweep's progress: a new file or a longer one (a restart rewrites
+    run.json and the logs' headers as they were)."""
     found = set()
     for path in runs_dir.rglob("*"):
         try:
-            # run.json is rewritten at each start, .tmp files are writes in flight
-            if path.is_file() and path.name not in ("train.log", "run.json") and not path.name.endswith(".tmp"):
-                found.add((str(path), path.stat().st_size, path.stat().st_mtime_ns))
+            if path.is_file() and path.name != "train.log" and not path.name.endswith(".tmp"):  # .tmp: in flight
+                found.add((str(path), path.stat().st_size))
         except FileNotFoundError:  # renamed or removed while we looked
             continue
     return found

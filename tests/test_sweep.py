@@ -31,7 +31,7 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     table = report("tiny", figures=tmp_path / "figures")
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
     assert len(rows) == 1 and "99.17 ± 1.69" in rows[0] and "| 0.847 |" in rows[0]  # paper 000's entry and ratio
-    assert "| silverstone1967 | demos (MPC) | 20 episodes |" in table
+    assert "| silverstone1967 | demos (MPC) | - | 20 episodes |" in table
     assert "| sacfd_silverstone1967_s0 |" in table  # the per-run cost table
     for name in ("chapter08_fig4_learning_curves.png", "chapter08_fig6_best_laps.png",
                  "chapter08_fig6_speed_along_track.png"):
