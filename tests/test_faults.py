@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-# A sweep of two tiny runs (400 env steps, 100 gradient steps each, a resume checkpoint at every
+# A sweep of two tiny runs (800 env steps, 100 gradient steps each, a resume checkpoint at every
 # episode's end) on a short track, evaluated over one episode, in its own process so it can be killed.
 DRIVER = """
 import sys
@@ -23,9 +23,9 @@ import racelab.experiments.sweep as s
 
 s.RUNS_DIR = Path(sys.argv[1])
 s.NETWORK = ("--hidden", "8", "8", "--batch", "8")
-s.TRAIN_OPTIONS = ("--learning-starts", "300", "--checkpoint-every", "100")
+s.TRAIN_OPTIONS = ("--learning-starts", "700", "--checkpoint-every", "100")
 s.EVAL_EPISODES = 1
-s.EXPERIMENTS["faults"] = lambda steps=400: [s.Run("sac", "reinvent2019_wide", seed, steps) for seed in (0, 1)]
+s.EXPERIMENTS["faults"] = lambda steps=800: [s.Run("sac", "reinvent2019_wide", seed, steps) for seed in (0, 1)]
 s.sweep("faults", jobs=2)
 """
 KILLS = 20
@@ -107,11 +107,12 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
     killed, rng, stages, t0 = tmp_path / "killed", random.Random(11), [], time.perf_counter()
     for kill in range(KILLS):
         before, sweep = snapshot(killed), start_sweep(killed)
-        if kill % 2:  # every other kill comes at most 2.5 s after the sweep recorded some progress
+        after_progress = kill % 3 == 2  # every third kill comes at most 0.5 s after the sweep recorded progress
+        if after_progress:
             deadline = time.time() + 60
             while snapshot(killed) == before and sweep.poll() is None and time.time() < deadline:
                 time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 2.5) if kill % 2 else rng.uniform(0.3, 3.0))
+        time.sleep(rng.uniform(0.0, 0.5) if after_progress else rng.uniform(0.3, 3.0))
         assert sweep.poll() is None, f"the sweep finished after {kill} kills; shorten the delays"
         sweep.kill()  # SIGKILL: no handler runs; the children must die through PR_SET_PDEATHSIG
         sweep.wait()
