@@ -94,6 +94,13 @@ def in_progress_config(directory: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def has_progress(directory: Path) -> bool:
+    """Whether the run in progress in ``directory`` saved anything worth keeping (a resume checkpoint,
+    or its finished model); one stopped before that is simply started again."""
+    partial = Path(directory) / IN_PROGRESS
+    return (partial / RESUME_FILE).exists() or (partial / "model.json").exists()
+
+
 def differences(recorded: dict, wanted: dict) -> list[str]:
     """The fields (of those ``recorded`` has) where the two configurations differ, e.g. 'steps 100000 != 3000'."""
     return [f"{key} {value!r} != {wanted.get(key)!r}" for key, value in recorded.items() if wanted.get(key) != value]
@@ -101,7 +108,8 @@ def differences(recorded: dict, wanted: dict) -> list[str]:
 
 def check_run_directory(out: Path, wanted: dict, replace: bool) -> None:
     """Refuse to run into a directory that records, or has in progress, a run of another configuration."""
-    for kind, recorded in (("recorded", recorded_config(out)), ("in-progress", in_progress_config(out))):
+    in_progress = in_progress_config(out) if has_progress(out) else None
+    for kind, recorded in (("recorded", recorded_config(out)), ("in-progress", in_progress)):
         diff = differences(recorded, wanted) if recorded is not None else []
         if diff and not replace:
             raise ValueError(f"{out} holds a {kind} run of another configuration ({', '.join(diff)}); give another "
@@ -140,20 +148,20 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     wanted = run_config(algorithm, env_id, track, steps, seed, demos, **config)
     check_run_directory(out, wanted, replace)
     partial = out / IN_PROGRESS
-    if replace and in_progress_config(out) not in (None, wanted):
+    if in_progress_config(out) not in (None, wanted):  # replaced, or stopped before it saved anything
         shutil.rmtree(partial)
-    partial.mkdir(parents=True, exist_ok=True)
-    for directory in (out, partial):
-        remove_temporaries(directory)
     if (partial / "model.json").exists():  # trained; the commit was cut short
         return commit(out)
-    write_json(partial / RUN_FILE, wanted)
-    kwargs = env_kwargs(algorithm, track)
-    env = gym.make(env_id, **kwargs)
     variant = "sac" if algorithm == "sac_d" else algorithm
     demonstrations = None
     if variant != "sac":
         demonstrations = load_demonstrations(demos or default_demos(track))
+    kwargs = env_kwargs(algorithm, track)
+    env = gym.make(env_id, **kwargs)
+    partial.mkdir(parents=True, exist_ok=True)
+    for directory in (out, partial):
+        remove_temporaries(directory)
+    write_json(partial / RUN_FILE, wanted)
     base = {"algorithm": algorithm, "env_id": env_id, "env_kwargs": kwargs, "seed": seed}
     # The callback's state, saved in and restored from the resume checkpoint with the training state.
     state = {"lap_time_s": math.inf, "env_step": None, "wall_s": 0.0}
