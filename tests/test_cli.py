@@ -245,7 +245,7 @@ def test_train_passes_the_given_config_fields_and_keeps_the_old_option_names(cap
     assert status == 0, err
     (name, args, kwargs), = work
     assert name == "train_run" and args[0] == "sac_lambda" and args[3] == 500
-    config = {k: v for k, v in kwargs.items() if k not in ("demos",)}
+    config = {k: v for k, v in kwargs.items() if k not in ("demos", "replace")}
     assert config == {"hidden": (64, 64), "batch_size": 32, "lam": 0.5, "disc_hidden": (16,), "autotune": False,
                       "pu_nonnegative": True, "lap_time_threshold": 21.5, "update_every": 4}
     SACConfig(**config)  # every option maps onto a field
@@ -254,4 +254,4 @@ def test_train_passes_the_given_config_fields_and_keeps_the_old_option_names(cap
 def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, tmp_path):
     assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
     (_, _, kwargs), = work
-    assert kwargs == {"demos": None}
+    assert kwargs == {"demos": None, "replace": False}
