@@ -8,14 +8,19 @@ import sys
 
 
 def cmd_tracks(args) -> int:
-    from racelab.sim.track import TrackFileError, Track, load_track, track_names
+    from racelab.sim.track import Track, load_track, track_names
 
+    if args.drive_all:
+        from racelab.experiments.racetracks import drive_all, markdown
+
+        print(markdown(drive_all(args.drive_all, args.out)), end="")
+        return 0
     if args.check:
         status = 0
-        for path in args.check:
+        for path in args.check:  # every file, whatever the ones before it did
             try:
                 track = Track.from_csv(path)
-            except TrackFileError as exc:
+            except ValueError as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 status = 1
                 continue
@@ -173,12 +178,16 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("tracks", help="list the shipped tracks, or check track files")
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.add_argument("--check", nargs="+", metavar="PATH", help="check track CSV files; exit 1 if any is broken")
+    p.add_argument("--drive-all", metavar="DIR", help="lap every *_centerline.csv in DIR (racetrack-database layout) "
+                                                      "with pure pursuit, Follow the Gap and MPC; a Markdown table")
+    p.add_argument("--out", metavar="TABLE.md", help="with --drive-all: write the table here as tracks finish")
     p.set_defaults(func=cmd_tracks)
 
     p = sub.add_parser("drive", help="drive a track with a classical controller")
     p.add_argument("--controller", required=True, help="ftg, pure_pursuit or mpc")
     p.add_argument("--track", default="default", help="track name or CSV path")
-    p.add_argument("--line", default="center", help="reference line for pure_pursuit/mpc: center or race")
+    p.add_argument("--line", default="center",
+                   help="reference line for pure_pursuit/mpc: center, race or a raceline CSV (F1TENTH format)")
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--spawn", default="start", help="start (the start line) or random")

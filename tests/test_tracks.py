@@ -222,13 +222,13 @@ def test_self_crossing_centerline(tmp_path):
     assert err.line in (2, 32)  # the two passes through the crossing at (0, 0)
 
 
-def test_boundary_fold(tmp_path):
+def test_boundary_fold_over_another_part_of_the_road(tmp_path):
     rows = _rows(_circle())  # radius 5 m, counter-clockwise: the left edge is inside
     for k in range(10, 15):
-        rows[k][3] = "5.5"
+        rows[k][3] = "9.5"  # reaches across the infield onto the road on the far side
     err = _error(_write(tmp_path, rows))
-    assert "left boundary crosses itself" in str(err) and "exceeds the turn radius" in str(err)
-    assert 12 <= err.line <= 16
+    assert "the road overlaps another part of the track" in str(err) and "narrow the track" in str(err)
+    assert 11 <= err.line <= 17
 
 
 def test_semicolon_separated_file(tmp_path):

@@ -6,6 +6,9 @@ splines). Every point of the line sits on the centreline's normal at that point:
 
     r_i = c_i + alpha_i n_i,        -(w_right_i - m) <= alpha_i <= (w_left_i - m),
 
+and inside a turn |alpha_i| <= 0.8 / |kappa_i| (the normals of a hairpin tighter than the half
+width cross at its centre of curvature: beyond it they would fold the line over),
+
 with c_i the centreline points, n_i their unit left normals, alpha_i the lateral offset
 (+ left) and m the margin (half the car's width plus a safety distance). A curve's
 curvature is kappa = (x' y'' - y' x'') / |r'|^3. With the points indexed at a fixed step
@@ -59,11 +62,12 @@ from scipy.interpolate import CubicSpline
 from numba import njit
 
 from racelab.sim.path import wrap_angle
-from racelab.sim.track import Track
+from racelab.sim.track import Track, read_raceline_csv
 
 CSV_HEADER = "s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2"
 MAX_QP_POINTS = 3000
 LINE_WIDTH_M = 0.05  # the nominal width of a racing line built as a Track
+INNER_RADIUS_SHARE = 0.8  # the line keeps inside a turn to at most this share of the centreline's radius
 
 
 @dataclass(frozen=True)
@@ -109,12 +113,8 @@ class RacingLine:
 
     @classmethod
     def from_csv(cls, path: str | Path) -> "RacingLine":
-        table = np.loadtxt(path, delimiter=";", comments="#", ndmin=2)
-        if table.shape[1] != 7:
-            raise ValueError(f"{path}: expected 7 columns ({CSV_HEADER}), found {table.shape[1]}")
-        # Some files repeat the first point at the end to close the loop; we close it implicitly.
-        if len(table) > 1 and np.hypot(*(table[-1, 1:3] - table[0, 1:3])) < 1e-9:
-            table = table[:-1]
+        """A raceline file as it is, its own speed profile included (errors name the file and line)."""
+        table, _ = read_raceline_csv(path)
         s, x, y, psi_from_north, kappa, vx, ax = table.T
         return cls(s=s, xy=np.column_stack([x, y]), psi=wrap_angle(psi_from_north + np.pi / 2.0),
                    kappa=kappa, vx=vx, ax=ax)
@@ -177,6 +177,13 @@ def centerline(track: Track, limits: SpeedLimits = SpeedLimits()) -> RacingLine:
     return _with_speed_profile(track, limits)
 
 
+def line_through(xy: np.ndarray, limits: SpeedLimits = SpeedLimits(), name: str = "line") -> RacingLine:
+    """A closed line through the points `xy` (e.g. another planner's raceline) with racelab's
+    friction-limited speed profile, so that two lines are compared for the same car."""
+    width = np.full(len(xy), LINE_WIDTH_M)
+    return _with_speed_profile(Track(xy, width, width, name=name), limits)
+
+
 # ----------------------------------------------------------------------------- minimum curvature
 
 def _periodic_differences(n: int, h: float) -> tuple[sparse.csc_matrix, sparse.csc_matrix]:
@@ -210,6 +217,16 @@ def _check_room(track: Track, margin: float) -> None:
             f"less than 2 x margin = {2 * margin:.2f} m")
 
 
+def _offset_bounds(w_right, w_left, kappa, margin):
+    """Bounds on the line's offset alpha: `margin` inside both edges, and on the inside of a turn
+    short of the centre of curvature (at most INNER_RADIUS_SHARE of the radius 1/|kappa|), where
+    a hairpin tighter than the half width would fold the normals over."""
+    inner = INNER_RADIUS_SHARE / np.maximum(np.abs(kappa), 1e-12)
+    lower = -(w_right - margin)
+    upper = w_left - margin
+    return np.where(kappa < 0, np.maximum(lower, -inner), lower), np.where(kappa > 0, np.minimum(upper, inner), upper)
+
+
 def minimum_curvature_line(track: Track, margin: float, limits: SpeedLimits = SpeedLimits(),
                            iterations: int = 3) -> RacingLine:
     """The minimum-curvature racing line of `track`, keeping `margin` (m) from both boundaries.
@@ -226,8 +243,8 @@ def minimum_curvature_line(track: Track, margin: float, limits: SpeedLimits = Sp
     centre = np.column_stack([track.interpolate(track.xy[:, k], s) for k in range(2)])
     normal = np.column_stack([track.interpolate(track.normal[:, k], s) for k in range(2)])
     normal /= np.hypot(normal[:, 0], normal[:, 1])[:, None]
-    lower = -(track.interpolate(track.w_right, s) - margin)
-    upper = track.interpolate(track.w_left, s) - margin
+    lower, upper = _offset_bounds(track.interpolate(track.w_right, s), track.interpolate(track.w_left, s),
+                                  track.interpolate(track.curvature, s), margin)
     first, second = _periodic_differences(n, track.length / n)
     bounds = sparse.eye(n, format="csc")
     alpha = np.zeros(n)
@@ -243,7 +260,7 @@ def minimum_curvature_line(track: Track, margin: float, limits: SpeedLimits = Sp
     # A periodic cubic spline carries the offsets back smoothly (linear interpolation would put
     # kinks, i.e. curvature spikes, at the QP's points).
     spline = CubicSpline(np.append(s, track.length), np.append(alpha, alpha[0]), bc_type="periodic")
-    alpha = np.clip(spline(track.s), -(track.w_right - margin), track.w_left - margin)
+    alpha = np.clip(spline(track.s), *_offset_bounds(track.w_right, track.w_left, track.curvature, margin))
     # Building the line as a Track resamples it at equal steps and gives its heading and
     # curvature. Its widths are nominal: the road's edges, described around a line that hugs an
     # apex, could fold over in the Track's checks.

@@ -7,6 +7,7 @@ estimate, here `info`) and the map (the track, or a racing line computed from it
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +17,8 @@ from racelab.control import (MPC, CONTROLLERS, FollowTheGap, PurePursuit, SpeedL
                              minimum_curvature_line, to_action)
 from racelab.sim.path import ClosedPath
 from racelab.rollout import Episode, rollout
-from racelab.sim.track import load_track
+from racelab.control.racing_line import line_through
+from racelab.sim.track import load_track, raceline_points
 from racelab.sim.vehicle import G, VehicleParams
 
 LINES = ("center", "race")
@@ -36,14 +38,24 @@ def speed_limits(car: VehicleParams) -> SpeedLimits:
 
 
 def reference_line(track, car: VehicleParams, line: str = "center"):
-    if line not in LINES:
-        raise ValueError(f"unknown line {line!r}; valid lines: {', '.join(LINES)}")
+    """The line a controller follows: "center", "race" (racelab's minimum-curvature line) or the
+    path of a raceline CSV (F1TENTH / TUM format, e.g. the racetrack database's own), each with
+    racelab's speed profile for `car`."""
+    if line not in LINES and not is_line_file(line):
+        raise ValueError(f"unknown line {line!r}; valid lines: {', '.join(LINES)} or a raceline CSV path")
     limits = speed_limits(car)
     if line == "center":
         return centerline(track, limits)
+    if is_line_file(line):
+        return line_through(raceline_points(line), limits, name=Path(line).stem)
     # Clearance beyond the car's half width: SAFETY_MARGIN_M, or half the free room on narrow tracks.
     free = 0.5 * (track.min_width - car.width)
     return minimum_curvature_line(track, margin=0.5 * car.width + min(SAFETY_MARGIN_M, 0.5 * free), limits=limits)
+
+
+def is_line_file(line: str) -> bool:
+    """Whether `line` names a raceline file rather than one of LINES."""
+    return line not in LINES and (str(line).lower().endswith(".csv") or Path(line).exists())
 
 
 def controller_policy(name: str, env: gym.Env, line: str = "center"):

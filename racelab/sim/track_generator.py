@@ -96,6 +96,43 @@ def random_track(seed: int, length_m: float = 60.0, width_m: float = 2.0, n_corn
                        f"(length {length_m} m, width {width_m} m, {n_corners} corners)")
 
 
+def belt_points(small_radius_m: float, large_radius_m: float, distance_m: float, spacing_m: float = 0.4,
+                noise_m: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Points of a belt round two circles: a hairpin of radius `small_radius_m` at the origin, a
+    wide turn of `large_radius_m` whose centre is `distance_m` along +x, and the two straight legs
+    tangent to both (they diverge by 2 asin((R - r) / D)); counter-clockwise, about `spacing_m`
+    apart, each moved along its normal by N(0, noise_m) noise (seeded), as a traced map gives them.
+
+    With r < the half width the inner edge of the hairpin folds (a real hairpin); with R = r the
+    legs run parallel, 2 r apart."""
+    small, big = (np.zeros(2), small_radius_m), (np.array([distance_m, 0.0]), large_radius_m)
+    alpha = math.asin((large_radius_m - small_radius_m) / distance_m)
+    phi = math.pi / 2 + alpha  # both circles' tangent points lie at angles +-phi from their centres
+
+    def at(circle, angle):
+        return circle[0] + circle[1] * np.array([math.cos(angle), math.sin(angle)])
+
+    # (circle, start angle, turn) for an arc, (start, end) for a leg; counter-clockwise.
+    pieces = [(big, -phi, math.pi + 2 * alpha), (at(big, phi), at(small, phi)),
+              (small, phi, math.pi - 2 * alpha), (at(small, -phi), at(big, -phi))]
+    lengths = [p[0][1] * p[2] if len(p) == 3 else float(np.hypot(*(p[1] - p[0]))) for p in pieces]
+    n = max(20, round(sum(lengths) / spacing_m))
+    s = np.arange(n) * (sum(lengths) / n)
+    xy, normal = np.empty((n, 2)), np.empty((n, 2))
+    for piece, start, length in zip(pieces, np.cumsum([0.0] + lengths[:-1]), lengths):
+        pick = (s >= start) & (s < start + length)
+        t = s[pick] - start
+        if len(piece) == 3:
+            (centre, radius), phase, _ = piece
+            radial = np.stack([np.cos(phase + t / radius), np.sin(phase + t / radius)], axis=1)
+            xy[pick], normal[pick] = centre + radius * radial, -radial
+        else:
+            direction = (piece[1] - piece[0]) / length
+            xy[pick], normal[pick] = piece[0] + t[:, None] * direction, (-direction[1], direction[0])
+    noise = np.random.default_rng(seed).normal(0.0, noise_m, n) if noise_m > 0 else np.zeros(n)
+    return xy + normal * noise[:, None]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Write a seeded random track as a centerline CSV.")
     parser.add_argument("--seed", type=int, required=True)

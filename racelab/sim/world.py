@@ -20,7 +20,14 @@ from racelab.sim.vehicle import VehicleParams, body_forces, steering_servo
 
 WALL_THICKNESS_M = 0.5
 MIN_WALL_THICKNESS_M = 0.05  # where another section of road is that close behind a wall
+MIN_WALL_AREA_M2 = 1e-8  # a quad collapsed to a line is no wall
 CAR, WALL, OBSTACLE, BOT = 1, 2, 3, 4
+
+
+def _area(polygon: np.ndarray) -> float:
+    """Area of a (k, 2) polygon (shoelace)."""
+    x, y = polygon[:, 0], polygon[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)))
 
 
 def _on_road(track: Track, tree: cKDTree, points: np.ndarray) -> np.ndarray:
@@ -31,26 +38,26 @@ def _on_road(track: Track, tree: cKDTree, points: np.ndarray) -> np.ndarray:
 
 
 def wall_shapes(track: Track, runoff_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(face, back) rings of the left and right walls: faces `runoff_m` beyond the boundary lines,
-    backs WALL_THICKNESS_M further out. Wall i is the quad face[i], face[i+1], back[i+1], back[i].
+    """(face, back) rings of the left and right walls: faces `runoff_m` beyond the track's edges
+    (`Track.edge`, local folds already cut to corners), backs WALL_THICKNESS_M further out. Wall i
+    is the quad face[i], face[i+1], back[i+1], back[i].
 
     Where two sections of the track run close together (or a tight turn folds the run-off over),
-    a wall must not stand on any road: there its face comes back to the boundary line and it
-    gets thin. Every wall is checked at its corners, edge midpoints and centre.
+    a wall must not stand on any road: there its face comes back to the edge and it gets thin.
+    Every wall is checked at its corners, edge midpoints and centre.
     """
     tree = cKDTree(track.xy)
     n = len(track.xy)
     nxt = np.roll(np.arange(n), -1)
     walls = []
-    for outward, width in ((track.normal, track.w_left), (-track.normal, track.w_right)):
+    for side in (0, 1):
+        outward = track.edge_outward(side)
         offset = np.full(n, float(runoff_m))
         thickness = np.full(n, WALL_THICKNESS_M)
         for _ in range(6):
-            face = track.xy + outward * (width + offset)[:, None]
+            face = track.edge(side, offset)
             back = face + outward * thickness[:, None]
-            probes = (face, back, face[nxt], back[nxt], 0.5 * (face + face[nxt]), 0.5 * (back + back[nxt]),
-                      0.5 * (face + back), 0.25 * (face + back + face[nxt] + back[nxt]))
-            bad = np.any([_on_road(track, tree, p) for p in probes], axis=0)
+            bad = _wall_on_road(track, tree, face, back, nxt)
             if not bad.any():
                 break
             for index in (np.flatnonzero(bad), nxt[bad]):
@@ -58,8 +65,20 @@ def wall_shapes(track: Track, runoff_m: float) -> list[tuple[np.ndarray, np.ndar
                     offset[index] = 0.0
                 else:
                     thickness[index] = np.maximum(0.5 * thickness[index], MIN_WALL_THICKNESS_M)
+        else:  # on the road even at the thinnest (behind a cut fold's sharp corner): no wall there
+            face = track.edge(side, offset)
+            bad = _wall_on_road(track, tree, face, face + outward * thickness[:, None], nxt)
+            thickness[bad] = thickness[nxt[bad]] = 0.0
+            back = face + outward * thickness[:, None]
         walls.append((face, back))
     return walls
+
+
+def _wall_on_road(track: Track, tree: cKDTree, face: np.ndarray, back: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """Which wall quads face[i], face[i+1], back[i+1], back[i] touch the road at a corner, edge midpoint or centre."""
+    probes = (face, back, face[nxt], back[nxt], 0.5 * (face + face[nxt]), 0.5 * (back + back[nxt]),
+              0.5 * (face + back), 0.25 * (face + back + face[nxt] + back[nxt]))
+    return np.any([_on_road(track, tree, p) for p in probes], axis=0)
 
 
 def box_corners(x: float, y: float, heading: float, length: float, width: float) -> np.ndarray:
@@ -172,13 +191,16 @@ class World:
         for face, back in walls:
             nxt = np.roll(np.arange(len(face)), -1)
             for i, j in zip(range(len(face)), nxt):
-                quad = [tuple(face[i]), tuple(face[j]), tuple(back[j]), tuple(back[i])]
-                shape = pymunk.Poly(body, quad)
+                quad = np.array([face[i], face[j], back[j], back[i]])
+                if _area(quad) < MIN_WALL_AREA_M2:  # behind a cut fold's corner, where face[i] = face[j]
+                    continue
+                shape = pymunk.Poly(body, [tuple(p) for p in quad])
                 shape.collision_type = WALL
                 shape.friction = 0.3
                 shapes.append(shape)
         self.space.add(*shapes)
-        self.wall_segments = np.vstack([ring_segments(face) for face, _ in walls])
+        segments = np.vstack([ring_segments(face) for face, _ in walls])
+        self.wall_segments = segments[np.any(segments[:, :2] != segments[:, 2:], axis=1)]
 
     @staticmethod
     def _on_begin(arbiter: pymunk.Arbiter, space: pymunk.Space, data) -> None:

@@ -1,0 +1,83 @@
+"""Every track of a racetrack database, lapped with no per-track tuning: `racelab tracks --drive-all DIR`.
+
+DIR holds F1TENTH / TUM racetrack-database files: ``NAME_centerline.csv`` (the track) and, where
+the database has one, ``NAME_raceline.csv`` (its own racing line with a speed profile). For each
+track, from the start line at rest, one lap each of
+
+- pure pursuit on racelab's minimum-curvature racing line,
+- Follow the Gap (lidar only),
+- the MPC on racelab's racing line,
+
+with the settings every other command uses (`racelab.experiments.drive`). Beside them: the lap
+time racelab's speed profile plans for its line, t = sum_i 2 ds_i / (v_i + v_{i+1}), and the
+same sum over the database raceline's own vx column (its planner's car and limits, not
+racelab's, so it is a reference, not a like-for-like comparison).
+
+The table is rewritten after every track, so a long run can be watched and a killed one keeps
+what finished.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from racelab.control.racing_line import RacingLine
+from racelab.experiments.drive import default_car, drive, reference_line
+from racelab.sim.track import Track, TrackFileError
+from racelab.sim.vehicle import vehicle_preset
+
+CONTROLLERS = (("pure_pursuit", "race"), ("ftg", "center"), ("mpc", "race"))
+HEADER = ("| track | length m | pure pursuit s | Follow the Gap s | MPC s | racelab line planned s | "
+          "database raceline vx s |")
+
+
+def lap_cell(episode) -> str:
+    """A lap time, or how far the car got and why it stopped."""
+    if episode.completed:
+        return f"{episode.lap_time:.2f}"
+    why = "crash" if episode.crashed else "time out"
+    return f"{why} at {100 * min(episode.progress, 1.0):.0f} %"
+
+
+def drive_track(path: Path) -> dict:
+    """One database track: lap times of every controller and of both lines' speed profiles."""
+    name = path.name.removesuffix("_centerline.csv")
+    track = Track.from_csv(path, name=name)
+    car = vehicle_preset(default_car(track))
+    row = {"track": name, "length_m": track.length, "planned_s": reference_line(track, car, "race").lap_time}
+    for controller, line in CONTROLLERS:
+        row[controller] = lap_cell(drive(controller, track, line=line)[0])
+    raceline = path.with_name(f"{name}_raceline.csv")
+    row["database_s"] = RacingLine.from_csv(raceline).lap_time if raceline.exists() else None
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [HEADER, "| --- " * 7 + "|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['track']} | refused: {r['error']} | | | | | |")
+            continue
+        database = "-" if r["database_s"] is None else f"{r['database_s']:.2f}"
+        lines.append(f"| {r['track']} | {r['length_m']:.1f} | {r['pure_pursuit']} | {r['ftg']} | {r['mpc']} | "
+                     f"{r['planned_s']:.2f} | {database} |")
+    return "\n".join(lines) + "\n"
+
+
+def drive_all(directory: str | Path, out: str | Path | None = None) -> list[dict]:
+    """Drive every ``*_centerline.csv`` in `directory`; write the Markdown table to `out` as rows finish."""
+    paths = sorted(Path(directory).glob("*_centerline.csv"))
+    if not paths:
+        raise ValueError(f"{directory}: no *_centerline.csv files (racetrack-database layout)")
+    rows, start = [], time.perf_counter()
+    for path in paths:
+        try:
+            rows.append(drive_track(path))
+        except TrackFileError as exc:
+            rows.append({"track": path.name, "error": str(exc)})
+        if out:
+            elapsed = time.perf_counter() - start
+            Path(out).write_text(f"{markdown(rows)}\n*{len(rows)} of {len(paths)} tracks, {elapsed:.0f} s wall "
+                                 f"time; made by `racelab tracks --drive-all DIR --out {out}`, DIR holding "
+                                 "the database's centerline and raceline CSVs.*\n")
+    return rows
