@@ -13,7 +13,7 @@ def cmd_tracks(args) -> int:
     if args.drive_all:
         from racelab.experiments.racetracks import drive_all, markdown
 
-        print(markdown(drive_all(args.drive_all, args.out)), end="")
+        print(markdown(drive_all(args.drive_all, args.out, jobs=args.jobs)), end="")
         return 0
     if args.check:
         status = 0
@@ -181,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drive-all", metavar="DIR", help="lap every *_centerline.csv in DIR (racetrack-database layout) "
                                                       "with pure pursuit, Follow the Gap and MPC; a Markdown table")
     p.add_argument("--out", metavar="TABLE.md", help="with --drive-all: write the table here as tracks finish")
+    p.add_argument("--jobs", type=int, default=1, help="with --drive-all: tracks driven at a time")
     p.set_defaults(func=cmd_tracks)
 
     p = sub.add_parser("drive", help="drive a track with a classical controller")

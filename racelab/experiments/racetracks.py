@@ -19,6 +19,7 @@ what finished.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from racelab.control.racing_line import RacingLine
@@ -64,20 +65,29 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def drive_all(directory: str | Path, out: str | Path | None = None) -> list[dict]:
-    """Drive every ``*_centerline.csv`` in `directory`; write the Markdown table to `out` as rows finish."""
+def drive_all(directory: str | Path, out: str | Path | None = None, jobs: int = 1) -> list[dict]:
+    """Drive every ``*_centerline.csv`` in `directory` (`jobs` tracks at a time); write the Markdown
+    table to `out` each time a track finishes (rows in file-name order)."""
     paths = sorted(Path(directory).glob("*_centerline.csv"))
     if not paths:
         raise ValueError(f"{directory}: no *_centerline.csv files (racetrack-database layout)")
-    rows, start = [], time.perf_counter()
-    for path in paths:
-        try:
-            rows.append(drive_track(path))
-        except TrackFileError as exc:
-            rows.append({"track": path.name, "error": str(exc)})
-        if out:
-            elapsed = time.perf_counter() - start
-            Path(out).write_text(f"{markdown(rows)}\n*{len(rows)} of {len(paths)} tracks, {elapsed:.0f} s wall "
-                                 f"time; made by `racelab tracks --drive-all DIR --out {out}`, DIR holding "
-                                 "the database's centerline and raceline CSVs.*\n")
-    return rows
+    rows, start = {}, time.perf_counter()
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(tabulated_track, path): path for path in paths}
+        for future in as_completed(futures):
+            rows[futures[future]] = future.result()
+            if out:
+                done = [rows[p] for p in paths if p in rows]
+                Path(out).write_text(f"{markdown(done)}\n*{len(done)} of {len(paths)} tracks, "
+                                     f"{time.perf_counter() - start:.0f} s wall time; made by `racelab tracks "
+                                     f"--drive-all DIR --out {out} --jobs {jobs}`, DIR holding the database's "
+                                     "centerline and raceline CSVs.*\n")
+    return [rows[p] for p in paths]
+
+
+def tabulated_track(path: Path) -> dict:
+    """`drive_track`, or the reason the file is refused."""
+    try:
+        return drive_track(path)
+    except TrackFileError as exc:
+        return {"track": path.name, "error": str(exc)}

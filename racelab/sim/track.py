@@ -22,7 +22,7 @@ wiggles of wavelength ``SMOOTHING_WAVELENGTH_M`` (1 m): lam = 1 / (2 - 2 cos(2 p
 so shorter wiggles go and the shape (longer wavelengths) stays; if that would move a point by
 more than ``SMOOTHING_TOLERANCE_M``, lam is the largest that does not. **The centerline racelab
 uses is never more than 2 cm from the spline through the file's points** (measured: 0.1-6.6 mm
-on the shipped tracks, 4-10 mm on the F1TENTH racetrack database; `Track.smoothing_shift_m`).
+on the shipped tracks, 0.01-10.1 mm on the F1TENTH racetrack database; `Track.smoothing_shift_m`).
 A second periodic spline through z, resampled again, gives per point i:
 
 - arc length ``s_i`` along the resampled polyline (its chords sum to the lap length ``L``);
@@ -38,9 +38,12 @@ right_i). Where a real hairpin is tighter than the half width on its inner side,
 offset c_i + w_i n_i folds into a small loop (a swallowtail); the road's real edge there has a
 corner. So each edge's local loops are cut at their crossing point X: the points of the loop all
 become X (``left``/``right`` keep one point per centerline point, some repeated). Walls, painted
-lines, lidar segments and the camera's raster are all built from these edges. A loop is local if
-it spans at most ``FOLD_MAX_WIDTHS`` road widths of centerline; a longer one means the road would
-overlap another part of the track, and the track is refused.
+lines, lidar segments and the camera's raster are all built from these edges (17 of the 23
+database tracks have such corners). A loop is local if it spans at most ``FOLD_MAX_WIDTHS`` (10)
+road widths of centerline (the database's Montreal hairpin, whose legs run ~2 m apart, spans 9);
+a longer one means the road would overlap another part of the track, and the track is refused,
+as is an edge point closer than its width (less ``OVERLAP_TOLERANCE_M``) to any other part of the
+centerline.
 
 The Frenet projection of a point p (racelab.sim.path) returns the progress ``s`` of its nearest
 centerline point and the signed lateral offset ``d`` (positive to the left of the driving
@@ -516,6 +519,10 @@ class Track:
         """(n, 2) points of the left (side 0) or right (1) edge, pushed outward by `offset` metres."""
         anchor, outward, reach = self._edges[side]
         return anchor + outward * (reach + offset)[:, None]
+
+    def edge_cut(self, side: int) -> np.ndarray:
+        """(n,) which points of the left (0) or right (1) edge were cut to a fold's corner."""
+        return self._edges[side][2] == 0.0
 
     def edge_outward(self, side: int) -> np.ndarray:
         """(n, 2) unit directions in which the left (0) or right (1) edge faces away from the road."""

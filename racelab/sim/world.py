@@ -65,10 +65,11 @@ def wall_shapes(track: Track, runoff_m: float) -> list[tuple[np.ndarray, np.ndar
                     offset[index] = 0.0
                 else:
                     thickness[index] = np.maximum(0.5 * thickness[index], MIN_WALL_THICKNESS_M)
-        else:  # on the road even at the thinnest (behind a cut fold's sharp corner): no wall there
+        else:  # still on the road at the thinnest: next to a cut fold's sharp corner, leave no wall
             face = track.edge(side, offset)
-            bad = _wall_on_road(track, tree, face, face + outward * thickness[:, None], nxt)
-            thickness[bad] = thickness[nxt[bad]] = 0.0
+            near_corner = np.any([np.roll(track.edge_cut(side), k) for k in range(-3, 4)], axis=0)
+            drop = _wall_on_road(track, tree, face, face + outward * thickness[:, None], nxt) & near_corner
+            thickness[drop] = thickness[nxt[drop]] = 0.0
             back = face + outward * thickness[:, None]
         walls.append((face, back))
     return walls
