@@ -497,10 +497,10 @@ class Track:
                            f"part of the track (a fold longer than {FOLD_MAX_WIDTHS:g} road widths); narrow the "
                            "track there or move the parts apart", self._input_index(i))
             done = np.zeros(n, dtype=bool)
-            for k in np.argsort(-count, kind="stable"):
+            # Each compact vertex v stands for a run of equal points: keep[v] .. keep[v + 1] - 1.
+            ends = np.append(keep, keep[0] + n)
+            for k in np.argsort(-count, kind="stable"):  # the widest loop first: it holds the others
                 vertices = np.arange(start[k], start[k] + count[k]) % m
-                # Each compact vertex stands for a run of equal points: keep[v] .. keep[v + 1] - 1.
-                ends = np.append(keep, keep[0] + n)
                 run = np.concatenate([np.arange(ends[v], ends[v + 1]) % n for v in vertices])
                 if done[run].any():
                     continue
