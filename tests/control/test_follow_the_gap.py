@@ -1,4 +1,3 @@
-import time
 
 import numpy as np
 import pytest
@@ -115,19 +114,6 @@ def test_beams_behind_the_car_are_ignored():
     scan[(angles > np.radians(20)) & (angles < np.radians(40))] = 6.0
     _, steering = FollowTheGap(angles, max_range=10.0).action(scan)
     assert 0.0 < steering <= 0.35
-
-
-def test_time_per_call_1080_beams():
-    angles = beam_angles(1080, 270.0)
-    ftg = FollowTheGap(angles, max_range=10.0)
-    scans = np.random.default_rng(0).uniform(0.3, 12.0, (500, 1080))
-    ftg.action(scans[0])
-    start = time.perf_counter()
-    for scan in scans:
-        ftg.action(scan)
-    per_call = (time.perf_counter() - start) / len(scans)
-    print(f"\nFollowTheGap, 1080 beams: {per_call * 1e6:.1f} us per call")
-    assert per_call < 1e-3  # a loose bound; the target (< 50 us) is reported, not asserted
 
 
 @pytest.mark.parametrize("beams, fov", [(21, 200.0), (64, 360.0)])

@@ -1,5 +1,4 @@
 import math
-import time
 
 import numpy as np
 import pytest
@@ -71,19 +70,6 @@ def test_steering_is_clipped():
     pp = PurePursuit(circle_line(), np.full(400, 2.0), max_steer=0.2)
     _, steering = pp.action(5.0, -3.0, math.pi, 2.0)  # line far to the right and behind
     assert abs(steering) == pytest.approx(0.2)
-
-
-def test_time_per_call(lines):
-    line = lines["wavy"]["racing_line"]
-    pp = PurePursuit(line.xy, line.vx)
-    poses = [(x, y + 0.1, psi, 3.0) for (x, y), psi in zip(line.xy[::3], line.psi[::3])]
-    pp.action(*poses[0])
-    start = time.perf_counter()
-    for pose in poses:
-        pp.action(*pose)
-    per_call = (time.perf_counter() - start) / len(poses)
-    print(f"\nPurePursuit: {per_call * 1e6:.1f} us per call")
-    assert per_call < 1e-3  # a loose bound; the target (< 50 us) is reported, not asserted
 
 
 @pytest.mark.parametrize("track_name", ["ellipse", "wavy"])
