@@ -252,6 +252,18 @@ def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: 
     return path
 
 
+def read_tagged(path, tag: str, what: str) -> dict:
+    """`torch.load` (tensors and plain data only, never code) of a dict whose 'format' entry is
+    ``tag``; ValueError naming the file for a damaged file or another format."""
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for a damaged file
+        raise ValueError(f"{what} {path} cannot be read (truncated or corrupt?): {err}") from err
+    if not isinstance(data, dict) or data.get("format") != tag:
+        raise ValueError(f"{path} is not a racelab {what} (no 'format': {tag!r} entry)")
+    return data
+
+
 def load_checkpoint(path, kind: str, keys=(), state_dicts=()) -> dict:
     """Load a checkpoint written by `save_checkpoint` and check it before anyone uses it.
 
@@ -262,12 +274,7 @@ def load_checkpoint(path, kind: str, keys=(), state_dicts=()) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for a damaged file
-        raise ValueError(f"checkpoint {path} cannot be read (truncated or corrupt?): {err}") from err
-    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a racelab checkpoint (no 'format': {FORMAT!r} entry)")
+    ckpt = read_tagged(path, FORMAT, "checkpoint")
     if ckpt.get("kind") != kind:
         raise ValueError(f"{path} holds a {ckpt.get('kind')!r} checkpoint, expected {kind!r}")
     for key in ("config", "state_dicts", "metadata", *keys):

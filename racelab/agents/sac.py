@@ -61,7 +61,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from racelab.agents.common import (PROMOTED, ReplayBuffer, check_demonstrations, first_lap_time, flat_dim,
-                                   load_checkpoint, mlp, save_checkpoint, seed_everything)
+                                   load_checkpoint, read_tagged, mlp, save_checkpoint, seed_everything)
 from racelab.atomic import append_line, atomic_write, truncate, write_text
 
 VARIANTS = ("sac", "sacfd", "sacbc", "sac_lambda")
@@ -648,12 +648,7 @@ def save_resume(path, agent: SAC, rng: np.random.Generator, env: gym.Env, logs: 
 def load_resume(path, agent: SAC, rng: np.random.Generator, env: gym.Env, logs: TrainingLogs, seed: int,
                 extra: dict | None) -> dict:
     """Restore what `save_resume` wrote into a freshly built agent, RNGs, env and logs; returns the loop state."""
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for a damaged file
-        raise ValueError(f"resume checkpoint {path} cannot be read (truncated or corrupt?): {err}") from err
-    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
-        raise ValueError(f"{path} is not a racelab resume checkpoint (no 'format': {RESUME_FORMAT!r} entry)")
+    state = read_tagged(path, RESUME_FORMAT, "resume checkpoint")
     if state["loop"]["seed"] != seed:
         raise ValueError(f"resume checkpoint {path} is of seed {state['loop']['seed']}, not {seed}")
     agent.load_training_state(state["agent"], path)
