@@ -97,10 +97,13 @@ def test_same_seed_same_episode_after_other_episodes_in_the_same_env():
 
 
 def test_same_seed_same_episode_in_a_new_process():
-    code = ("import hashlib, sys; sys.path.insert(0, '.'); from tests.test_env import _episode_digest; "
-            "print(hashlib.sha256(_episode_digest('racelab/SparseRace-v0', 5)).hexdigest())")
-    root = racelab.paths.REPO_DIR
-    runs = [subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True)
+    import inspect
+
+    # The child gets the digest function's own source: it imports only the installed racelab.
+    code = ("import hashlib\nimport gymnasium as gym\nimport numpy as np\nimport racelab\n"
+            + inspect.getsource(_episode_digest)
+            + "print(hashlib.sha256(_episode_digest('racelab/SparseRace-v0', 5)).hexdigest())\n")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
             for _ in range(2)]
     import hashlib
     here = hashlib.sha256(_episode_digest("racelab/SparseRace-v0", 5)).hexdigest()
