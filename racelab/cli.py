@@ -175,7 +175,7 @@ def cmd_drive(args) -> int:
 
     track = load_track(args.track)
     runs = drive(args.controller, track, line=args.line, episodes=args.episodes, seed=args.seed, spawn=args.spawn,
-                 car=args.car)
+                 car=args.car, env_kwargs=args.env_kwargs)
     result = summarise(track.name, args.controller, args.line, runs)
     if args.plot:
         from racelab.experiments.plots import plot_trajectories
@@ -202,7 +202,8 @@ def cmd_baseline(args) -> int:
     from racelab.experiments.provenance import provenance
 
     start = time.perf_counter()
-    rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed, plot=args.plot)
+    rows = baseline_table(tracks=args.tracks, runs=args.runs, seed=args.seed, plot=args.plot,
+                          env_kwargs=args.env_kwargs)
     if args.out:
         record = {"rows": rows, "provenance": provenance(time.perf_counter() - start, seed=args.seed)}
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -392,6 +393,8 @@ def build_parser() -> Parser:
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--spawn", default="start", help="start (the start line) or random")
     p.add_argument("--car", default=None, help="f1tenth or deepracer (default: the track's own car)")
+    p.add_argument("--env-kwargs", type=json_object, default={}, metavar="JSON",
+                   help='further env arguments, e.g. \'{"speed_limit_mps": 5.0}\'')
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", type=figure_file, metavar="OUT.png", help="draw the trajectories coloured by speed")
     p.set_defaults(func=cmd_drive)
@@ -400,6 +403,8 @@ def build_parser() -> Parser:
     p.add_argument("--tracks", nargs="+", default=None, help="default: columbia austria treitlstrasse ciirc")
     p.add_argument("--runs", type=positive_int, default=5)
     p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--env-kwargs", type=json_object, default={}, metavar="JSON",
+                   help='further env arguments for every run, e.g. \'{"speed_limit_mps": 5.0}\'')
     p.add_argument("--json", action="store_true", help="print the rows as JSON instead of a Markdown table")
     p.add_argument("--out", type=output_file, help="also write the rows and their provenance to this JSON file")
     p.add_argument("--plot", type=figure_file, metavar="OUT.png",

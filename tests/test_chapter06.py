@@ -8,8 +8,8 @@ import pytest
 
 import racelab.experiments.sweep as sweep_module
 from racelab.experiments import chapter06
-from racelab.experiments.sweep import (CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING, PAPER001_TRACKS,
-                                       chapter06 as grid, train_command)
+from racelab.experiments.sweep import (CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
+                                       PAPER001_TRACKS, UNLIMITED_ENV, chapter06 as grid, train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 
@@ -20,7 +20,15 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
     assert many.env_id == "racelab/F1TenthGenerated-v0" and many.cross_tracks == PAPER001_TRACKS
     assert ("model.pt", "eval_heldout.json", None, '{"track_seeds": [0, 1000]}') in many.evaluations
     assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
-    assert {r.tag for r in runs} == {"", *CHAPTER06_VARIANTS} and len({r.name for r in runs}) == len(runs)
+    assert {r.tag for r in runs} == {"", "nolimit", *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
+    assert len({r.name for r in runs}) == len(runs)
+    unlimited = [r for r in runs if r.tag == "nolimit"]
+    assert sorted(r.track for r in unlimited) == sorted(PAPER001_TRACKS) and CHAPTER06_ENV["speed_limit_mps"] == 5.0
+    assert all(r.identity["env_kwargs"] == UNLIMITED_ENV for r in unlimited)
+    for r in runs:  # each ablation undoes one choice of chapter 06's set-up
+        if r.tag in CHAPTER06_ABLATIONS:
+            changed = {k for k, v in r.identity["env_kwargs"].items() if CHAPTER06_ENV.get(k) != v}
+            assert changed == set(CHAPTER06_ABLATIONS[r.tag]) and r.track == "columbia"
     command = train_command("chapter06", main[0])
     assert command[command.index("--env") + 1] == "racelab/F1Tenth-v0"
     assert json.loads(command[command.index("--env-kwargs") + 1]) == CHAPTER06_ENV

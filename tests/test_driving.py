@@ -25,6 +25,15 @@ def test_follow_the_gap_laps_paper001s_easy_tracks(name):
     assert all(r.completed and not r.crashed for r in runs)
 
 
+def test_under_a_speed_limit_follow_the_gap_drives_up_to_it_and_no_faster():
+    free, = drive("ftg", "ciirc")
+    limited, = drive("ftg", "ciirc", env_kwargs={"speed_limit_mps": 2.5})
+    assert free.speed.max() > 3.5  # its own top speed is 4 m/s
+    assert limited.completed and 2.3 < limited.speed.max() <= 2.5 + 0.1 and limited.lap_time > free.lap_time
+    with pytest.raises(ValueError, match="env arguments car have their own options"):
+        drive("ftg", "ciirc", env_kwargs={"car": "deepracer"})
+
+
 def test_a_real_scale_track_file_is_driven_with_no_tuning(tmp_path):
     """Hundreds of metres, ~2.2 m wide, points ~1 m apart, written as a F1TENTH centerline file."""
     path = tmp_path / "long.csv"

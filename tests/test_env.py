@@ -312,7 +312,7 @@ def test_tile_race_frame_stack_and_tile_reward():
     {"lidar_noise_std": -1}, {"action_repeat": 2.7}, {"bots": -2}, {"rolling_start_mps": (-3, -1)},
     {"camera_size": (0, 0)}, {"obstacles": -1}, {"preview_points": -3}, {"physics_dt": 0.5},
     {"lidar_range": (5.0, 1.0)}, {"sensors": "lidar"}, {"lidar_normalize": 1}, {"bot_speed_mps": 50.0},
-    {"lidar_pool": 7}, {"lidar_pool": 0},
+    {"lidar_pool": 7}, {"lidar_pool": 0}, {"speed_limit_mps": 0.0}, {"speed_limit_mps": "fast"},
     {"rolling_start_mps": (1.0, 30.0)}, {"camera_car_row": 1.5}, {"lidar_fov_deg": 0},
     {"reference_line": [[0, 0], [1, 1]]}, {"render_mode": "human"}, {"domain_randomization": {"name": (1, 1)}},
 ])
@@ -483,6 +483,23 @@ def test_lidar_pool_keeps_the_nearest_reading_of_each_group_of_beams():
         small, _ = pooled.reset(seed=seed)
         np.testing.assert_allclose(small, raw.reshape(108, 10).min(axis=1) / 10.0, rtol=1e-6)
         assert pooled.observation_space.contains(small)
+
+
+def full_throttle_top_speed(**kwargs) -> float:
+    """The fastest the car gets in 6 s of full throttle straight ahead on the default track."""
+    env = RaceEnv(sensors=("velocity",), obs_format="flat", terminate_on=(), action_repeat=10, **kwargs)
+    env.reset(seed=0)
+    return max(env.step(np.array([1.0, 0.0], np.float32))[4]["speed"] for _ in range(60))
+
+
+def test_speed_limit_caps_the_cars_top_speed_and_the_bounds_that_depend_on_it():
+    assert full_throttle_top_speed() > 8.0
+    # no motor force above the limit: at most one physics step's acceleration beyond it
+    assert 2.8 < full_throttle_top_speed(speed_limit_mps=3.0) <= 3.0 + F1TENTH.max_accel * 0.01
+    assert RaceEnv(speed_limit_mps=3.0).car_params.v_reverse == 3.0
+    assert RaceEnv(car="deepracer", speed_limit_mps=3.0).car_params.v_max == 1.0  # a cap, not a boost
+    with pytest.raises(ValueError, match="bot_speed_mps.*top speed 3"):
+        RaceEnv(speed_limit_mps=3.0, bots=1, bot_speed_mps=4.0)
 
 
 def test_a_new_sensor_is_one_registration():

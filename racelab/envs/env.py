@@ -121,6 +121,7 @@ class RaceEnv(gym.Env):
     | --- | --- | --- | --- | --- |
     | track | str, path or Track | - | "default" | a shipped track name (``racelab tracks``) or a CSV file |
     | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
+    | speed_limit_mps | float or None | m/s | None | cap the car's top speed (no motor force above it); None: the car's own |
     | direction | str | - | "forward" | "forward" or "reverse" (drive the track the other way) |
     | sensors | tuple of str | - | ("lidar", "velocity") | the observation's sensors, see above |
     | obs_format | str | - | "dict" | "dict" or "flat" (one vector; not the camera with others) |
@@ -184,7 +185,7 @@ class RaceEnv(gym.Env):
       car, mu = 1.0489), so episodes of the four ids that drive it differ from those recorded
       before (data/results/determinism_traces.json; DeepRacer-v0, mu = 1, is unchanged); every
       argument is validated; stepping an ended episode raises. Added within v0: ``lidar_pool``
-      (default 1, so earlier episodes are unchanged).
+      (default 1) and ``speed_limit_mps`` (default None), so earlier episodes are unchanged.
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
@@ -192,6 +193,7 @@ class RaceEnv(gym.Env):
         self,
         track="default",
         car="f1tenth",
+        speed_limit_mps: float | None = None,
         direction: str = "forward",
         sensors=("lidar", "velocity"),
         obs_format: str = "dict",
@@ -235,7 +237,7 @@ class RaceEnv(gym.Env):
         # Every argument, checked and in its normal form (tuples, floats, ints).
         c = validate_env_kwargs({k: v for k, v in locals().items() if k not in ("self", "__class__")})
         self.config = c
-        self.car_params = vehicle_preset(c["car"])
+        self.car_params = vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"])
         self.sensors = c["sensors"]
         self.obs_format, self.boundary, self.spawn = c["obs_format"], c["boundary"], c["spawn"]
         self.spawn_lateral = c["spawn_lateral"]
@@ -656,6 +658,7 @@ _CAR_FACTORS = tuple(f.name for f in fields(VehicleParams) if f.type in ("float"
 ARGUMENTS: dict[str, _Rule] = {
     "track": _Rule("a track name, a path to a CSV file or a Track", _track),
     "car": _Rule("a car preset name or a VehicleParams", _car),
+    "speed_limit_mps": _optional(_real(0.0, low_open=True)),
     "direction": _choice("forward", "reverse"),
     "sensors": _names(SENSORS, "sensors", allow_empty=False),
     "obs_format": _choice("dict", "flat"),
@@ -750,7 +753,7 @@ def _check_together(c: dict) -> None:
                  f"({', '.join(_CAR_FACTORS)}) to (low, high) factors with 0 < low <= high")
     c["domain_randomization"] = {k: tuple(float(f) for f in v) for k, v in c["domain_randomization"].items()}
     Reward(c["reward"], {"max_tires_off": c["max_tires_off"], **c["reward_params"]})  # raises naming a bad term
-    car = vehicle_preset(c["car"])
+    car = vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"])
     v_top = top_speed(car, c["domain_randomization"])
     dt_max = max_physics_dt(car, c["domain_randomization"])
     if c["physics_dt"] > dt_max:

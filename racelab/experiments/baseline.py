@@ -14,14 +14,17 @@ CONFIGURATIONS = (("ftg", "center"), ("pure_pursuit", "center"), ("pure_pursuit"
                   ("mpc", "race"))
 
 
-def baseline_table(tracks=None, runs: int = 5, seed: int = 0, plot: str | None = None) -> list[dict]:
+def baseline_table(tracks=None, runs: int = 5, seed: int = 0, plot: str | None = None,
+                   env_kwargs: dict | None = None) -> list[dict]:
     """Rows of completion and lap times; with `plot`, a figure of every track's Follow the Gap runs
-    above its pure-pursuit-on-the-racing-line runs (paper 001 Fig. 7.2 style)."""
+    above its pure-pursuit-on-the-racing-line runs (paper 001 Fig. 7.2 style). `env_kwargs`: further
+    env arguments for every run, e.g. ``{"speed_limit_mps": 5.0}``."""
     rows, panels = [], {}
     for name in tracks or PAPER001_TRACKS:
         track = load_track(name)
         for controller, line in CONFIGURATIONS:
-            episodes = drive(controller, track, line=line, episodes=runs, seed=seed, spawn="random")
+            episodes = drive(controller, track, line=line, episodes=runs, seed=seed, spawn="random",
+                             env_kwargs=env_kwargs)
             row = summarise(track.name, controller, line, episodes)
             row.pop("episodes")
             rows.append(row)

@@ -81,8 +81,10 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
         if "lidar" not in base.sensors:
             raise ValueError("Follow the Gap needs the 'lidar' sensor in the observation")
         # A bubble of 1.5 car widths keeps Follow the Gap off the inside walls it otherwise clips.
+        # Under a speed limit it may drive up to the limit, as every other controller may.
+        top = {} if base.config["speed_limit_mps"] is None else {"v_max": car.v_max}
         ftg = FollowTheGap(base.lidar.angles, base.lidar.max_range, bubble_radius_m=1.5 * car.width,
-                           max_steer=car.max_steer)
+                           max_steer=car.max_steer, **top)
         def policy(obs, info):
             scan = obs["lidar"] if isinstance(obs, dict) else obs
             if base.lidar_normalize:  # Follow the Gap works in metres
@@ -120,11 +122,16 @@ def make_drive_env(track, env_id: str = "racelab/F1Tenth-v0", **kwargs) -> gym.E
 
 
 def drive(controller: str, track, line: str = "center", episodes: int = 1, seed: int = 0, spawn: str = "start",
-          car: str | None = None, env_id: str = "racelab/F1Tenth-v0", **env_kwargs) -> list[Episode]:
+          car: str | None = None, env_id: str = "racelab/F1Tenth-v0", env_kwargs: dict | None = None) -> list[Episode]:
     """Run `episodes` laps. Each starts at rest on the controller's own line (the centerline for
-    Follow the Gap), at the start line or, with spawn="random", at a random place drawn from `seed`."""
+    Follow the Gap), at the start line or, with spawn="random", at a random place drawn from `seed`.
+    `env_kwargs`: further env arguments, e.g. ``{"speed_limit_mps": 5.0}``."""
     if spawn not in ("start", "random"):
         raise ValueError(f"spawn must be 'start' or 'random', got {spawn!r}")
+    env_kwargs = env_kwargs or {}
+    taken = sorted({"track", "car", "spawn"} & set(env_kwargs))
+    if taken:
+        raise ValueError(f"env arguments {', '.join(taken)} have their own options here (--track, --car, --spawn)")
     track = load_track(track)
     env = make_drive_env(track, env_id, car=car or default_car(track), **env_kwargs)
     policy, ref = controller_policy(controller, env, line)

@@ -103,6 +103,7 @@ def chapter08(steps: int = CHAPTER08_STEPS) -> list[Run]:
 
 CHAPTER06_STEPS = 150_000
 COLLAPSE_STEPS = 40_000
+ABLATION_STEPS = 60_000
 GENERATED_STEPS = 300_000
 GENERATED_ID = "racelab/F1TenthGenerated-v0"
 HELD_OUT_TRACKS = json.dumps({"track_seeds": [0, 1000]})  # generated tracks the many-track agent never saw
@@ -111,10 +112,13 @@ F1TENTH_ID = "racelab/F1Tenth-v0"
 # Chapter 06's set-up (each choice measured in the chapter): ranges as a share of the 10 m range, the
 # nearest of each 10 adjacent beams (108 of 1080), two scans stacked (the motion is visible), 25 Hz
 # control, random spawns (every part of the track is seen from the start), paper 001's reward with a
-# crash penalty (without it TD3 collapses to [1, 1]).
+# crash penalty (without it TD3 collapses to [1, 1]), and the car limited to 5 m/s as paper 001
+# limited its real one (without the limit no run lapped reliably in 150k steps).
 LIDAR_PREPROCESSING = {"lidar_pool": 10, "lidar_normalize": True, "frame_stack": 2, "action_repeat": 4,
                        "spawn": "random"}
-CHAPTER06_ENV = {**LIDAR_PREPROCESSING, "reward": "progress_crash"}
+SPEED_LIMIT_MPS = 5.0
+UNLIMITED_ENV = {**LIDAR_PREPROCESSING, "reward": "progress_crash"}
+CHAPTER06_ENV = {**UNLIMITED_ENV, "speed_limit_mps": SPEED_LIMIT_MPS}
 # The TD3 paper's 10,000 warm-up steps (SB3's default is 100).
 TD3_OPTIONS = ("--hidden", "64", "64", "--batch", "64", "--learning-starts", "10000")
 # Paper 001's set-up with SB3's TD3 defaults: the raw 1080 ranges in metres, 100 Hz control, the start
@@ -122,32 +126,43 @@ TD3_OPTIONS = ("--hidden", "64", "64", "--batch", "64", "--learning-starts", "10
 PAPER001_ENV = {"spawn": "start", "reward": "progress"}
 PAPER001_OPTIONS = ("--hidden", "64", "64", "--batch", "64", "--lr-actor", "1e-3", "--lr-critic", "1e-3",
                     "--learning-starts", "100", "--exploration-noise", "0")
-# The [1, 1] collapse study on Austria: chapter 06's set-up with paper 001's reward (also with a
-# penalty that keeps the actor's tanh out of saturation), paper 001's set-up, and paper 001's set-up
-# with the crash penalty.
-CHAPTER06_VARIANTS = {"nocrash": ({**LIDAR_PREPROCESSING, "reward": "progress"}, TD3_OPTIONS),
+# The [1, 1] collapse study on Austria, all with paper 001's car (no speed limit): chapter 06's
+# preprocessing with the crash penalty (the fix), without it (also with a penalty that keeps the
+# actor's tanh out of saturation), paper 001's set-up, and paper 001's set-up with the crash penalty.
+CHAPTER06_VARIANTS = {"fix": (UNLIMITED_ENV, TD3_OPTIONS),
+                      "nocrash": ({**LIDAR_PREPROCESSING, "reward": "progress"}, TD3_OPTIONS),
                       "nocrashtanh": ({**LIDAR_PREPROCESSING, "reward": "progress"},
                                       (*TD3_OPTIONS, "--preactivation-penalty", "1", "--preactivation-free", "2")),
                       "paper": (PAPER001_ENV, PAPER001_OPTIONS),
                       "papercrash": ({**PAPER001_ENV, "reward": "progress_crash"}, PAPER001_OPTIONS)}
+# The preprocessing ablations on Columbia: chapter 06's set-up with one choice undone each.
+CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normalize": False},
+                       "onescan": {"frame_stack": 1}, "100hz": {"action_repeat": 1}}
 
 
 def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x three seeds, each evaluated
-    on all four (5 episodes); the [1, 1] collapse study on Austria (2 seeds, `COLLAPSE_STEPS`); and
-    one TD3 on a new generated track every episode, evaluated zero-shot on the four paper tracks and
-    on 5 held-out generated tracks."""
+    on all four (5 episodes); the same without the speed limit (seed 0); one TD3 on a new generated
+    track every episode, evaluated zero-shot on the four paper tracks and on held-out generated
+    tracks; the [1, 1] collapse study on Austria (2 seeds, `COLLAPSE_STEPS`); and the preprocessing
+    ablations on Columbia (2 seeds, `ABLATION_STEPS`)."""
     common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5)
-    runs = [Run("td3", t, s, steps, env_kwargs=json.dumps(CHAPTER06_ENV), options=TD3_OPTIONS,
+    main = [Run("td3", t, s, steps, env_kwargs=json.dumps(CHAPTER06_ENV), options=TD3_OPTIONS,
                 default_steps=CHAPTER06_STEPS, **common) for s in (0, 1, 2) for t in PAPER001_TRACKS]
+    unlimited = [Run("td3", t, 0, steps, env_kwargs=json.dumps(UNLIMITED_ENV), options=TD3_OPTIONS, tag="nolimit",
+                     default_steps=CHAPTER06_STEPS, **common) for t in PAPER001_TRACKS]
     collapse = [Run("td3", "austria", s, COLLAPSE_STEPS, env_kwargs=json.dumps(kwargs), options=options, tag=tag,
                     default_steps=COLLAPSE_STEPS, **common)
                 for s in (0, 1) for tag, (kwargs, options) in CHAPTER06_VARIANTS.items()]
+    ablations = [Run("td3", "columbia", s, ABLATION_STEPS, env_kwargs=json.dumps({**CHAPTER06_ENV, **change}),
+                     options=TD3_OPTIONS, tag=tag, default_steps=ABLATION_STEPS, **common)
+                 for s in (0, 1) for tag, change in CHAPTER06_ABLATIONS.items()]
     many = Run("td3", "generated", 0, GENERATED_STEPS, env_id=GENERATED_ID, env_kwargs=json.dumps(CHAPTER06_ENV),
                options=TD3_OPTIONS, default_steps=GENERATED_STEPS, cross_tracks=PAPER001_TRACKS, eval_episodes=5,
                other_settings=(("heldout", HELD_OUT_TRACKS),))
-    # seed 0 of every track first, then the collapse study, the other seeds, and one agent on many tracks
-    return runs[:4] + collapse + runs[4:] + [many]
+    # seeds 0 and 1 of every track first, then the many-track agent, the collapse study, seed 2, the
+    # ablations; the unlimited runs were recorded first (before the limit).
+    return main[:8] + [many] + collapse + main[8:] + ablations + unlimited
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06}

@@ -74,6 +74,13 @@ class VehicleParams:
         """A copy with some parameters multiplied (domain randomisation), e.g. scaled(mu=0.9)."""
         return replace(self, **{k: getattr(self, k) * v for k, v in factors.items()})
 
+    def speed_limited(self, limit_mps: "float | None") -> "VehicleParams":
+        """A copy whose top speeds (forwards and backwards) are at most `limit_mps` (None: unchanged).
+        Paper 001 limited its real car this way (1-3 m/s, its section 7.6) where the grip ran out."""
+        if limit_mps is None:
+            return self
+        return replace(self, v_max=min(self.v_max, limit_mps), v_reverse=min(self.v_reverse, limit_mps))
+
 
 # Paper 001 Table 3.4 geometry (length 0.535, width 0.295, wheelbase 0.330, l_f = l_r, max steer
 # 0.35 rad); mass, inertia, friction, stiffness, steering rate and motor limits are the public
