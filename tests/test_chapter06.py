@@ -84,28 +84,42 @@ def fake_run(root, name, track, laps_on, seed=0, steps=1000, length=(40, 40, 600
 
 def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    baselines = {}
+    for label, lap in (("FTG tuned", 15.0), ("FTG limited", None)):  # the limited one crashes on columbia
+        rows = [{"track": t, "controller": "ftg", "completion_rate": 0.0 if lap is None and t == "columbia" else 1.0,
+                 "mean_lap_time_s": None if t == "columbia" and lap is None else 15.0 + i, "mean_progress": 0.5}
+                for i, t in enumerate(PAPER001_TRACKS)]
+        baselines[tmp_path / f"{label}.json"] = label
+        (tmp_path / f"{label}.json").write_text(json.dumps({"rows": rows}))
+    monkeypatch.setattr(chapter06, "FTG_LABELS", baselines)
     root = tmp_path / "chapter06"
     fake_run(root, "td3_columbia_s0", "columbia", {"columbia", "ciirc"})
     fake_run(root, "td3_columbia_s1", "columbia", set(), seed=1)
     fake_run(root, "td3_austria_s0", "austria", set())
     (root / "td3_columbia_s1" / "eval_best.json").write_text((root / "td3_columbia_s0" / "eval_on_ciirc.json").read_text())
     fake_run(root, "td3_paper_austria_s0", "austria", set())
+    fake_run(root, "td3_nolimit_ciirc_s0", "ciirc", {"ciirc"})
+    fake_run(root, "td3_onescan_columbia_s0", "columbia", set())
     fake_run(root, "td3_generated_s0", "generated", {"ciirc"})
     (root / "td3_generated_s0" / "eval_heldout.json").write_text((root / "td3_generated_s0" / "eval_on_ciirc.json").read_text())
     text = chapter06.report()
     own = next(line for line in text.splitlines() if line.startswith("| columbia |"))
-    ftg = chapter06.ftg_rows()["columbia"]["mean_lap_time_s"]
-    assert own == f"| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | {ftg:.2f} | TD3 |"
+    assert own == "| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | 100 % / 15.00 | 0 % / - | TD3 |"
     row = next(line for line in text.splitlines() if line.startswith("| TD3 columbia |"))
     assert row == ("| TD3 columbia | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "
                    "| 50 % / 62 % / 13.00 ± 0.00 |")
     assert "Unseen tracks: 1 of 6 (training, evaluation) pairs had a lap." in text
     assert "- td3_austria_s0: 33 %" in text  # one of three training episodes ran into the time limit
-    assert "| td3_paper_austria_s0 | paper | 0 % | 0 % |" in text
+    assert "| td3_paper_austria_s0 | paper 001's (1080 ranges in m, 100 Hz, start line, its reward, SB3 defaults) | 0 % | 0 % |" in text
+    unlimited = text[text.index("## Without the speed limit"):text.index("## Standing still")]
+    assert "| ciirc | 1/1 | 100 % | 100 % | 13.00 ± 0.00 |" in unlimited and "| columbia |" not in unlimited
+    # two columbia runs of chapter 06's set-up, one ablation; the log's episodes end at steps 100, 200, 300
+    assert '| chapter 06 | {} | 2 | 0, 0 | 5.0, 5.0 | 2 | - |' in text
+    assert '| onescan | {"frame_stack": 1} | 1 | 0 | 5.0 | 2 | 0 % / 25 % |' in text
     assert ("| td3_generated_s0 | 0 % / 25 % / - | 0 % / 25 % / - | 0 % / 25 % / - | 100 % / 100 % / 13.00 ± 0.00 "
             "| 100 % / 100 % / 13.00 ± 0.00 |") in text
     assert "Not recorded yet:" in text and "td3_ciirc_s2 (not run)" in text
     monkeypatch.setattr(chapter06, "_plot_td3_vs_ftg", lambda main, path: None)  # it drives real checkpoints
     paths = chapter06.figures(tmp_path / "figures")
-    assert {"curves", "cross_track", "collapse"} <= set(paths) and all(p.stat().st_size > 1000 for p in paths.values())
+    assert {"curves", "cross_track", "collapse", "ablations"} <= set(paths) and all(p.stat().st_size > 1000 for p in paths.values())
     assert np.isclose(chapter06.standstill_share(chapter06.runs()[0]), 1 / 3)

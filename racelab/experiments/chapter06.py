@@ -4,7 +4,9 @@ from the recorded runs of `python -m racelab sweep chapter06` (``data/runs/chapt
 Every number comes from a run directory: ``model.json`` (provenance, budget, wall time),
 ``log.csv`` (one row per training episode), ``eval_on_TRACK.json`` (the final model on each of
 the four tracks, 5 episodes from random spawns: the cross-track table) and Follow the Gap's laps
-from ``data/results/baseline_paper001.json`` (chapter 03's baseline, the same spawns' kind).
+from ``data/results/baseline_paper001.json`` (chapter 03's baseline, the same spawns' kind; its own
+top speed is 4 m/s) and ``baseline_paper001_5mps.json`` (the same under chapter 06's speed limit,
+Follow the Gap driving up to it: ``python -m racelab baseline --env-kwargs '{"speed_limit_mps": 5.0}'``).
 """
 from __future__ import annotations
 
@@ -14,12 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
-from racelab.experiments.sweep import CHAPTER06_VARIANTS, PAPER001_TRACKS, recorded_runs, unrecorded_runs
+from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
+                                       SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter06"
 BASELINE = DATA_DIR / "results" / "baseline_paper001.json"
+LIMITED_BASELINE = DATA_DIR / "results" / f"baseline_paper001_{SPEED_LIMIT_MPS:g}mps.json"
+FTG_LABELS = {BASELINE: "FTG (chapter 03, 4 m/s)", LIMITED_BASELINE: f"FTG at {SPEED_LIMIT_MPS:g} m/s"}
 FIGURES = {"curves": "chapter06_learning_curves.png", "cross_track": "chapter06_cross_track.png",
-           "trajectories": "chapter06_td3_vs_ftg.png", "collapse": "chapter06_collapse.png"}
+           "trajectories": "chapter06_td3_vs_ftg.png", "collapse": "chapter06_collapse.png",
+           "ablations": "chapter06_ablations.png"}
 # What paper 001 reports (Sec. 7 and 8.2), beside our numbers.
 PAPER_FINDINGS = (
     "TD3 beat Follow the Gap only on Columbia; FTG failed Austria.",
@@ -27,8 +33,14 @@ PAPER_FINDINGS = (
     "Agents learned to stand still rather than crash (Sec. 7.7.1).",
     "One TD3 collapsed to the action [1, 1] (full throttle, full left) and its reward fell to zero (Sec. 8.2).",
 )
-VARIANT_TAGS = tuple(CHAPTER06_VARIANTS)
+UNLIMITED = "nolimit"
+VARIANT_TAGS = (UNLIMITED, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS)
+COLLAPSE_SETUPS = {"fix": "chapter 06's preprocessing and crash penalty", "nocrash": "the same, paper 001's reward",
+                   "nocrashtanh": "the same, with the pre-activation penalty",
+                   "paper": "paper 001's (1080 ranges in m, 100 Hz, start line, its reward, SB3 defaults)",
+                   "papercrash": "paper 001's with the crash penalty"}
 COLLAPSE_TRACK = "austria"
+ABLATION_TRACK = "columbia"
 GENERATED = "generated"  # the many-track agent's track (racelab/F1TenthGenerated-v0)
 
 
@@ -51,9 +63,16 @@ def _read(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def ftg_rows() -> dict[str, dict]:
-    """Follow the Gap's row of chapter 03's baseline, per track."""
-    return {row["track"]: row for row in json.loads(BASELINE.read_text())["rows"] if row["controller"] == "ftg"}
+def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
+    """Follow the Gap's row of a baseline table (chapter 03's by default), per track; {} if not made yet."""
+    if not path.exists():
+        return {}
+    return {row["track"]: row for row in json.loads(path.read_text())["rows"] if row["controller"] == "ftg"}
+
+
+def ftg_baselines() -> dict[str, dict[str, dict]]:
+    """{label: Follow the Gap's rows}: as tuned in chapter 03, and under chapter 06's speed limit."""
+    return {label: ftg_rows(path) for path, label in FTG_LABELS.items()}
 
 
 def cell(evaluations: list[dict]) -> dict:
@@ -112,12 +131,16 @@ def _lap(c: dict) -> str:
 def report() -> str:
     all_runs = runs()
     main = [r for r in all_runs if r["tag"] == "" and r["track"] != GENERATED]
-    lines = [f"# Chapter 06: TD3 on lidar against Follow the Gap ({len(all_runs)} recorded runs)", ""]
+    unlimited = [r for r in all_runs if r["tag"] == UNLIMITED]
+    lines = [f"# Chapter 06: TD3 on lidar against Follow the Gap ({len(all_runs)} recorded runs)", "",
+             f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
+             f"tagged {UNLIMITED} drive paper 001's unlimited car.", ""]
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    lines += (_budget(all_runs) + _own_track(main) + _cross_table(main) + _many_tracks(all_runs) + _standstill(main)
-              + _collapse(all_runs))
+    lines += (_budget(all_runs) + _own_track(main) + _cross_table(main) + _many_tracks(all_runs)
+              + (_own_track(unlimited, "Without the speed limit (paper 001's car)") if unlimited else [])
+              + _standstill(main + unlimited) + _collapse(all_runs) + _ablations(all_runs))
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
     return "\n".join(lines)
 
@@ -131,29 +154,38 @@ def _budget(all_runs: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def _own_track(main: list[dict]) -> list[str]:
-    ftg = ftg_rows()
-    lines = ["## On the training track (5 episodes per seed from random spawns)", "",
-             "Final model; best model: the checkpoint of the fastest training lap (runs with one).", "",
-             "| track | seeds lapping | completion | progress | TD3 lap (s) | best model: completion / progress / lap "
-             "| FTG lap (s) | faster |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+def _own_track(main: list[dict], title: str = "On the training track") -> list[str]:
+    baselines = ftg_baselines()
+    lines = [f"## {title} (5 episodes per seed from random spawns)", "",
+             "Final model; best model: the checkpoint of the fastest training lap (runs with one). "
+             "Faster: the final model's mean lap against every Follow the Gap that laps there.", "",
+             "| track | seeds lapping | completion | progress | TD3 lap (s) | best model: completion / progress / lap | "
+             + " | ".join(f"{label}: completion / lap" for label in baselines) + " | faster |",
+             "| --- |" + " --- |" * (6 + len(baselines))]
     for track in PAPER001_TRACKS:
         evaluations = [r["cross"][track] for r in main if r["track"] == track and r["cross"][track]]
         if not evaluations:
             continue
-        c, f = cell(evaluations), ftg.get(track)
+        c = cell(evaluations)
         best = [r["eval_best"] for r in main if r["track"] == track and r["eval_best"]]
-        ftg_lap = f["mean_lap_time_s"] if f else None
-        faster = "-" if c["lap_time_s"] is None or ftg_lap is None else ("TD3" if c["lap_time_s"] < ftg_lap else "FTG")
+        ftg = [rows.get(track) for rows in baselines.values()]
+        ftg_laps = [f["mean_lap_time_s"] for f in ftg if f and f["mean_lap_time_s"] is not None]
+        faster = "-" if c["lap_time_s"] is None or not ftg_laps else ("TD3" if c["lap_time_s"] < min(ftg_laps) else "FTG")
         lines.append(f"| {track} | {c['seeds_lapping']}/{c['seeds']} | {_pct(c['completion'])} | {_pct(c['progress'])} | "
                      f"{_lap(c)} | {_summary(cell(best)) + f' (seeds: {len(best)})' if best else '-'} | "
-                     f"{'-' if ftg_lap is None else f'{ftg_lap:.2f}'} | {faster} |")
+                     + " | ".join(_ftg_cell(f) for f in ftg) + f" | {faster} |")
     return lines + [""]
 
 
+def _ftg_cell(row: dict | None) -> str:
+    if row is None:
+        return "-"
+    lap = row["mean_lap_time_s"]
+    return f"{_pct(row['completion_rate'])} / {'-' if lap is None else f'{lap:.2f}'}"
+
+
 def _cross_table(main: list[dict]) -> list[str]:
-    table, ftg = cross_track(main), ftg_rows()
+    table = cross_track(main)
     head = "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |"
     lines = ["## Cross-track: completion / progress / lap time (s)", "", head,
              "| --- |" + " --- |" * len(PAPER001_TRACKS)]
@@ -161,9 +193,9 @@ def _cross_table(main: list[dict]) -> list[str]:
         cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
         if any(cells):
             lines.append(f"| TD3 {trained} | " + " | ".join("-" if c is None else _summary(c) for c in cells) + " |")
-    lines.append("| FTG (chapter 03) | " + " | ".join(
-        f"{_pct(ftg[t]['completion_rate'])} / {_pct(ftg[t]['mean_progress'])} / {ftg[t]['mean_lap_time_s']:.2f}"
-        if t in ftg and ftg[t]["mean_lap_time_s"] else "-" for t in PAPER001_TRACKS) + " |")
+    for label, ftg in ftg_baselines().items():
+        if ftg:
+            lines.append(f"| {label} | " + " | ".join(_ftg_summary(ftg.get(t)) for t in PAPER001_TRACKS) + " |")
     unseen = [c for (a, b), c in table.items() if a != b]
     if unseen:
         lapped = sum(c["completion"] > 0 for c in unseen)
@@ -190,6 +222,17 @@ def _summary(c: dict) -> str:
     return f"{_pct(c['completion'])} / {_pct(c['progress'])} / {_lap(c)}"
 
 
+def _reach(c: dict) -> str:
+    return f"{_pct(c['completion'])} / {_pct(c['progress'])}"
+
+
+def _ftg_summary(row: dict | None) -> str:
+    if row is None:
+        return "-"
+    lap = row["mean_lap_time_s"]
+    return f"{_pct(row['completion_rate'])} / {_pct(min(row['mean_progress'], 1.0))} / {'-' if lap is None else f'{lap:.2f}'}"
+
+
 def _standstill(main: list[dict]) -> list[str]:
     if not main:
         return []
@@ -200,18 +243,50 @@ def _standstill(main: list[dict]) -> list[str]:
 
 
 def _collapse(all_runs: list[dict]) -> list[str]:
-    variants = [r for r in all_runs if r["tag"]]
+    variants = [r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS]
     if not variants:
         return []
-    variants += [r for r in all_runs if not r["tag"] and r["track"] == COLLAPSE_TRACK]  # chapter 06's set-up
-    lines = [f"## The [1, 1] collapse ({COLLAPSE_TRACK})", "",
+    lines = [f"## The [1, 1] collapse ({COLLAPSE_TRACK}, paper 001's car)", "",
+             "Saturated actions: share of evaluation steps with both actions at a bound.", "",
              "| run | set-up | saturated actions | completion | mean return, last 20 episodes |", "| --- | --- | --- | --- | --- |"]
-    for r in variants:
+    for r in sorted(variants, key=lambda r: (list(CHAPTER06_VARIANTS).index(r["tag"]), r["name"])):
         evaluation = r["cross"][COLLAPSE_TRACK] or r["eval"]
         saturation = evaluation.get("action_saturation")
         last = np.mean([float(row["return"]) for row in r["log"][-20:]])
-        lines.append(f"| {r['name']} | {r['tag'] or 'chapter 06'} | {'-' if saturation is None else _pct(saturation)} | "
+        lines.append(f"| {r['name']} | {COLLAPSE_SETUPS[r['tag']]} | {'-' if saturation is None else _pct(saturation)} | "
                      f"{_pct(cell([evaluation])['completion'])} | {last:.1f} |")
+    return lines + [""]
+
+
+def within(run: dict, steps: int) -> list[dict]:
+    """The run's training episodes that ended within its first ``steps`` env steps."""
+    return [row for row in run["log"] if int(row["env_step"]) <= steps]
+
+
+def _ablations(all_runs: list[dict]) -> list[str]:
+    """Chapter 06's set-up against each one-choice ablation, over the first `ABLATION_STEPS` steps."""
+    groups = {"chapter 06": [r for r in all_runs if r["tag"] == "" and r["track"] == ABLATION_TRACK]}
+    groups |= {tag: [r for r in all_runs if r["tag"] == tag] for tag in CHAPTER06_ABLATIONS}
+    if not any(groups[tag] for tag in CHAPTER06_ABLATIONS):
+        return []
+    last = 10_000
+    lines = [f"## Preprocessing ablations ({ABLATION_TRACK}, the first {ABLATION_STEPS} env steps)", "",
+             f"Training laps and the mean return of the episodes ending in the last {last} steps, per seed; "
+             "the ablations' final models evaluated on their track (5 episodes).", "",
+             "| set-up | changed | seeds | training laps | return, last 10k steps | env steps/s | completion / progress |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for tag, chosen in groups.items():
+        if not chosen:
+            continue
+        laps = [sum(row["lap_completed"] == "1" for row in within(r, ABLATION_STEPS)) for r in chosen]
+        horizons = [min(ABLATION_STEPS, r["record"]["steps"]) for r in chosen]
+        returns = [np.mean([float(row["return"]) for row in within(r, h) if int(row["env_step"]) > h - last] or [np.nan])
+                   for r, h in zip(chosen, horizons)]
+        speed = np.mean([r["record"]["env_steps_per_s"] for r in chosen])
+        evaluations = [r["cross"][ABLATION_TRACK] for r in chosen if tag != "chapter 06" and r["cross"][ABLATION_TRACK]]
+        lines.append(f"| {tag} | {json.dumps(CHAPTER06_ABLATIONS.get(tag, {}))} | {len(chosen)} | "
+                     f"{', '.join(map(str, laps))} | {', '.join(f'{x:.1f}' for x in returns)} | {speed:.0f} | "
+                     f"{_reach(cell(evaluations)) if evaluations else '-'} |")
     return lines + [""]
 
 
@@ -226,7 +301,9 @@ def figures(out: str | Path) -> dict[str, Path]:
     paths = {name: out / file for name, file in FIGURES.items()}
     _plot_curves(main, paths["curves"])
     _plot_cross_track(main, paths["cross_track"])
-    _plot_collapse([r for r in all_runs if r["tag"] or r["track"] == COLLAPSE_TRACK], paths["collapse"])
+    _plot_collapse([r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS], paths["collapse"])
+    _plot_ablations([r for r in all_runs if r["tag"] in CHAPTER06_ABLATIONS
+                     or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
     _plot_td3_vs_ftg(main, paths["trajectories"])
     return {k: v for k, v in paths.items() if v.exists()}
 
@@ -292,14 +369,30 @@ def _plot_cross_track(main: list[dict], path: Path) -> None:
 
 
 def _plot_collapse(chosen: list[dict], path: Path) -> None:
+    _plot_runs(chosen, path, f"{COLLAPSE_TRACK}, paper 001's car: the collapse study (episode return, 20-episode mean)")
+
+
+def _plot_ablations(chosen: list[dict], path: Path) -> None:
+    if any(r["tag"] for r in chosen):
+        _plot_runs(chosen, path, f"{ABLATION_TRACK}: chapter 06's set-up and its ablations (episode return, "
+                                 "20-episode mean)", ABLATION_STEPS)
+
+
+def _plot_runs(chosen: list[dict], path: Path, title: str, steps: int | None = None) -> None:
+    """Each run's smoothed learning curve (up to ``steps``), one colour per set-up."""
     import matplotlib.pyplot as plt
 
-    if not any(r["tag"] for r in chosen):
+    if not chosen:
         return
+    tags = sorted({r["tag"] for r in chosen})
+    colours = {tag: plt.cm.tab10(i) for i, tag in enumerate(tags)}
     fig, ax = plt.subplots(figsize=(8, 4))
     for r in sorted(chosen, key=lambda r: r["name"]):
-        ax.plot(*_smoothed(r), lw=1.0, label=r["name"])
-    ax.set_title(f"{COLLAPSE_TRACK}: the collapse study and chapter 06's runs (episode return, 20-episode mean)")
+        x, y = _smoothed(r)
+        keep = x <= (steps or x.max(initial=0))
+        first = r is min((q for q in chosen if q["tag"] == r["tag"]), key=lambda q: q["name"])
+        ax.plot(x[keep], y[keep], lw=1.0, color=colours[r["tag"]], label=(r["tag"] or "chapter 06") if first else None)
+    ax.set_title(title)
     ax.set_xlabel("env steps")
     ax.legend(fontsize=7)
     _save(fig, path)
@@ -317,23 +410,23 @@ def _plot_td3_vs_ftg(main: list[dict], path: Path) -> None:
 
     panels = []
     for track in PAPER001_TRACKS:
-        lapping = [(r, e) for r in main if r["track"] == track and r["cross"][track]
+        lapping = [(r, k, e) for r in main if r["track"] == track and r["cross"][track]
                    for k, e in enumerate(r["cross"][track]["episodes"]) if e["completed"]]
         if not lapping:
             continue
-        run, _ = min(lapping, key=lambda pair: pair[1]["lap_time_s"])
+        run, k, _ = min(lapping, key=lambda item: item[2]["lap_time_s"])
         evaluation = run["cross"][track]
-        k = next(i for i, e in enumerate(evaluation["episodes"]) if e["completed"])
         agent = load_agent(run["directory"] / "model.pt")
         env_id, kwargs = env_from_metadata(run["directory"] / "model.json", run["record"])
         episode = rollout(gym.make(env_id, **kwargs), lambda o, i: agent.act(o, deterministic=True),
                           seed=evaluation["seed"] + k)
-        ftg_env = gym.make("racelab/F1Tenth-v0", track=track, spawn="random")
+        limit = kwargs.get("speed_limit_mps")
+        ftg_env = gym.make("racelab/F1Tenth-v0", track=track, spawn="random", speed_limit_mps=limit)
         policy, _ = controller_policy("ftg", ftg_env)
         ftg = rollout(ftg_env, policy, seed=evaluation["seed"] + k)
         panels += [(f"TD3 {run['name']}: " + (f"{episode.lap_time:.2f} s" if episode.completed else "no lap"),
                     [episode], ftg_env.unwrapped.track),
-                   ("Follow the Gap: " + (f"{ftg.lap_time:.2f} s" if ftg.completed else "no lap"), [ftg],
-                    ftg_env.unwrapped.track)]
+                   (f"Follow the Gap{'' if limit is None else f' at {limit:g} m/s'}: "
+                    + (f"{ftg.lap_time:.2f} s" if ftg.completed else "no lap"), [ftg], ftg_env.unwrapped.track)]
     if panels:
         plot_trajectories(None, panels, str(path), columns=2)
