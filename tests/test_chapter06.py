@@ -109,7 +109,7 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert row == ("| TD3 columbia | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "
                    "| 50 % / 62 % / 13.00 ± 0.00 |")
     assert "Unseen tracks: 1 of 6 (training, evaluation) pairs had a lap." in text
-    assert "- td3_austria_s0: 33 %" in text  # one of three training episodes ran into the time limit
+    assert "td3_austria_s0 33 %" in text  # one of three training episodes ran into the time limit
     assert "| td3_paper_austria_s0 | paper 001's (1080 ranges in m, 100 Hz, start line, its reward, SB3 defaults) | 0 % | 0 % |" in text
     unlimited = text[text.index("## Without the speed limit"):text.index("## Standing still")]
     assert "| ciirc | 1/1 | 100 % | 100 % | 13.00 ± 0.00 |" in unlimited and "| columbia |" not in unlimited

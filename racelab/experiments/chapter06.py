@@ -140,7 +140,7 @@ def report() -> str:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += (_budget(all_runs) + _own_track(main) + _cross_table(main) + _many_tracks(all_runs)
               + (_own_track(unlimited, "Without the speed limit (paper 001's car)") if unlimited else [])
-              + _standstill(main + unlimited) + _collapse(all_runs) + _ablations(all_runs))
+              + _standstill(all_runs) + _collapse(all_runs) + _ablations(all_runs))
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
     return "\n".join(lines)
 
@@ -233,12 +233,14 @@ def _ftg_summary(row: dict | None) -> str:
     return f"{_pct(row['completion_rate'])} / {_pct(min(row['mean_progress'], 1.0))} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
-def _standstill(main: list[dict]) -> list[str]:
-    if not main:
+def _standstill(chosen: list[dict]) -> list[str]:
+    if not chosen:
         return []
-    shares = {r["name"]: standstill_share(r) for r in main}
-    lines = ["## Standing still", "", "Share of training episodes that reached the time limit without a lap:", ""]
-    lines += [f"- {name}: {_pct(share)}" for name, share in shares.items()]
+    lines = ["## Standing still", "", "Share of training episodes that reached the time limit without a lap, by set-up:",
+             ""]
+    for tag in sorted({r["tag"] for r in chosen}, key=lambda t: (t != "", t)):
+        shares = ", ".join(f"{r['name']} {_pct(standstill_share(r))}" for r in chosen if r["tag"] == tag)
+        lines.append(f"- {tag or 'chapter 06'}: {shares}")
     return lines + [""]
 
 

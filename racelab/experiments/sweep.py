@@ -160,9 +160,9 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     many = Run("td3", "generated", 0, GENERATED_STEPS, env_id=GENERATED_ID, env_kwargs=json.dumps(CHAPTER06_ENV),
                options=TD3_OPTIONS, default_steps=GENERATED_STEPS, cross_tracks=PAPER001_TRACKS, eval_episodes=5,
                other_settings=(("heldout", HELD_OUT_TRACKS),))
-    # seeds 0 and 1 of every track first, then the many-track agent, the collapse study, seed 2, the
-    # ablations; the unlimited runs were recorded first (before the limit).
-    return main[:8] + [many] + collapse + main[8:] + ablations + unlimited
+    # seed 0 of every track first, then the collapse study, seed 1, the many-track agent, seed 2 and
+    # the ablations; the unlimited runs were recorded first (before the limit).
+    return main[:4] + collapse + main[4:8] + [many] + main[8:] + ablations + unlimited
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06}
