@@ -146,11 +146,13 @@ def report() -> str:
 
 
 def _budget(all_runs: list[dict]) -> list[str]:
-    lines = ["## Budget", "", "| run | env steps | wall (min) | env steps/s | commit |", "| --- | --- | --- | --- | --- |"]
+    lines = ["## Budget", "", "| run | env steps | wall (min) | env steps/s | first training lap (step) | commit |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for r in all_runs:
         rec = r["record"]
+        first = rec.get("first_lap_step")
         lines.append(f"| {r['name']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
-                     f"{rec.get('commit', '?')[:8]} |")
+                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
     return lines + [""]
 
 
