@@ -1,5 +1,6 @@
 """Small pieces shared by the agents: replay buffer, MLP and Q network builders, frozen parameters,
-Polyak averaging, evaluation, seeding, checkpoints, and a collector that turns any Gymnasium policy into a demonstration set.
+Polyak averaging, evaluation, seeding, checkpoints (their config and space fields checked), the
+training logs (log.csv, losses.csv), and a collector that turns any Gymnasium policy into a demonstration set.
 
 Demonstration set (the format every agent here accepts): a dict of numpy arrays, one row per
 transition ``(o, a, r, o', d)``::
@@ -16,9 +17,12 @@ transition ``(o, a, r, o', d)``::
 """
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 from contextlib import contextmanager
+from dataclasses import fields
 from pathlib import Path
 from typing import Callable
 
@@ -27,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from racelab.atomic import atomic_write
+from racelab.atomic import append_line, atomic_write, truncate, write_text
 from racelab.rollout import TRANSITION_KEYS, record_transitions, rollout
 
 DEMO_KEYS = (*TRANSITION_KEYS, "episode_id")
@@ -324,3 +328,136 @@ def load_checkpoint(path, kind: str | None, keys=(), state_dicts=(), data: dict 
         if name not in ckpt["state_dicts"]:
             raise ValueError(f"checkpoint {path} is missing the key 'state_dicts.{name}'")
     return ckpt
+
+
+CSV_COLUMNS = ("env_step", "episode", "return", "length", "lap_completed", "lap_time_s", "wall_s")
+MAX_LAYERS = 8
+MAX_SPACE_SIZE = 10**6  # entries of an observation or action vector
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoint fields, checked
+# ----------------------------------------------------------------------------------------------
+def _config_value_ok(f, value) -> bool:
+    """`value` has the type of config field `f` and lies within its metadata "min"/"max" (or among
+    its "choices"), the bounds the `train` options use too: a stranger's checkpoint cannot ask for
+    a layer 10^9 wide."""
+    default, low, high = f.default, f.metadata.get("min", -math.inf), f.metadata.get("max", math.inf)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, str):
+        return value in f.metadata.get("choices", (default,))
+    if isinstance(default, tuple):
+        return (isinstance(value, (tuple, list)) and 1 <= len(value) <= MAX_LAYERS
+                and all(isinstance(v, int) and not isinstance(v, bool) and low <= v <= high for v in value))
+    if value is None:
+        return default is None
+    if isinstance(default, int):
+        return number and int(value) == value and low <= value <= high
+    return number and math.isfinite(value) and low <= value <= high
+
+
+def config_from_checkpoint(path, values, config_class):
+    """A ``config_class`` (a dataclass of hyper-parameters) from a checkpoint's config dict, every
+    field's type and bounds checked."""
+    known = {f.name: f for f in fields(config_class)}
+    if not isinstance(values, dict) or not set(values) <= set(known):
+        raise ValueError(f"checkpoint {path} has unknown config keys "
+                         f"{sorted(set(values) - set(known)) if isinstance(values, dict) else values!r}")
+    for name, value in values.items():
+        f = known[name]
+        if not _config_value_ok(f, value):
+            bounds = f" within [{f.metadata.get('min', '-inf')}, {f.metadata.get('max', 'inf')}]"
+            raise ValueError(f"checkpoint {path}: config {name} = {value!r} is not a valid "
+                             f"{type(f.default).__name__}{bounds if 'min' in f.metadata else ''}")
+    return config_class(**{k: tuple(int(x) for x in v) if isinstance(known[k].default, tuple) else v
+                           for k, v in values.items()})
+
+
+def box_from_checkpoint(path, name: str, spec) -> gym.spaces.Box:
+    """The Box space a checkpoint records as {low, high, dtype}, checked: float or uint8 dtype, equal shapes,
+    at most `MAX_SPACE_SIZE` entries, no NaN, low <= high."""
+    try:
+        low, high = np.asarray(spec["low"], np.float64), np.asarray(spec["high"], np.float64)
+        dtype = {"float32": np.float32, "float64": np.float64, "uint8": np.uint8}[spec["dtype"]]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"checkpoint {path}: its {name} space is not a Box of float32, float64 or uint8 "
+                         f"{{low, high, dtype}} ({type(err).__name__}: {err})") from err
+    if low.shape != high.shape or low.ndim == 0 or low.size > MAX_SPACE_SIZE or np.isnan(low).any() \
+            or np.isnan(high).any() or (low > high).any() or (dtype is np.uint8 and (low.min() < 0 or high.max() > 255)):
+        raise ValueError(f"checkpoint {path}: its {name} space (low shape {low.shape}, high shape {high.shape}) needs "
+                         f"equal shapes of 1 to {MAX_SPACE_SIZE} entries and low <= high without NaN (uint8: 0 to 255)")
+    return gym.spaces.Box(low.astype(dtype), high.astype(dtype), dtype=dtype)
+
+
+MAX_DISCRETE = 10**6  # actions of a Discrete space a checkpoint may record
+MAX_DICT_KEYS = 32
+
+
+def space_spec(space: gym.Space) -> dict:
+    """A Box, Discrete or Dict (of Boxes) space as plain data for a checkpoint: {low, high, dtype},
+    {discrete: n} or {dict: {key: spec}}; `space_from_checkpoint` reads it back."""
+    if isinstance(space, gym.spaces.Box):
+        return {"low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
+    if isinstance(space, gym.spaces.Discrete) and space.start == 0:
+        return {"discrete": int(space.n)}
+    if isinstance(space, gym.spaces.Dict) and all(isinstance(s, gym.spaces.Box) for s in space.values()):
+        return {"dict": {key: space_spec(s) for key, s in space.items()}}
+    raise ValueError(f"cannot record the space {space} in a checkpoint: use a Box, a Discrete(n) or a Dict of Boxes")
+
+
+def space_from_checkpoint(path, name: str, spec) -> gym.Space:
+    """The space `space_spec` recorded, checked like `box_from_checkpoint`: at most `MAX_DISCRETE`
+    actions, at most `MAX_DICT_KEYS` string keys of Boxes."""
+    if isinstance(spec, dict) and set(spec) == {"discrete"}:
+        n = spec["discrete"]
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_DISCRETE:
+            raise ValueError(f"checkpoint {path}: its {name} space Discrete({n!r}) needs 1 to {MAX_DISCRETE} actions")
+        return gym.spaces.Discrete(n)
+    if isinstance(spec, dict) and set(spec) == {"dict"}:
+        parts = spec["dict"]
+        if not (isinstance(parts, dict) and 1 <= len(parts) <= MAX_DICT_KEYS and all(isinstance(k, str) for k in parts)):
+            raise ValueError(f"checkpoint {path}: its {name} space is not a Dict of 1 to {MAX_DICT_KEYS} named Boxes")
+        return gym.spaces.Dict({key: box_from_checkpoint(path, f"{name}[{key!r}]", part) for key, part in parts.items()})
+    return box_from_checkpoint(path, name, spec)
+
+
+# ----------------------------------------------------------------------------------------------
+# Training logs
+# ----------------------------------------------------------------------------------------------
+def _csv_line(columns, row: dict | None = None) -> str:
+    text = io.StringIO()
+    if row is None:
+        csv.writer(text).writerow(columns)
+    else:
+        csv.DictWriter(text, columns).writerow(row)
+    return text.getvalue()
+
+
+class TrainingLogs:
+    """``log.csv`` (`CSV_COLUMNS`) and ``losses.csv`` beside it (the agent's ``LOSS_COLUMNS``), appended
+    one whole line at a time; a resumed run cuts them back to the lengths its resume checkpoint recorded."""
+
+    def __init__(self, log_csv, loss_columns):
+        self.files = () if log_csv is None else ((Path(log_csv), CSV_COLUMNS),
+                                                  (Path(log_csv).with_name("losses.csv"), tuple(loss_columns)))
+
+    def start(self) -> None:
+        for path, columns in self.files:
+            write_text(path, _csv_line(columns))
+
+    def write(self, row: dict, loss_row: dict | None) -> None:
+        for (path, columns), values in zip(self.files, (row, loss_row)):
+            if values is not None:
+                append_line(path, _csv_line(columns, values))
+
+    def sizes(self) -> list[int]:
+        return [path.stat().st_size for path, _ in self.files]
+
+    def restore(self, sizes: list[int], resume_file) -> None:
+        for (path, _), size in zip(self.files, sizes):
+            if not path.exists() or path.stat().st_size < size:
+                raise ValueError(f"{path} is shorter than resume checkpoint {resume_file} recorded ({size} bytes): "
+                                 "the log was edited or replaced; start the run again")
+            truncate(path, size)

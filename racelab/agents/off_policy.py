@@ -13,12 +13,9 @@
 """
 from __future__ import annotations
 
-import csv
-import io
-import math
 import random
 import time
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
@@ -27,70 +24,14 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from racelab.agents.common import first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint, seed_everything
-from racelab.atomic import append_line, atomic_write, truncate, write_text
-
-CSV_COLUMNS = ("env_step", "episode", "return", "length", "lap_completed", "lap_time_s", "wall_s")
-MAX_LAYERS = 8
-MAX_SPACE_SIZE = 10**6  # entries of an observation or action vector
-
+from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, config_from_checkpoint,  # noqa: F401
+                                   first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint,
+                                   seed_everything, space_spec)
+from racelab.atomic import atomic_write
 
 # ----------------------------------------------------------------------------------------------
 # Checkpoint fields, checked
 # ----------------------------------------------------------------------------------------------
-def _config_value_ok(f, value) -> bool:
-    """`value` has the type of config field `f` and lies within its metadata "min"/"max" (or among
-    its "choices"), the bounds the `train` options use too: a stranger's checkpoint cannot ask for
-    a layer 10^9 wide."""
-    default, low, high = f.default, f.metadata.get("min", -math.inf), f.metadata.get("max", math.inf)
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if isinstance(default, bool):
-        return isinstance(value, bool)
-    if isinstance(default, str):
-        return value in f.metadata.get("choices", (default,))
-    if isinstance(default, tuple):
-        return (isinstance(value, (tuple, list)) and 1 <= len(value) <= MAX_LAYERS
-                and all(isinstance(v, int) and not isinstance(v, bool) and low <= v <= high for v in value))
-    if value is None:
-        return default is None
-    if isinstance(default, int):
-        return number and int(value) == value and low <= value <= high
-    return number and math.isfinite(value) and low <= value <= high
-
-
-def config_from_checkpoint(path, values, config_class):
-    """A ``config_class`` (a dataclass of hyper-parameters) from a checkpoint's config dict, every
-    field's type and bounds checked."""
-    known = {f.name: f for f in fields(config_class)}
-    if not isinstance(values, dict) or not set(values) <= set(known):
-        raise ValueError(f"checkpoint {path} has unknown config keys "
-                         f"{sorted(set(values) - set(known)) if isinstance(values, dict) else values!r}")
-    for name, value in values.items():
-        f = known[name]
-        if not _config_value_ok(f, value):
-            bounds = f" within [{f.metadata.get('min', '-inf')}, {f.metadata.get('max', 'inf')}]"
-            raise ValueError(f"checkpoint {path}: config {name} = {value!r} is not a valid "
-                             f"{type(f.default).__name__}{bounds if 'min' in f.metadata else ''}")
-    return config_class(**{k: tuple(int(x) for x in v) if isinstance(known[k].default, tuple) else v
-                           for k, v in values.items()})
-
-
-def box_from_checkpoint(path, name: str, spec) -> gym.spaces.Box:
-    """The Box space a checkpoint records as {low, high, dtype}, checked: float dtype, equal shapes,
-    at most `MAX_SPACE_SIZE` entries, no NaN, low <= high."""
-    try:
-        low, high = np.asarray(spec["low"], np.float64), np.asarray(spec["high"], np.float64)
-        dtype = {"float32": np.float32, "float64": np.float64}[spec["dtype"]]
-    except (KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"checkpoint {path}: its {name} space is not a Box of float32 or float64 "
-                         f"{{low, high, dtype}} ({type(err).__name__}: {err})") from err
-    if low.shape != high.shape or low.ndim == 0 or low.size > MAX_SPACE_SIZE or np.isnan(low).any() \
-            or np.isnan(high).any() or (low > high).any():
-        raise ValueError(f"checkpoint {path}: its {name} space (low shape {low.shape}, high shape {high.shape}) needs "
-                         f"equal shapes of 1 to {MAX_SPACE_SIZE} entries and low <= high without NaN")
-    return gym.spaces.Box(low.astype(dtype), high.astype(dtype), dtype=dtype)
-
-
 def finite_number(value) -> bool:
     return (isinstance(value, (float, int, torch.Tensor)) and torch.as_tensor(value).numel() == 1
             and bool(torch.isfinite(torch.as_tensor(value)).all()))
@@ -182,8 +123,7 @@ class OffPolicyAgent:
 
     def save(self, path, metadata: dict | None = None) -> Path:
         """Save config, networks, optimisers, `scalars` and spaces (not the replay buffer)."""
-        spaces = {name: {"low": s.low.tolist(), "high": s.high.tolist(), "dtype": str(s.dtype)}
-                  for name, s in (("observation", self.observation_space), ("action", self.action_space))}
+        spaces = {"observation": space_spec(self.observation_space), "action": space_spec(self.action_space)}
         return save_checkpoint(path, self.kind, asdict(self.config),
                                {n: getattr(self, n).state_dict() for n in self._modules()}, metadata, spaces=spaces,
                                **self.scalars())
@@ -234,43 +174,6 @@ class OffPolicyAgent:
 # Logs and resume checkpoints
 # ----------------------------------------------------------------------------------------------
 RESUME_FORMAT = "racelab-resume"
-
-
-def _csv_line(columns, row: dict | None = None) -> str:
-    text = io.StringIO()
-    if row is None:
-        csv.writer(text).writerow(columns)
-    else:
-        csv.DictWriter(text, columns).writerow(row)
-    return text.getvalue()
-
-
-class TrainingLogs:
-    """``log.csv`` (`CSV_COLUMNS`) and ``losses.csv`` beside it (the agent's ``LOSS_COLUMNS``), appended
-    one whole line at a time; a resumed run cuts them back to the lengths its resume checkpoint recorded."""
-
-    def __init__(self, log_csv, loss_columns):
-        self.files = () if log_csv is None else ((Path(log_csv), CSV_COLUMNS),
-                                                  (Path(log_csv).with_name("losses.csv"), tuple(loss_columns)))
-
-    def start(self) -> None:
-        for path, columns in self.files:
-            write_text(path, _csv_line(columns))
-
-    def write(self, row: dict, loss_row: dict | None) -> None:
-        for (path, columns), values in zip(self.files, (row, loss_row)):
-            if values is not None:
-                append_line(path, _csv_line(columns, values))
-
-    def sizes(self) -> list[int]:
-        return [path.stat().st_size for path, _ in self.files]
-
-    def restore(self, sizes: list[int], resume_file) -> None:
-        for (path, _), size in zip(self.files, sizes):
-            if not path.exists() or path.stat().st_size < size:
-                raise ValueError(f"{path} is shorter than resume checkpoint {resume_file} recorded ({size} bytes): "
-                                 "the log was edited or replaced; start the run again")
-            truncate(path, size)
 
 
 def loss_row(step: int, episode: int, losses: dict[str, list[float]], columns) -> dict | None:
