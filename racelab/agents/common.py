@@ -256,6 +256,16 @@ def first_lap_time(info: dict) -> float | None:
     return float(laps[0]) if laps else None
 
 
+def episode_row(step: int, episode: int, ep_return: float, ep_length: int, info: dict, wall_s: float) -> dict:
+    """A finished episode's log.csv row (`CSV_COLUMNS`) from its last step's ``info``; the lap columns
+    are empty when the env does not report ``lap_times``."""
+    lap_time = first_lap_time(info)
+    reports_laps = "lap_times" in info
+    return {"env_step": step, "episode": episode, "return": ep_return, "length": ep_length,
+            "lap_completed": int(lap_time is not None) if reports_laps else "",
+            "lap_time_s": lap_time if lap_time is not None else "", "wall_s": round(wall_s, 3)}
+
+
 def collect_demonstrations(policy: Callable, env: gym.Env, episodes: int, seed: int = 0) -> dict:
     """Run ``policy(obs) -> action`` for ``episodes`` episodes into a demonstration set; episode
     ``e`` starts from ``env.reset(seed=seed + e)``."""

@@ -25,6 +25,7 @@ import torch
 from tqdm.auto import tqdm
 
 from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, config_from_checkpoint,  # noqa: F401
+                                   episode_row,
                                    first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint,
                                    seed_everything, space_spec)
 from racelab.atomic import atomic_write
@@ -282,13 +283,8 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
                         losses.setdefault(key, []).append(value)
 
             if terminated or truncated:
-                lap_time = first_lap_time(info)
-                reports_laps = "lap_times" in info
-                row = {"env_step": step, "episode": episode, "return": ep_return, "length": ep_length,
-                       "lap_completed": int(lap_time is not None) if reports_laps else "",
-                       "lap_time_s": lap_time if lap_time is not None else "",
-                       "wall_s": round(time.perf_counter() - start, 3)}
-                agent.end_episode(episode, lap_time)
+                row = episode_row(step, episode, ep_return, ep_length, info, time.perf_counter() - start)
+                agent.end_episode(episode, first_lap_time(info))
                 history.append(row)
                 logs.write(row, loss_row(step, episode, losses, agent.LOSS_COLUMNS))
                 bar.set_postfix(episode=episode, ret=f"{ep_return:.1f}")
