@@ -229,21 +229,25 @@ def cmd_demos(args) -> int:
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """One option per field of `racelab.agents.sac.SACConfig` and `racelab.agents.td3.TD3Config`
-    (but `variant`: the algorithm sets it), named after the field, with the help text and bounds of
-    the field's metadata (a field both have, such as ``gamma``, is one option). An option left out
-    keeps the dataclass default; one the algorithm's agent lacks is refused by `train_run`."""
+    """One option per field of `racelab.agents.sac.SACConfig`, `racelab.agents.td3.TD3Config` and
+    `racelab.agents.ppo.PPOConfig` (but `variant`: the algorithm sets it), named after the field, with
+    the help text and bounds (or choices) of the field's metadata (a field several have, such as
+    ``gamma``, is one option, its help naming each default). An option left out keeps the dataclass
+    default; one the algorithm's agent lacks is refused by `train_run`."""
     import types
     import typing
     from dataclasses import fields
 
+    from racelab.agents.ppo import PPOConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
-    group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py) and TD3Config "
-                                      "(racelab/agents/td3.py); each defaults to the dataclass' value")
+    group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py), TD3Config "
+                                      "(racelab/agents/td3.py) and PPOConfig (racelab/agents/ppo.py); each defaults "
+                                      "to the dataclass' value")
+    classes = {SACConfig: "", TD3Config: "td3", PPOConfig: "ppo"}
     seen = {"variant"}
-    for config_class in (SACConfig, TD3Config):
+    for config_class, owner in classes.items():
         hints = typing.get_type_hints(config_class)
         for f in fields(config_class):
             if f.name in seen:
@@ -256,11 +260,15 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                 kind, extra = typing.get_args(kind)[0], {"nargs": "+"}
             if kind is bool:
                 extra = {"action": argparse.BooleanOptionalAction}
+            elif kind is str:
+                extra = {"choices": f.metadata["choices"]}
             else:
                 extra["type"] = bounded(kind, f.metadata.get("min"), f.metadata.get("max"))
                 extra["metavar"] = f.name.upper()
-            owner = "" if config_class is SACConfig else "td3: "
-            help_text = f"{owner}{f.metadata['help']} (default: {f.default})".replace("%", "%%")
+            others = [(name, g.default) for cls, name in classes.items() if cls is not config_class
+                      for g in fields(cls) if g.name == f.name and name]
+            defaults = "; ".join([f"default: {f.default}"] + [f"{name}: {d}" for name, d in others if d != f.default])
+            help_text = f"{owner + ': ' if owner else ''}{f.metadata['help']} ({defaults})".replace("%", "%%")
             group.add_argument(f"--{f.name.replace('_', '-')}", *CONFIG_ALIASES.get(f.name, ()),
                                dest=f"config.{f.name}", default=argparse.SUPPRESS, help=help_text, **extra)
 
@@ -413,9 +421,9 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=npz_file, required=True, help="output .npz file (its record: the same name, .json)")
     p.set_defaults(func=cmd_demos)
 
-    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000) or TD3 (paper 001)",
+    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000), TD3 (paper 001) or PPO (paper 002)",
                        late_options=add_config_options)
-    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d or td3")
+    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3 or ppo")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
                    "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode")

@@ -276,6 +276,34 @@ def test_every_td3config_field_is_a_train_option_and_a_foreign_field_is_refused(
     assert run_cli(capsys, "train", "td3", "--out", str(tmp_path / "r"), "--env-kwargs", "[1, 2]")[0] == 2
 
 
+def test_every_ppoconfig_field_is_a_train_option_and_a_foreign_field_is_refused(capsys, work, tmp_path):
+    from dataclasses import fields
+
+    from racelab.agents.ppo import PPOConfig
+    from racelab.experiments.training import agent_config
+
+    status, _, err = run_cli(capsys, "train", "ppo", "--out", str(tmp_path / "run"), "--env", "racelab/DeepRacer-v0",
+                             "--track", "reinvent2019_wide", "--env-kwargs", '{"discrete_actions": true}',
+                             "--clip-coef", "0.1", "--rollout-steps", "256", "--cnn-channels", "16", "32", "32",
+                             "--vector", "async", "--num-envs", "2", "--no-normalize-advantage")
+    assert status == 0, err
+    (name, args, kwargs), = work
+    assert args[:3] == ("ppo", "racelab/DeepRacer-v0", "reinvent2019_wide")
+    assert kwargs["env_kwargs"] == {"discrete_actions": True}
+    config = {k: v for k, v in kwargs.items() if k not in ("demos", "replace", "env_kwargs")}
+    assert agent_config("ppo", config) == PPOConfig(clip_coef=0.1, rollout_steps=256, cnn_channels=(16, 32, 32),
+                                                    vector="async", num_envs=2, normalize_advantage=False)
+    train = cli.build_parser()._subparsers._group_actions[0].choices["train"]
+    train.parse_args(["ppo", "--out", str(tmp_path)])  # the config options are added on first use
+    assert {f"config.{f.name}" for f in fields(PPOConfig)} <= {action.dest for action in train._actions}
+    with pytest.raises(ValueError, match=r"ppo has no option --policy-delay \(PPOConfig fields: rollout_steps"):
+        agent_config("ppo", {"policy_delay": 2})
+    with pytest.raises(ValueError, match="td3 has no option --clip-coef"):
+        agent_config("td3", {"clip_coef": 0.2})
+    status, _, err = run_cli(capsys, "train", "ppo", "--out", str(tmp_path / "r"), "--vector", "gpu")
+    assert status == 2 and "invalid choice: 'gpu'" in err
+
+
 def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, tmp_path):
     assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
     (_, _, kwargs), = work

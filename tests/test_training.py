@@ -33,7 +33,7 @@ def test_sac_d_uses_the_dense_reward_from_the_racing_line():
 
 def test_bad_algorithm_or_missing_demonstrations_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="valid: sac, sacfd"):
-        train_run("ppo", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path)
+        train_run("dqn", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path)
     with pytest.raises(FileNotFoundError, match="no such demonstration file"):
         train_run("sacfd", "racelab/SparseRace-v0", "monza", 10, 0, tmp_path, demos=tmp_path / "none.npz")
     with pytest.raises(FileNotFoundError):
@@ -161,3 +161,17 @@ def test_a_rerun_with_another_configuration_is_refused_unless_replace_and_keeps_
                        replace=True)
     assert record["steps"] == 300 and record["run"]["steps"] == 300
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv", "model.json", "model.pt"]  # no stale best/eval
+
+
+def test_ppo_trains_on_deepracer_with_discrete_actions_and_evaluates_in_another_mode(tmp_path):
+    out = tmp_path / "ppo"
+    record = train_run("ppo", "racelab/DeepRacer-v0", "reinvent2019_wide", steps=128, seed=0, out=out,
+                       progress=False, env_kwargs={"discrete_actions": True}, rollout_steps=64, epochs=1,
+                       cnn_channels=(8, 16, 16), fusion_dim=64, resume_every=64)
+    assert record["algorithm"] == "ppo" and record["env_kwargs"]["discrete_actions"] is True
+    assert (out / "losses.csv").read_text().splitlines()[0].startswith("env_step,update,policy_loss")
+    assert not (out / "in_progress").exists()
+    result = evaluate_checkpoint(out / "model.pt", episodes=1, track="new_york", env_kwargs={"mode": "head_to_bot"})
+    assert result["track"] == "new_york" and result["action_saturation"] is None and len(result["returns"]) == 1
+    with pytest.raises(ValueError, match="unknown DeepRacer mode 'race'"):
+        evaluate_checkpoint(out / "model.pt", episodes=1, env_kwargs={"mode": "race"})

@@ -99,9 +99,8 @@ def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **k
     at 0.4 m/s). `discrete_actions`: wrap in `DiscreteActions` with paper 002 Table 1's three
     actions. Other keywords override `DEEPRACER` (any `RaceEnv` argument).
     """
-    _check_flag("discrete_actions", discrete_actions)
-    if not isinstance(mode, str) or mode not in DEEPRACER_MODES:
-        raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
+    check_flag("discrete_actions", discrete_actions)
+    check_deepracer_mode(mode)
     env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
     return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
 
@@ -116,7 +115,7 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, **kwargs):
     `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions. Other keywords
     override `TILES` (any `RaceEnv` argument).
     """
-    _check_flag("discrete_actions", discrete_actions)
+    check_flag("discrete_actions", discrete_actions)
     config = {**TILES, **kwargs}
     track = load_track(config["track"])
     config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
@@ -138,6 +137,11 @@ def stacked(env, frame_stack, setup: str):
     return FrameStackObservation(env, frame_stack) if frame_stack > 1 else env
 
 
-def _check_flag(name: str, value) -> None:
+def check_deepracer_mode(mode) -> None:
+    if not isinstance(mode, str) or mode not in DEEPRACER_MODES:
+        raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
+
+
+def check_flag(name: str, value) -> None:
     if not isinstance(value, bool):
         raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be True or False")
