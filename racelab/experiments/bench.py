@@ -81,6 +81,65 @@ def generated_track_resets(resets: int, seed: int = 0) -> dict:
             "cpu_ms_per_reset_p90": round(float(np.percentile(ms, 90)), 1), "resets": resets}
 
 
+VECTOR_CASES = {f"deepracer_{vector}{n}": (vector, n) for vector, n in
+                (("sync", 1), ("sync", 2), ("sync", 4), ("async", 2), ("async", 4))}
+PPO_CASES = {f"ppo_{vector}{n}": (vector, n) for vector, n in (("sync", 1), ("sync", 2), ("sync", 4), ("async", 2))}
+DEEPRACER_DISCRETE = ("racelab/DeepRacer-v0", {"discrete_actions": True})
+
+
+def load_average() -> float:
+    import os
+
+    return round(os.getloadavg()[0], 2)
+
+
+def vector_env_steps_per_second(vector: str, num_envs: int, steps: int, seed: int = 0) -> dict:
+    """DeepRacer-v0 (discrete actions) in the vector env PPO trains with (`racelab.agents.ppo.make_vector_env`:
+    Sync or Async, no autoreset, an ended episode reset by mask as `ppo.train` does), random actions
+    drawn before the clock starts; env steps per second over all envs."""
+    from racelab.agents import ppo
+
+    env_id, kwargs = DEEPRACER_DISCRETE
+    envs = ppo.make_vector_env(lambda: gym.make(env_id, **kwargs), ppo.PPOConfig(num_envs=num_envs, vector=vector))
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps // num_envs + 50)]
+    envs.reset(seed=seed)
+    load, start = load_average(), time.perf_counter()
+    for i, action in enumerate(actions):
+        if i == 50:  # the first 50 vector steps warm up
+            load, start = load_average(), time.perf_counter()
+        _, _, terminated, truncated, _ = envs.step(action)
+        done = terminated | truncated
+        if done.any():
+            envs.reset(options={"reset_mask": done})
+    elapsed = time.perf_counter() - start
+    envs.close()
+    n = (len(actions) - 50) * num_envs
+    return {"steps_per_s": round(n / elapsed, 1), "us_per_step": round(1e6 * elapsed / n, 2), "steps": n,
+            "load_average_1min": [load, load_average()]}
+
+
+def ppo_steps_per_second(vector: str, num_envs: int, steps: int, seed: int = 0) -> dict:
+    """`racelab.agents.ppo.train` on DeepRacer-v0 (discrete actions) with paper 002's settings
+    (`PPOConfig`'s defaults: its network, 512-step rollouts, 5 epochs of 64-transition minibatches)
+    and ``num_envs`` envs in a Sync or Async vector env: env steps per second of training, wall time
+    (vector env start-up included, after a one-rollout warm-up run); ``main_cpu_s`` is the training
+    process' own CPU time (async workers excluded)."""
+    from racelab.agents import ppo
+
+    env_id, kwargs = DEEPRACER_DISCRETE
+    config = ppo.PPOConfig(num_envs=num_envs, vector=vector)
+
+    def make_env():
+        return gym.make(env_id, **kwargs)
+    ppo.train(make_env, config, total_steps=512, seed=seed, progress=False)  # warm-up (JIT, first optimiser steps)
+    load, start, cpu = load_average(), time.perf_counter(), time.process_time()
+    ppo.train(make_env, config, total_steps=steps, seed=seed, progress=False)
+    elapsed = time.perf_counter() - start
+    return {"steps_per_s": round(steps / elapsed, 1), "us_per_step": round(1e6 * elapsed / steps, 2), "steps": steps,
+            "main_cpu_s": round(time.process_time() - cpu, 2), "load_average_1min": [load, load_average()]}
+
+
 CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursuit": ("pure_pursuit", "race"),
                     "controller_mpc": ("mpc", "race")}
 
@@ -110,7 +169,7 @@ def controller_cost(controller: str, line: str, steps: int) -> dict:
 
 
 def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
-    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset"]
+    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset", *VECTOR_CASES, *PPO_CASES]
     names = cases or known
     unknown = [n for n in names if n not in known]
     if unknown:
@@ -121,6 +180,10 @@ def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
             results[name] = physics_steps_per_second(steps)
         elif name in CONTROLLER_CASES:
             results[name] = controller_cost(*CONTROLLER_CASES[name], steps=min(steps, 3000))
+        elif name in VECTOR_CASES:
+            results[name] = vector_env_steps_per_second(*VECTOR_CASES[name], steps=steps)
+        elif name in PPO_CASES:
+            results[name] = ppo_steps_per_second(*PPO_CASES[name], steps=min(steps, 2048))
         elif name == "generated_reset":
             results[name] = generated_track_resets(resets=max(1, min(steps // 500, 40)))
         else:
