@@ -284,14 +284,18 @@ class ActorCritic(nn.Module):
             flat = obs.float().flatten(1)
             features, critic_features = self.body(flat), self.critic_body(flat)
         out = self.actor_head(features)
-        dist = Categorical(logits=out) if self.discrete else Normal(out, self.log_std.exp().expand_as(out))
+        # validate_args=False: the checks cost more than the small networks' forward pass
+        dist = (Categorical(logits=out, validate_args=False) if self.discrete
+                else Normal(out, self.log_std.exp().expand_as(out), validate_args=False))
         return dist, self.critic_head(critic_features).squeeze(-1)
 
-    def log_prob_entropy(self, dist, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """log π(a|s) and H[π(·|s)] per state (summed over the action's dimensions for a Gaussian)."""
-        if self.discrete:
-            return dist.log_prob(actions), dist.entropy()
-        return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1)
+    def log_prob(self, dist, actions: torch.Tensor) -> torch.Tensor:
+        """log π(a|s) per state (summed over the action's dimensions for a Gaussian)."""
+        return dist.log_prob(actions) if self.discrete else dist.log_prob(actions).sum(-1)
+
+    def entropy(self, dist) -> torch.Tensor:
+        """H[π(·|s)] per state (summed over the action's dimensions for a Gaussian)."""
+        return dist.entropy() if self.discrete else dist.entropy().sum(-1)
 
     def mode(self, dist) -> torch.Tensor:
         """The deterministic action: the most probable one (argmax) or the Gaussian's mean."""
@@ -341,7 +345,7 @@ class PPO:
         with torch.no_grad():
             dist, value = self.net(as_tensor(obs))
             actions = dist.sample()
-            return actions, self.net.log_prob_entropy(dist, actions)[0], value
+            return actions, self.net.log_prob(dist, actions), value
 
     def value(self, obs) -> torch.Tensor:
         with torch.no_grad():
@@ -366,15 +370,14 @@ class PPO:
         for _ in range(c.epochs):
             for idx in torch.from_numpy(rng.permutation(n)).split(c.minibatch_size):
                 dist, values = self.net(index(batch["obs"], idx))
-                logprob, entropy = self.net.log_prob_entropy(dist, batch["actions"][idx])
-                log_ratio = logprob - batch["logprobs"][idx]
+                log_ratio = self.net.log_prob(dist, batch["actions"][idx]) - batch["logprobs"][idx]
                 ratio = log_ratio.exp()
                 advantages = batch["advantages"][idx]
                 if c.normalize_advantage:
                     advantages = normalize_advantages(advantages)
                 loss_pi = clipped_surrogate_loss(ratio, advantages, c.clip_coef)
                 loss_v = value_loss(values, batch["returns"][idx])
-                entropy = entropy_bonus(entropy)
+                entropy = entropy_bonus(self.net.entropy(dist))
                 self.optimizer.zero_grad()
                 ppo_loss(loss_pi, loss_v, entropy, c.vf_coef, c.ent_coef).backward()
                 nn.utils.clip_grad_norm_(self.net.parameters(), c.max_grad_norm)

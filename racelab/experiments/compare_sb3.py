@@ -1,8 +1,10 @@
-"""Our SAC or TD3 against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
+"""Our SAC, TD3 or PPO against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
 
     python -m racelab.experiments.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
     python -m racelab.experiments.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
     python -m racelab.experiments.compare_sb3 --algorithm td3 --env racelab/F1Tenth-v0 --hidden 64 64 --batch 64 ...
+    python -m racelab.experiments.compare_sb3 --algorithm ppo --env racelab/DeepRacer-v0 \
+        --env-kwargs '{"discrete_actions": true}' --steps 20000 --seeds 0 --config '{"num_envs": 1}'
 
 ``--env-kwargs`` (JSON) goes to ``gymnasium.make``; racelab's ids are registered on import.
 
@@ -21,6 +23,17 @@ keeps what it finished. The hyper-parameters are mapped one to one (`sb3_model`)
   exploration noise ``NormalActionNoise(0, σ)`` with our σ unchanged: SB3 adds it to the actor's
   tanh output in [-1, 1] (``scale_action`` of the prediction, plus noise, clipped, then
   ``unscale_action``), where ours adds it too, so no rescaling by the action range.
+- PPO: ``n_steps`` = ``rollout_steps / num_envs`` per env (SB3's is per env, ours all envs together),
+  ``batch_size`` = ``minibatch_size``, ``n_epochs`` = ``epochs``, ``gae_lambda``, ``clip_range``,
+  ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantage``, Adam's ε = 1e-8 (ours, torch's
+  default; SB3's default is 1e-5), ``num_envs`` envs in a DummyVecEnv (our ``vector="sync"``) or
+  SubprocVecEnv ("async"). The network is the same: on a Dict observation SB3's MultiInputPolicy
+  gets our `MultimodalEncoder` as its features extractor and linear heads (``net_arch=[]``), as ours;
+  on a flat one, ``net_arch`` pi = vf = ``hidden`` with tanh. The JSON's ``differences`` lists what
+  is not the same (`PPO_DIFFERENCES`).
+
+For PPO ``--hidden``, ``--batch-size`` and ``--lr`` set ``hidden``, ``minibatch_size`` and ``lr``;
+``--config JSON`` sets any other field of the algorithm's config.
 """
 from __future__ import annotations
 
@@ -36,12 +49,17 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
+from stable_baselines3 import PPO as SB3PPO
 from stable_baselines3 import SAC as SB3SAC
 from stable_baselines3 import TD3 as SB3TD3
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from torch import nn
 
 import racelab  # noqa: F401  (registers the racelab/... ids)
-from racelab.agents import sac, td3
+from racelab.agents import ppo, sac, td3
 from racelab.agents.common import evaluate
 from racelab.atomic import write_text
 from racelab.experiments.provenance import provenance
@@ -60,23 +78,77 @@ class Clock:
                 "steps_per_cpu_s": steps / (time.process_time() - self.cpu)}
 
 
+def off_policy_extras(config) -> dict:
+    """SB3's replay, warm-up, target and update-schedule arguments, and the networks, from SAC's or TD3's config."""
+    return {"buffer_size": config.buffer_size, "learning_starts": config.learning_starts,
+            "batch_size": config.batch_size, "tau": 1 - config.polyak, "train_freq": config.update_every,
+            "gradient_steps": config.gradient_steps, "policy_kwargs": {"net_arch": list(config.hidden)}}
+
+
 def sac_extras(config: sac.SACConfig, env: gym.Env) -> dict:
     """SB3's temperature: learned from our initial α (``auto_<alpha>``) or fixed at it."""
-    return {"ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
+    return {**off_policy_extras(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
 
 
 def td3_extras(config: td3.TD3Config, env: gym.Env) -> dict:
     """SB3's delay and target smoothing, and its exploration noise N(0, σ²) on the [-1, 1] action (as ours)."""
     n = env.action_space.shape[0]
     noise = NormalActionNoise(np.zeros(n), np.full(n, config.exploration_noise)) if config.exploration_noise else None
-    return {"policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
+    return {**off_policy_extras(config), "policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
             "target_noise_clip": config.noise_clip, "action_noise": noise}
+
+
+class MultimodalExtractor(BaseFeaturesExtractor):
+    """Our `racelab.agents.ppo.MultimodalEncoder` as an SB3 features extractor (the same layers and sizes)."""
+
+    def __init__(self, observation_space: gym.spaces.Dict, **kwargs):
+        encoder = ppo.MultimodalEncoder(observation_space, **kwargs)
+        super().__init__(observation_space, encoder.features_dim)
+        self.encoder = encoder
+
+    def forward(self, obs):
+        return self.encoder(obs)
+
+
+PPO_DIFFERENCES = [
+    "episode ends: SB3's VecEnv resets an ended env itself and adds gamma * V(final obs) to the reward of a "
+    "truncated step; ours resets it by mask and bootstraps in GAE: the same targets",
+    "episode starts: SB3 seeds each env once (seed + i) and lets it draw its next episodes; ours reseeds every "
+    "episode from the training loop's generator (what makes a resume replayable): other episodes, same distribution",
+    "SB3 preprocesses the Dict observation to float before the network; ours feeds the uint8 camera and scales "
+    "it inside (both divide by 255 in the encoder: normalize_images=False on SB3's side)",
+    "Adam: ours uses torch's fused CPU kernel, SB3 the default one (same update rule, eps 1e-8 on both)",
+]
+
+
+def ppo_extras(config: ppo.PPOConfig, env: gym.Env) -> dict:
+    """SB3's PPO arguments from ours (see the module docstring), the same network on either observation."""
+    if isinstance(env.observation_space, gym.spaces.Dict):
+        network = {"features_extractor_class": MultimodalExtractor, "net_arch": [], "normalize_images": False,
+                   "features_extractor_kwargs": {"cnn_channels": config.cnn_channels,
+                                                 "vector_hidden": config.vector_hidden,
+                                                 "fusion_dim": config.fusion_dim}}
+    else:
+        network = {"net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)}, "activation_fn": nn.Tanh}
+    if isinstance(env.action_space, gym.spaces.Box):
+        network["log_std_init"] = config.log_std_init
+    return {"n_steps": config.rollout_steps // config.num_envs, "batch_size": config.minibatch_size,
+            "n_epochs": config.epochs, "gae_lambda": config.gae_lambda, "clip_range": config.clip_coef,
+            "ent_coef": config.ent_coef, "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
+            "normalize_advantage": config.normalize_advantage,
+            "policy_kwargs": {**network, "optimizer_kwargs": {"eps": 1e-8}}}
+
+
+def on_one_env(train: Callable) -> Callable:
+    """An off-policy ``train(env, ...)`` called with an env factory, as PPO's ``train(make_env, ...)`` is."""
+    return lambda make_env, *args, **kwargs: train(make_env(), *args, **kwargs)
 
 
 @dataclass(frozen=True)
 class Algorithm:
-    """One algorithm on both sides: our config and ``train``, SB3's class, and SB3's arguments that
-    only this algorithm has (``extras(config, env)``); ``lr_fields``: our config's learning rates."""
+    """One algorithm on both sides: our config and ``train`` (called with an env factory), SB3's class,
+    and SB3's arguments besides the learning rate and γ (``extras(config, env)``); ``lr_fields``: our
+    config's learning rates."""
 
     config: type
     train: Callable
@@ -85,21 +157,30 @@ class Algorithm:
     lr_fields: tuple[str, ...]
 
 
-ALGORITHMS = {"sac": Algorithm(sac.SACConfig, sac.train, SB3SAC, sac_extras, ("lr_actor", "lr_critic", "lr_alpha")),
-              "td3": Algorithm(td3.TD3Config, td3.train, SB3TD3, td3_extras, ("lr_actor", "lr_critic"))}
+ALGORITHMS = {"sac": Algorithm(sac.SACConfig, on_one_env(sac.train), SB3SAC, sac_extras,
+                              ("lr_actor", "lr_critic", "lr_alpha")),
+              "td3": Algorithm(td3.TD3Config, on_one_env(td3.train), SB3TD3, td3_extras, ("lr_actor", "lr_critic")),
+              "ppo": Algorithm(ppo.PPOConfig, ppo.train, SB3PPO, ppo_extras, ("lr",))}
 
 
-def sb3_model(algorithm: Algorithm, config, env: gym.Env, seed: int):
-    """SB3's model with our ``config``'s hyper-parameters (see the module docstring)."""
+def sb3_model(algorithm: Algorithm, config, env, seed: int):
+    """SB3's model with our ``config``'s hyper-parameters (see the module docstring) on ``env`` (an env,
+    or for PPO a VecEnv)."""
     rates = {getattr(config, f) for f in algorithm.lr_fields}
     if len(rates) != 1:
         raise ValueError(f"SB3 has one learning rate; give {', '.join(algorithm.lr_fields)} the same value, not "
                          f"{[getattr(config, f) for f in algorithm.lr_fields]}")
-    return algorithm.sb3("MlpPolicy", env, learning_rate=rates.pop(), buffer_size=config.buffer_size,
-                         learning_starts=config.learning_starts, batch_size=config.batch_size,
-                         tau=1 - config.polyak, gamma=config.gamma, train_freq=config.update_every,
-                         gradient_steps=config.gradient_steps, policy_kwargs={"net_arch": list(config.hidden)},
-                         seed=seed, device="cpu", verbose=0, **algorithm.extras(config, env))
+    policy = "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy"
+    return algorithm.sb3(policy, env, learning_rate=rates.pop(), gamma=config.gamma, seed=seed, device="cpu",
+                         verbose=0, **algorithm.extras(config, env))
+
+
+def sb3_env(algorithm: Algorithm, config, make_env):
+    """SB3's training env: ours for SAC and TD3; for PPO ``num_envs`` of them in the VecEnv of our ``vector``."""
+    if algorithm.sb3 is not SB3PPO:
+        return make_env()
+    return make_vec_env(make_env, n_envs=config.num_envs,
+                        vec_env_cls=DummyVecEnv if config.vector == "sync" else SubprocVecEnv)
 
 
 def warm_up(make_env) -> None:
@@ -113,9 +194,8 @@ def warm_up(make_env) -> None:
 
 
 def run_ours(algorithm: Algorithm, make_env, steps: int, seed: int, config, episodes: int):
-    env = make_env()
     clock = Clock()
-    agent, _ = algorithm.train(env, config, steps, seed=seed, progress=False, threads=1)
+    agent, _ = algorithm.train(make_env, config, steps, seed=seed, progress=False, threads=1)
     rates = clock.rates(steps)
     return rates, evaluate(lambda o: agent.act(o, deterministic=True), make_env(), episodes, EVAL_SEED)
 
@@ -123,7 +203,7 @@ def run_ours(algorithm: Algorithm, make_env, steps: int, seed: int, config, epis
 def run_sb3(algorithm: Algorithm, make_env, steps: int, seed: int, config, episodes: int):
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    model = sb3_model(algorithm, config, make_env(), seed)
+    model = sb3_model(algorithm, config, sb3_env(algorithm, config, make_env), seed)
     clock = Clock()
     model.learn(steps)
     rates = clock.rates(steps)
@@ -144,6 +224,20 @@ def summary(runs: list[dict]) -> dict:
     return out
 
 
+def config_fields(args) -> dict:
+    """The config fields the shared options give: SAC's and TD3's with this script's defaults; for PPO only
+    those given (``--batch-size`` is its ``minibatch_size``)."""
+    if args.algorithm != "ppo":
+        lr = 3e-4 if args.lr is None else args.lr
+        return {"hidden": tuple(args.hidden or (256, 256)), "batch_size": args.batch_size or 256,
+                "learning_starts": 1000 if args.learning_starts is None else args.learning_starts,
+                **{f: lr for f in ALGORITHMS[args.algorithm].lr_fields}}
+    if args.learning_starts is not None:
+        raise SystemExit("error: ppo has no warm-up: drop --learning-starts")
+    given = {"hidden": tuple(args.hidden) if args.hidden else None, "minibatch_size": args.batch_size, "lr": args.lr}
+    return {k: v for k, v in given.items() if v is not None}
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="sac")
@@ -152,16 +246,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="default: 256 256 (ppo: PPOConfig's)")
+    parser.add_argument("--batch-size", type=int, default=None, help="default: 256 (ppo: PPOConfig's minibatch_size)")
+    parser.add_argument("--lr", type=float, default=None, help="default: 3e-4 (ppo: PPOConfig's)")
+    parser.add_argument("--learning-starts", type=int, default=None, help="default: 1000 (not for ppo)")
+    parser.add_argument("--config", type=json.loads, default={}, help="JSON: other fields of the algorithm's config")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
     parser.add_argument("--out", help="JSON file rewritten with everything finished after every run")
     args = parser.parse_args(argv)
     algorithm = ALGORITHMS[args.algorithm]
-    config = algorithm.config(hidden=tuple(args.hidden), batch_size=args.batch_size,
-                              learning_starts=args.learning_starts, **{f: args.lr for f in algorithm.lr_fields})
+    config = algorithm.config(**config_fields(args), **args.config)
     def make_env():
         return gym.make(args.env, **args.env_kwargs)
 
@@ -169,7 +263,7 @@ def main(argv=None) -> dict:
     results = {"provenance": None, "algorithm": args.algorithm, "env": args.env, "env_kwargs": args.env_kwargs,
                "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
-               "runs": []}
+               "runs": [], **({"differences": PPO_DIFFERENCES} if args.algorithm == "ppo" else {})}
     load_before = os.getloadavg()
     warm_up(make_env)
     start = time.perf_counter()

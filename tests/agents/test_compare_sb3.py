@@ -78,3 +78,25 @@ def test_td3_compare_runs_each_seed_on_both_and_writes_as_it_goes(tmp_path):
     assert ratio == pytest.approx(results["summary"]["racelab"]["steps_per_cpu_s"]
                                   / results["summary"]["sb3"]["steps_per_cpu_s"])
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
+
+
+def test_ppo_hyper_parameters_and_the_multimodal_network_map_one_to_one_to_sb3():
+    import racelab  # noqa: F401  (registers the ids)
+    from racelab.agents.ppo import PPO, PPOConfig
+    from racelab.experiments.compare_sb3 import MultimodalExtractor
+
+    config = PPOConfig(rollout_steps=256, num_envs=2, minibatch_size=32, epochs=3, gamma=0.98, gae_lambda=0.9,
+                       clip_coef=0.1, ent_coef=0.02, vf_coef=0.7, max_grad_norm=1.5, lr=1e-3,
+                       cnn_channels=(8, 16, 16), fusion_dim=32)
+    env = gym.make("racelab/DeepRacer-v0", discrete_actions=True)
+    model = sb3_model(ALGORITHMS["ppo"], config, env, seed=0)
+    assert (model.n_steps, model.batch_size, model.n_epochs, model.gamma, model.gae_lambda) == (128, 32, 3, 0.98, 0.9)
+    assert (model.clip_range(1.0), model.ent_coef, model.vf_coef, model.max_grad_norm) == (0.1, 0.02, 0.7, 1.5)
+    assert model.learning_rate == 1e-3 and model.policy.optimizer.defaults["eps"] == 1e-8
+    assert isinstance(model.policy.features_extractor, MultimodalExtractor)
+    ours = PPO(env.observation_space, env.action_space, config)
+    count = lambda module: sum(p.numel() for p in module.parameters())  # noqa: E731
+    assert count(model.policy) == count(ours.net)  # the same layers: encoder, actor head, critic head
+    flat = sb3_model(ALGORITHMS["ppo"], PPOConfig(hidden=(16, 8)), gym.make("Pendulum-v1"), seed=0)
+    ours = PPO(flat.observation_space, flat.action_space, PPOConfig(hidden=(16, 8)))
+    assert count(flat.policy) == count(ours.net)  # two tanh MLPs, a Gaussian head with a free log σ
