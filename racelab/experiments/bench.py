@@ -96,7 +96,8 @@ def load_average() -> float:
 def vector_env_steps_per_second(vector: str, num_envs: int, steps: int, seed: int = 0) -> dict:
     """DeepRacer-v0 (discrete actions) in the vector env PPO trains with (`racelab.agents.ppo.make_vector_env`:
     Sync or Async, no autoreset, an ended episode reset by mask as `ppo.train` does), random actions
-    drawn before the clock starts; env steps per second over all envs."""
+    drawn before the clock starts; env steps per second over all envs (wall time; ``main_cpu_s``: this
+    process' CPU time, which for async leaves out the workers')."""
     from racelab.agents import ppo
 
     env_id, kwargs = DEEPRACER_DISCRETE
@@ -104,19 +105,19 @@ def vector_env_steps_per_second(vector: str, num_envs: int, steps: int, seed: in
     envs.action_space.seed(seed)
     actions = [envs.action_space.sample() for _ in range(steps // num_envs + 50)]
     envs.reset(seed=seed)
-    load, start = load_average(), time.perf_counter()
     for i, action in enumerate(actions):
         if i == 50:  # the first 50 vector steps warm up
-            load, start = load_average(), time.perf_counter()
+            load, start, cpu = load_average(), time.perf_counter(), time.process_time()
         _, _, terminated, truncated, _ = envs.step(action)
         done = terminated | truncated
         if done.any():
             envs.reset(options={"reset_mask": done})
     elapsed = time.perf_counter() - start
     envs.close()
+    cpu = time.process_time() - cpu
     n = (len(actions) - 50) * num_envs
     return {"steps_per_s": round(n / elapsed, 1), "us_per_step": round(1e6 * elapsed / n, 2), "steps": n,
-            "load_average_1min": [load, load_average()]}
+            "main_cpu_s": round(cpu, 2), "load_average_1min": [load, load_average()]}
 
 
 def ppo_steps_per_second(vector: str, num_envs: int, steps: int, seed: int = 0) -> dict:
