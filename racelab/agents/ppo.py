@@ -523,6 +523,21 @@ def stack_obs(rows: list):
     return torch.from_numpy(np.concatenate(rows))
 
 
+def rollout_batch(rows: dict, last_values: np.ndarray, config: PPOConfig) -> dict:
+    """`PPO.update`'s batch from a rollout's per-step lists ``rows`` (each entry one vector step) and
+    V of the observations after it (``last_values``): `gae_advantages` with V(s'_t) = V(s_{t+1}) unless
+    the episode ended at t (then the final state's value, ``rows["next_values"]``), the time and env
+    axes flattened into one (t-major)."""
+    values = torch.stack(rows["values"]).numpy()
+    terminated, truncated = np.stack(rows["terminated"]), np.stack(rows["truncated"])
+    following = np.concatenate([values[1:], last_values[None]])
+    next_values = np.where(terminated | truncated, torch.stack(rows["next_values"]).numpy(), following)
+    advantages, returns = gae_advantages(np.stack(rows["rewards"]), values, next_values, terminated, truncated,
+                                         config.gamma, config.gae_lambda)
+    return {"obs": stack_obs(rows["obs"]), "actions": torch.cat(rows["actions"]), "logprobs": torch.cat(rows["logprobs"]),
+            "advantages": torch.from_numpy(advantages.reshape(-1)), "returns": torch.from_numpy(returns.reshape(-1))}
+
+
 # ----------------------------------------------------------------------------------------------
 # Resume checkpoints (at rollout boundaries)
 # ----------------------------------------------------------------------------------------------
@@ -647,19 +662,8 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
                 if done.any():
                     next_obs, _ = envs.reset(seed=episode_seeds(rng, done), options={"reset_mask": done})
                 obs = next_obs
-            # --- advantages: V(s'_t) is V(s_{t+1}) unless the episode ended at t -------------------
-            values = torch.stack(rows["values"]).numpy()
-            following = np.concatenate([values[1:], agent.value(obs).numpy()[None]])
-            ended = np.stack(rows["terminated"]) | np.stack(rows["truncated"])
-            next_values = np.where(ended, torch.stack(rows["next_values"]).numpy(), following)
-            advantages, returns = gae_advantages(np.stack(rows["rewards"]), values, next_values,
-                                                 np.stack(rows["terminated"]), np.stack(rows["truncated"]),
-                                                 config.gamma, config.gae_lambda)
-            # --- K epochs of minibatch steps on the flattened rollout ------------------------------
-            batch = {"obs": stack_obs(rows["obs"]), "actions": torch.cat(rows["actions"]),
-                     "logprobs": torch.cat(rows["logprobs"]), "advantages": torch.from_numpy(advantages.reshape(-1)),
-                     "returns": torch.from_numpy(returns.reshape(-1))}
-            losses = agent.update(batch, rng)
+            # --- advantages, then K epochs of minibatch steps on the flattened rollout -------------
+            losses = agent.update(rollout_batch(rows, agent.value(obs).numpy(), config), rng)
             logs.write(None, {"env_step": step, "update": agent.n_updates, **losses})
             if resume_file is not None and resume_every and step - saved_at >= resume_every and step < total_steps:
                 loop.update(step=step, wall_s=time.perf_counter() - start)
