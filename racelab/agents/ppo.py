@@ -587,7 +587,8 @@ def load_resume(path, agent: PPO, rng: np.random.Generator, envs, logs: Training
 # ----------------------------------------------------------------------------------------------
 def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, total_steps: int = 10_000, seed: int = 0,
           log_csv=None, progress: bool = True, callback: Callable | None = None, threads: int | None = 1,
-          resume_file=None, resume_every: int | None = None, resume_extra: dict | None = None):
+          resume_file=None, resume_every: int | None = None, resume_extra: dict | None = None,
+          agent: PPO | None = None):
     """Train PPO for ``total_steps`` env steps (all envs together; the last rollout is shortened to fit,
     so the count is rounded up to a multiple of ``num_envs``) on ``num_envs`` copies of ``make_env()``.
 
@@ -595,7 +596,9 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
     `PPO.update`. ``log_csv``: one row per finished episode (`CSV_COLUMNS`, ``env_step`` the total env
     steps when it ended); beside it ``losses.csv``, one row per update (`LOSS_COLUMNS`).
     ``callback(agent, row)`` after each episode; returning True stops training. ``threads``: torch
-    threads during training (restored afterwards; None leaves them).
+    threads during training (restored afterwards; None leaves them). ``agent``: go on training this
+    agent (e.g. the one a curriculum's previous stage trained; its config is used, so ``config`` must be
+    None) instead of a new one.
 
     Resuming: with ``resume_file`` and ``resume_every``, after the first update past every
     ``resume_every`` env steps the whole state goes to ``resume_file`` (`save_resume`); a run
@@ -604,7 +607,9 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
     generator (episode reset seeds, minibatch order) and so every env's episodes. Returns (agent,
     history), history the list of logged rows.
     """
-    config = config or PPOConfig()
+    if agent is not None and config is not None:
+        raise ValueError("give either an agent to train further (its config is used) or a config, not both")
+    config = agent.config if agent is not None else config or PPOConfig()
     if config.rollout_steps % config.num_envs:
         raise ValueError(f"rollout_steps {config.rollout_steps} is not a multiple of num_envs {config.num_envs}; "
                          "give a rollout_steps that num_envs divides")
@@ -614,7 +619,12 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
     envs = make_vector_env(make_env, config)
     try:
         rng = seed_everything(seed)
-        agent = PPO(envs.single_observation_space, envs.single_action_space, config)
+        spaces = (envs.single_observation_space, envs.single_action_space)
+        if agent is None:
+            agent = PPO(*spaces, config)
+        elif (agent.observation_space, agent.action_space) != spaces:
+            raise ValueError(f"the agent's spaces {agent.observation_space}, {agent.action_space} are not the env's "
+                             f"{spaces[0]}, {spaces[1]}")
         logs = TrainingLogs(log_csv, LOSS_COLUMNS)
         n = config.num_envs
         if resume_file is not None and Path(resume_file).exists():

@@ -113,6 +113,18 @@ def test_the_same_seed_gives_the_same_run_sync_or_async(tmp_path):
     assert not all(torch.equal(a, b) for a, b in zip(weights(runs[0][0]), weights(other)))
 
 
+def test_a_trained_agent_goes_on_training_in_a_next_stage():
+    config = PPOConfig(rollout_steps=128)
+    first, _ = ppo.train(cartpole, config, total_steps=256, seed=0, progress=False)
+    before = weights(first)
+    second, _ = ppo.train(cartpole, total_steps=128, seed=1, progress=False, agent=first)
+    assert second is first and first.n_updates == 3 and not all(torch.equal(a, b) for a, b in zip(before, weights(first)))
+    with pytest.raises(ValueError, match="either an agent to train further"):
+        ppo.train(cartpole, config, total_steps=128, progress=False, agent=first)
+    with pytest.raises(ValueError, match="the agent's spaces"):
+        ppo.train(MatchTheObservation, total_steps=128, progress=False, agent=first)
+
+
 def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_path):
     config = PPOConfig(num_envs=2, rollout_steps=128)
     common = dict(config=config, total_steps=1280, seed=5, progress=False, resume_every=256)
