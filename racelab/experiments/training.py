@@ -244,8 +244,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
         return False
 
     agent, history = train_agent(algorithm, lambda: gym.make(env_id, **kwargs), agent_settings, total_steps=steps,
-                                 seed=seed,
-                                 demonstrations=demonstrations, log_csv=partial / "log.csv", progress=progress,
+                                 seed=seed, demonstrations=demonstrations, log_csv=partial / "log.csv", progress=progress,
                                  callback=keep_fastest, resume_file=partial / RESUME_FILE, resume_every=resume_every,
                                  resume_extra=state)
     # Training wall time, over every process that worked on the run (the rows' wall_s is cumulative).
