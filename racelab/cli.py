@@ -230,21 +230,25 @@ def cmd_demos(args) -> int:
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """One option per field of `racelab.agents.sac.SACConfig` and `racelab.agents.td3.TD3Config`
-    (but `variant`: the algorithm sets it), named after the field, with the help text and bounds of
-    the field's metadata (a field both have, such as ``gamma``, is one option). An option left out
-    keeps the dataclass default; one the algorithm's agent lacks is refused by `train_run`."""
+    """One option per field of `racelab.agents.sac.SACConfig`, `racelab.agents.td3.TD3Config` and
+    `racelab.agents.dqn.DQNConfig` (but `variant`: the algorithm sets it), named after the field, with
+    the help text and bounds of the field's metadata (a field several have, such as ``gamma``, is one
+    option). An option left out keeps the dataclass default; one the algorithm's agent lacks is
+    refused by `train_run`."""
     import types
     import typing
     from dataclasses import fields
 
+    from racelab.agents.dqn import DQNConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
-    group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py) and TD3Config "
-                                      "(racelab/agents/td3.py); each defaults to the dataclass' value")
+    group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py), TD3Config "
+                                      "(racelab/agents/td3.py) and DQNConfig (racelab/agents/dqn.py); each defaults "
+                                      "to the dataclass' value")
     seen = {"variant"}
-    for config_class in (SACConfig, TD3Config):
+    owners = {SACConfig: "", TD3Config: "td3: ", DQNConfig: "dqn: "}
+    for config_class in owners:
         hints = typing.get_type_hints(config_class)
         for f in fields(config_class):
             if f.name in seen:
@@ -257,11 +261,15 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
                 kind, extra = typing.get_args(kind)[0], {"nargs": "+"}
             if kind is bool:
                 extra = {"action": argparse.BooleanOptionalAction}
+            elif "choices" in f.metadata:
+                extra = {"choices": f.metadata["choices"]}
             else:
                 extra["type"] = bounded(kind, f.metadata.get("min"), f.metadata.get("max"))
                 extra["metavar"] = f.name.upper()
-            owner = "" if config_class is SACConfig else "td3: "
-            help_text = f"{owner}{f.metadata['help']} (default: {f.default})".replace("%", "%%")
+            others = "".join(f"; {owner.removesuffix(': ')}: {g.default}" for other, owner in owners.items()
+                             for g in fields(other) if g.name == f.name and other is not config_class
+                             and g.default != f.default)  # e.g. DQN's batch size under SAC's option
+            help_text = f"{owners[config_class]}{f.metadata['help']} (default: {f.default}{others})".replace("%", "%%")
             group.add_argument(f"--{f.name.replace('_', '-')}", *CONFIG_ALIASES.get(f.name, ()),
                                dest=f"config.{f.name}", default=argparse.SUPPRESS, help=help_text, **extra)
 
@@ -418,9 +426,9 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=npz_file, required=True, help="output .npz file (its record: the same name, .json)")
     p.set_defaults(func=cmd_demos)
 
-    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000) or TD3 (paper 001)",
+    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000), TD3 (paper 001) or DQN (paper 003)",
                        late_options=add_config_options)
-    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d or td3")
+    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3 or dqn")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
                    "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode")

@@ -1,11 +1,12 @@
-"""What every off-policy agent here (SAC, TD3) shares: the agent's plumbing and the training loop.
+"""What every off-policy agent here (SAC, TD3, DQN) shares: the agent's plumbing and the training loop.
 
-- `OffPolicyAgent`: Box spaces, actions rescaled between the env's bounds and [-1, 1] (the replay
-  buffer stores the [-1, 1] action), checkpoints (`save` / `load`, every field of a stranger's
+- `OffPolicyAgent`: a Box observation space; a Box action space with actions rescaled between the
+  env's bounds and [-1, 1] (the replay buffer stores the [-1, 1] action), or for DQN
+  (``ACTION_SPACE = Discrete``) a Discrete one; checkpoints (`save` / `load`, every field of a stranger's
   file checked before a network is built) and the training state a resume checkpoint holds.
   A subclass builds its networks, optimisers and replay buffer, and writes `policy` (the action
   in [-1, 1] for a batch of observations), `explore` (the action taken while training) and
-  `update` (one gradient step on a batch, returning its losses).
+  `update` (one gradient step on a batch, returning its losses); `random_action` is the warm-up's.
 - `train`: the outer loop of both papers' algorithms: uniform random actions for the first
   ``learning_starts`` steps, then ``explore``; every ``update_every`` steps ``gradient_steps``
   updates; a CSV row per episode (``log.csv``) and its averaged losses (``losses.csv``);
@@ -75,15 +76,39 @@ def config_from_checkpoint(path, values, config_class):
                            for k, v in values.items()})
 
 
+BOX_DTYPES = {"float32": np.float32, "float64": np.float64, "uint8": np.uint8}  # uint8: camera images
+
+
+def space_spec(space: gym.Space) -> dict:
+    """What a checkpoint records of a space: {low, high, dtype} of a Box, {n} of a Discrete."""
+    if isinstance(space, gym.spaces.Discrete):
+        return {"n": int(space.n)}
+    return {"low": space.low.tolist(), "high": space.high.tolist(), "dtype": str(space.dtype)}
+
+
+def space_from_checkpoint(path, name: str, spec) -> gym.Space:
+    """The space `space_spec` recorded: a Discrete(n), 1 <= n <= `MAX_SPACE_SIZE`, or a checked Box
+    (`box_from_checkpoint`)."""
+    if isinstance(spec, dict) and set(spec) == {"n"}:
+        n = spec["n"]
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SPACE_SIZE:
+            raise ValueError(f"checkpoint {path}: its {name} space Discrete(n) needs an integer n in "
+                             f"[1, {MAX_SPACE_SIZE}], got {n!r}")
+        return gym.spaces.Discrete(n)
+    return box_from_checkpoint(path, name, spec)
+
+
 def box_from_checkpoint(path, name: str, spec) -> gym.spaces.Box:
-    """The Box space a checkpoint records as {low, high, dtype}, checked: float dtype, equal shapes,
-    at most `MAX_SPACE_SIZE` entries, no NaN, low <= high."""
+    """The Box space a checkpoint records as {low, high, dtype}, checked: a dtype of `BOX_DTYPES`,
+    equal shapes, at most `MAX_SPACE_SIZE` entries, no NaN, low <= high (within the dtype's range)."""
     try:
         low, high = np.asarray(spec["low"], np.float64), np.asarray(spec["high"], np.float64)
-        dtype = {"float32": np.float32, "float64": np.float64}[spec["dtype"]]
+        dtype = BOX_DTYPES[spec["dtype"]]
     except (KeyError, TypeError, ValueError) as err:
-        raise ValueError(f"checkpoint {path}: its {name} space is not a Box of float32 or float64 "
-                         f"{{low, high, dtype}} ({type(err).__name__}: {err})") from err
+        raise ValueError(f"checkpoint {path}: its {name} space is not a Discrete {{n}} or a Box of "
+                         f"{', '.join(BOX_DTYPES)} {{low, high, dtype}} ({type(err).__name__}: {err})") from err
+    if dtype is np.uint8 and not (np.all(low >= 0) and np.all(high <= 255)):
+        raise ValueError(f"checkpoint {path}: its uint8 {name} space has bounds outside [0, 255]")
     if low.shape != high.shape or low.ndim == 0 or low.size > MAX_SPACE_SIZE or np.isnan(low).any() \
             or np.isnan(high).any() or (low > high).any():
         raise ValueError(f"checkpoint {path}: its {name} space (low shape {low.shape}, high shape {high.shape}) needs "
@@ -115,20 +140,24 @@ class OffPolicyAgent:
     NETWORKS: tuple[str, ...]
     LOSS_COLUMNS: tuple[str, ...]
     SCALARS: tuple[str, ...] = ("n_updates",)
+    ACTION_SPACE: type = gym.spaces.Box  # the kind of action space the agent acts in (DQN: Discrete)
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config):
         name = type(self).__name__
-        for what, space in (("observation", observation_space), ("action", action_space)):
-            if not isinstance(space, gym.spaces.Box):
-                raise ValueError(f"{name} needs a Box {what} space, got {space} (a Dict observation can be "
-                                 "flattened with gymnasium.wrappers.FlattenObservation)")
-        if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-            raise ValueError(f"{name} needs a bounded action space, got {action_space}")
+        for what, space, kind in (("observation", observation_space, gym.spaces.Box),
+                                  ("action", action_space, self.ACTION_SPACE)):
+            if not isinstance(space, kind):
+                raise ValueError(f"{name} needs a {kind.__name__} {what} space, got {space} (a Dict observation can "
+                                 "be flattened with gymnasium.wrappers.FlattenObservation)")
         self.config = config
         self.observation_space, self.action_space = observation_space, action_space
-        self.obs_dim, self.act_dim = flat_dim(observation_space), flat_dim(action_space)
-        self.act_low = action_space.low.astype(np.float32).ravel()
-        self.act_high = action_space.high.astype(np.float32).ravel()
+        self.obs_dim = flat_dim(observation_space)
+        if isinstance(action_space, gym.spaces.Box):
+            if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+                raise ValueError(f"{name} needs a bounded action space, got {action_space}")
+            self.act_dim = flat_dim(action_space)
+            self.act_low = action_space.low.astype(np.float32).ravel()
+            self.act_high = action_space.high.astype(np.float32).ravel()
         self.n_updates = 0
         self.metadata: dict = {}  # what `save` was given, restored by `load`
 
@@ -156,6 +185,10 @@ class OffPolicyAgent:
         the training loop's generator, saved in resume checkpoints."""
         raise NotImplementedError
 
+    def random_action(self, rng: np.random.Generator) -> np.ndarray:
+        """A warm-up action: uniform in the action box, in the env's units."""
+        return self.to_env_action(rng.uniform(-1, 1, self.act_dim).astype(np.float32))
+
     # --- training hooks -----------------------------------------------------------------------
     def sample_batches(self) -> tuple[dict, dict | None]:
         """The arguments of `update`: a batch from the replay buffer (and an agent's extra batch)."""
@@ -182,8 +215,8 @@ class OffPolicyAgent:
 
     def save(self, path, metadata: dict | None = None) -> Path:
         """Save config, networks, optimisers, `scalars` and spaces (not the replay buffer)."""
-        spaces = {name: {"low": s.low.tolist(), "high": s.high.tolist(), "dtype": str(s.dtype)}
-                  for name, s in (("observation", self.observation_space), ("action", self.action_space))}
+        spaces = {name: space_spec(s) for name, s in (("observation", self.observation_space),
+                                                      ("action", self.action_space))}
         return save_checkpoint(path, self.kind, asdict(self.config),
                                {n: getattr(self, n).state_dict() for n in self._modules()}, metadata, spaces=spaces,
                                **self.scalars())
@@ -197,7 +230,7 @@ class OffPolicyAgent:
         config = config_from_checkpoint(path, ckpt["config"], cls.CONFIG)
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
-        spaces = {k: box_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
+        spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
         agent = cls(spaces["observation"], spaces["action"], config)
         unknown = set(ckpt["state_dicts"]) - set(agent._modules())
         if unknown:
@@ -366,7 +399,7 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
                    initial=loop["step"], total=total_steps)
         for step in bar:
             if step <= config.learning_starts:
-                action = agent.to_env_action(rng.uniform(-1, 1, agent.act_dim).astype(np.float32))
+                action = agent.random_action(rng)
             else:
                 action = agent.explore(obs, rng)
             next_obs, reward, terminated, truncated, info = env.step(action)

@@ -13,7 +13,7 @@ from gymnasium.wrappers import FrameStackObservation
 
 from racelab.envs.env import RaceEnv
 from racelab.sim.track import load_track
-from racelab.envs.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions
+from racelab.envs.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip, NegativeRewardStop
 
 # Paper 001: F1TENTH car, 1080-beam 270 deg lidar over 0.06-10 m as the only observation,
 # [motor, steering] actions, 0.01 s physics step, walls (contact ends the episode).
@@ -99,31 +99,47 @@ def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **k
     at 0.4 m/s). `discrete_actions`: wrap in `DiscreteActions` with paper 002 Table 1's three
     actions. Other keywords override `DEEPRACER` (any `RaceEnv` argument).
     """
-    _check_flag("discrete_actions", discrete_actions)
+    check_flag("discrete_actions", discrete_actions)
     if not isinstance(mode, str) or mode not in DEEPRACER_MODES:
         raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
     env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
     return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
 
 
-def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, **kwargs):
+def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip: int = 1, max_negative_steps: int = 0,
+               **kwargs):
     """``racelab/TileRace-v0`` (paper 003): `TILES` -- the carracing track, the f1tenth car, a
     96x96 top-down grayscale camera 6 m wide, one reward tile per `TILE_LENGTH_M` of the lap
     (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond; one lap ends
     the episode, 20 s (1000 frames) truncate it.
 
     `frame_stack`: the last k frames stacked (`FrameStackObservation`, k >= 1; 1 = no stacking).
-    `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions. Other keywords
-    override `TILES` (any `RaceEnv` argument).
+    `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions.
+    `frame_skip`: each action plays n frames, their rewards summed (`FrameSkip`; paper 003: 3; 1 = off);
+    the stack then holds every n-th frame. `max_negative_steps`: truncate the episode after that
+    many steps (after the skip) in a row with a negative reward (`NegativeRewardStop`, paper 003's
+    early termination; 0 = off). Other keywords override `TILES` (any `RaceEnv` argument).
     """
-    _check_flag("discrete_actions", discrete_actions)
+    check_flag("discrete_actions", discrete_actions)
+    check_count("frame_skip", frame_skip, 1)
+    check_count("max_negative_steps", max_negative_steps, 0)
     config = {**TILES, **kwargs}
     track = load_track(config["track"])
     config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
     env = RaceEnv(**config)
     if discrete_actions:
         env = DiscreteActions(env, CARRACING_ACTIONS)
+    if frame_skip > 1:
+        env = FrameSkip(env, int(frame_skip))
+    if max_negative_steps:
+        env = NegativeRewardStop(env, int(max_negative_steps))
     return stacked(env, frame_stack, "TileRace")
+
+
+def check_count(name: str, value, low: int, high: int = 10_000) -> None:
+    """A setup argument that must be an integer in [low, high]."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
+        raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be an integer in [{low}, {high}]")
 
 
 def check_frame_stack(frame_stack, setup: str) -> None:
@@ -138,6 +154,6 @@ def stacked(env, frame_stack, setup: str):
     return FrameStackObservation(env, frame_stack) if frame_stack > 1 else env
 
 
-def _check_flag(name: str, value) -> None:
+def check_flag(name: str, value) -> None:
     if not isinstance(value, bool):
         raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be True or False")

@@ -29,3 +29,51 @@ class DiscreteActions(gym.ActionWrapper):
         if value.shape != () or not np.isfinite(value) or value != math.floor(value) or not 0 <= value < len(self.table):
             raise ValueError(f"action {action!r} is not one of the {len(self.table)} discrete actions 0..{len(self.table) - 1}")
         return self.table[int(value)]
+
+
+class FrameSkip(gym.Wrapper):
+    """Each action is played for ``skip`` steps of the wrapped env (paper 003's frame skip, n = 3):
+    the reward is the sum of the skipped steps' rewards, the observation and ``info`` are the last
+    step's, and the repeat stops early when the episode ends. Unlike `RaceEnv`'s ``action_repeat``
+    (several physics steps inside one env step, one reward computed at its end), every skipped step
+    is a whole env step: its tile reward and its per-frame penalty both count."""
+
+    def __init__(self, env: gym.Env, skip: int):
+        super().__init__(env)
+        if isinstance(skip, bool) or not isinstance(skip, int) or skip < 1:
+            raise ValueError(f"frame skip must be an integer >= 1, got {skip!r}")
+        self.skip = skip
+
+    def step(self, action):
+        total = 0.0
+        for _ in range(self.skip):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, info
+
+
+class NegativeRewardStop(gym.Wrapper):
+    """Paper 003's early termination: after ``patience`` steps in a row with a negative reward (the car
+    off the road or standing, earning only the time penalty) the episode is cut, with
+    ``info["negative_reward_stop"] = True``. The cut is a truncation, not a terminal state: the car
+    could still have driven on, so a value-based agent keeps bootstrapping from the last observation
+    (marking it terminal would teach it that leaving the road ends the penalties)."""
+
+    def __init__(self, env: gym.Env, patience: int):
+        super().__init__(env)
+        if isinstance(patience, bool) or not isinstance(patience, int) or patience < 1:
+            raise ValueError(f"the negative-reward patience must be an integer >= 1, got {patience!r}")
+        self.patience, self.run = patience, 0
+
+    def reset(self, **kwargs):
+        self.run = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.run = self.run + 1 if reward < 0 else 0
+        if self.run >= self.patience and not (terminated or truncated):
+            truncated, info = True, {**info, "negative_reward_stop": True}
+        return obs, reward, terminated, truncated, info

@@ -1,4 +1,4 @@
-"""`python -m racelab train` / `evaluate`: the SAC family and TD3 on a racelab setup, with provenance.
+"""`python -m racelab train` / `evaluate`: the SAC family, TD3 and DQN on a racelab setup, with provenance.
 
 The agents (racelab.agents) know only Gymnasium; this module is where a racelab env, the
 shipped demonstrations and an agent meet. A run directory holds:
@@ -37,14 +37,14 @@ import racelab  # noqa: F401  (registers the ids)
 from racelab.atomic import remove_temporaries, write_json
 from racelab.envs import generated_tracks
 from racelab.envs.env import ARGUMENTS
-from racelab.envs.setups import check_frame_stack
+from racelab.envs.setups import check_count, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR
 from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
-ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3")
+ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "dqn")
 DEMO_DIR = DATA_DIR / "demos"
 IN_PROGRESS, RESUME_FILE, RUN_FILE = "in_progress", "resume.pt", "run.json"
 # What a finished run moves from in_progress/ into its directory; model.json last, as it marks the run trained.
@@ -53,7 +53,10 @@ RESUME_EVERY = 5000  # env steps between resume checkpoints
 # The env keyword arguments a checkpoint may record: RaceEnv's (each checked by validate_env_kwargs before
 # anything is built), but the render mode, the setups' own (each with its check) and F1TenthGenerated-v0's
 # track generator's.
-SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup")}
+SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"),
+                   "discrete_actions": lambda value: check_flag("discrete_actions", value),
+                   "frame_skip": lambda value: check_count("frame_skip", value, 1),
+                   "max_negative_steps": lambda value: check_count("max_negative_steps", value, 0)}
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000
@@ -156,16 +159,17 @@ def commit(out: Path) -> dict:
 
 
 def agent_config(algorithm: str, config: dict):
-    """The agent's hyper-parameter dataclass (SACConfig or TD3Config) from ``config``; a field the
-    algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
+    """The agent's hyper-parameter dataclass (SACConfig, TD3Config or DQNConfig) from ``config``; a field
+    the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
     from dataclasses import fields
 
+    from racelab.agents.dqn import DQNConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
-    cls = TD3Config if algorithm == "td3" else SACConfig
+    cls = {"td3": TD3Config, "dqn": DQNConfig}.get(algorithm, SACConfig)
     unknown = sorted(set(config) - {f.name for f in fields(cls)} | ({"variant"} & set(config)))
     if unknown:
         raise ValueError(f"{algorithm} has no option {', '.join('--' + k.replace('_', '-') for k in unknown)} "
@@ -176,12 +180,13 @@ def agent_config(algorithm: str, config: dict):
 
 
 def train_agent(algorithm: str, env, config, **kwargs):
-    """The algorithm's training loop (`racelab.agents.sac.train` or `racelab.agents.td3.train`)."""
-    from racelab.agents import sac, td3
+    """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train` or
+    `racelab.agents.dqn.train`)."""
+    from racelab.agents import dqn, sac, td3
 
-    if algorithm == "td3":
+    if algorithm in ("td3", "dqn"):
         kwargs.pop("demonstrations")
-        return td3.train(env, config, **kwargs)
+        return (td3 if algorithm == "td3" else dqn).train(env, config, **kwargs)
     return sac.train(env, config, **kwargs)
 
 
@@ -209,7 +214,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     if (partial / "model.json").exists():  # trained; the commit was cut short
         return commit(out)
     demonstrations = None
-    if algorithm not in ("sac", "sac_d", "td3"):
+    if algorithm not in ("sac", "sac_d", "td3", "dqn"):
         demonstrations = load_demonstrations(demos or default_demos(track))
     kwargs = env_arguments(algorithm, track, env_kwargs)
     env = gym.make(env_id, **kwargs)
@@ -324,19 +329,20 @@ def check_spaces_fit(checkpoint, agent, env: gym.Env, env_id: str) -> None:
     """Refuse a checkpoint whose observation or action space is not the env's."""
     for name, ours, theirs in (("observation", agent.observation_space, env.observation_space),
                                ("action", agent.action_space, env.action_space)):
-        if not isinstance(theirs, gym.spaces.Box) or ours != theirs:
+        if type(theirs) is not type(ours) or ours != theirs:
             detail = (f"shape {ours.shape} against the env's {getattr(theirs, 'shape', theirs)}"
                       if getattr(theirs, "shape", None) != ours.shape else "same shape, other bounds or dtype")
             raise ValueError(f"checkpoint {checkpoint} does not fit {env_id}: its {name} space differs ({detail})")
 
 
 def load_agent(checkpoint):
-    """The agent (SAC or TD3) a checkpoint holds, by its kind."""
+    """The agent (SAC, TD3 or DQN) a checkpoint holds, by its kind."""
     from racelab.agents.common import load_checkpoint
+    from racelab.agents.dqn import DQN
     from racelab.agents.sac import SAC
     from racelab.agents.td3 import TD3
 
-    agents = {cls.kind: cls for cls in (SAC, TD3)}
+    agents = {cls.kind: cls for cls in (SAC, TD3, DQN)}
     data = load_checkpoint(checkpoint, kind=None)
     if data.get("kind") not in agents:
         raise ValueError(f"{checkpoint} holds a {data.get('kind')!r} checkpoint; racelab evaluate knows "
@@ -382,9 +388,12 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
 SATURATED = 0.99  # an action component this close to a bound of the box counts as saturated
 
 
-def action_saturation(agent, actions: np.ndarray) -> float:
+def action_saturation(agent, actions: np.ndarray) -> float | None:
     """Share of the steps whose every action component sat at a bound of the box (|a| >= 0.99 in
-    [-1, 1] units): paper 001's collapsed TD3 output [1, 1] at every step (Sec. 8.2)."""
+    [-1, 1] units): paper 001's collapsed TD3 output [1, 1] at every step (Sec. 8.2). None for a
+    discrete action space, which has no box."""
+    if not isinstance(agent.action_space, gym.spaces.Box):
+        return None
     if not len(actions):
         return 0.0
     normalized = np.array([agent.normalize_action(a.ravel()) for a in actions])
