@@ -305,6 +305,41 @@ def test_tile_race_frame_stack_and_tile_reward():
     assert any(r == pytest.approx(-0.1) for r in rewards)
 
 
+
+def test_tile_race_frame_skip_sums_the_skipped_frames_rewards_and_stacks_every_nth_frame():
+    """Paper 003's frame skip: one action plays 3 frames; the reward is their sum (action_repeat
+    would compute one reward, a single -0.1, at the end of its physics steps)."""
+    single, skipped = (gym.make("racelab/TileRace-v0", discrete_actions=True, frame_stack=2, frame_skip=k)
+                       for k in (1, 3))
+    single.reset(seed=0)
+    obs, _ = skipped.reset(seed=0)
+    frames, rewards = [], []
+    for _ in range(45):
+        frame, reward, *_ = single.step(3)  # gas
+        frames.append(frame[-1])
+        rewards.append(reward)
+    for i in range(15):
+        obs, reward, *_ = skipped.step(3)
+        assert reward == pytest.approx(sum(rewards[3 * i:3 * i + 3]))
+        assert np.array_equal(obs[-1], frames[3 * i + 2])
+        assert i == 0 or np.array_equal(obs[0], frames[3 * i - 1])  # the stack holds every third frame
+    assert sum(r > 0 for r in rewards) >= 2 and min(rewards) == pytest.approx(-0.1)
+    assert skipped.unwrapped.steps == 45
+
+
+def test_tile_race_negative_reward_stop_truncates_a_run_of_negative_rewards():
+    env = gym.make("racelab/TileRace-v0", discrete_actions=True, frame_stack=1, max_negative_steps=5)
+    env.reset(seed=0)
+    ends = [env.step(0)[2:] for _ in range(5)]  # standing still: only the -0.1 frame penalty
+    assert [(terminated, truncated) for terminated, truncated, _ in ends] == [(False, False)] * 4 + [(False, True)]
+    assert ends[-1][2]["negative_reward_stop"] is True
+    env.reset(seed=0)  # the count starts again
+    assert not env.step(0)[3]
+    for bad in ({"frame_skip": 0}, {"max_negative_steps": -1}, {"frame_skip": 1.5}):
+        with pytest.raises(ValueError, match=f"{next(iter(bad))}=.* must be an integer"):
+            gym.make("racelab/TileRace-v0", **bad)
+
+
 # ---------------------------------------------------------------------- arguments (issue 11)
 
 @pytest.mark.parametrize("kwargs", [
