@@ -276,6 +276,34 @@ def test_every_td3config_field_is_a_train_option_and_a_foreign_field_is_refused(
     assert run_cli(capsys, "train", "td3", "--out", str(tmp_path / "r"), "--env-kwargs", "[1, 2]")[0] == 2
 
 
+def test_every_dqnconfig_field_is_a_train_option_and_a_foreign_field_is_refused(capsys, work, tmp_path):
+    from dataclasses import fields
+
+    from racelab.agents.dqn import DQNConfig
+    from racelab.experiments.training import agent_config
+
+    status, _, err = run_cli(capsys, "train", "dqn", "--out", str(tmp_path / "run"), "--env", "racelab/TileRace-v0",
+                             "--track", "carracing", "--env-kwargs", '{"discrete_actions": true, "frame_skip": 3}',
+                             "--double-dqn", "--epsilon-decay-per", "step", "--target-update-every", "500",
+                             "--batch-size", "32", "--hidden", "64")
+    assert status == 0, err
+    (name, args, kwargs), = work
+    assert args[:3] == ("dqn", "racelab/TileRace-v0", "carracing")
+    assert kwargs["env_kwargs"] == {"discrete_actions": True, "frame_skip": 3}
+    config = {k: v for k, v in kwargs.items() if k not in ("demos", "replace", "env_kwargs")}
+    assert agent_config("dqn", config) == DQNConfig(double_dqn=True, epsilon_decay_per="step", target_update_every=500,
+                                                    batch_size=32, hidden=(64,))
+    train = cli.build_parser()._subparsers._group_actions[0].choices["train"]
+    train.parse_args(["dqn", "--out", str(tmp_path)])
+    assert {f"config.{f.name}" for f in fields(DQNConfig)} <= {action.dest for action in train._actions}
+    with pytest.raises(ValueError, match=r"dqn has no option --polyak \(DQNConfig fields: hidden, dropout"):
+        agent_config("dqn", {"polyak": 0.9})
+    with pytest.raises(ValueError, match="td3 has no option --double-dqn"):
+        agent_config("td3", {"double_dqn": True})
+    status, _, err = run_cli(capsys, "train", "dqn", "--out", str(tmp_path / "r"), "--epsilon-decay-per", "hour")
+    assert status == 2 and "invalid choice: 'hour'" in err
+
+
 def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, tmp_path):
     assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
     (_, _, kwargs), = work

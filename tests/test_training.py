@@ -25,6 +25,19 @@ def test_train_writes_a_checkpoint_log_and_provenance_then_evaluate_reads_them(t
     assert all(np.isfinite(result["returns"]))
 
 
+@pytest.mark.timeout(240)
+def test_dqn_trains_on_discrete_tile_race_and_evaluate_plays_its_checkpoint_greedily(tmp_path):
+    env_kwargs = {"discrete_actions": True, "frame_skip": 3, "max_negative_steps": 10}
+    record = train_run("dqn", "racelab/TileRace-v0", "carracing", steps=150, seed=0, out=tmp_path, progress=False,
+                       env_kwargs=env_kwargs, batch_size=8, buffer_size=500, learning_starts=50)
+    assert record["algorithm"] == "dqn" and record["env_kwargs"] == {"track": "carracing", **env_kwargs}
+    result = evaluate_checkpoint(tmp_path / "model.pt", episodes=2)
+    assert result["controller"] == "dqn" and len(result["returns"]) == 2 and result["action_saturation"] is None
+    assert result["returns"][0] == evaluate_checkpoint(tmp_path / "model.pt", episodes=1)["returns"][0]  # greedy
+    with pytest.raises(ValueError, match="dqn has no option --policy-delay"):
+        train_run("dqn", "racelab/TileRace-v0", "carracing", steps=10, seed=0, out=tmp_path / "x", policy_delay=2)
+
+
 def test_sac_d_uses_the_dense_reward_from_the_racing_line():
     kwargs = env_arguments("sac_d", "monza")
     assert kwargs["reward"] == "dense" and len(kwargs["reference_line"]) > 100
