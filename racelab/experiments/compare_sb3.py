@@ -1,8 +1,10 @@
-"""Our SAC or TD3 against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
+"""Our SAC, TD3 or DQN against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
 
     python -m racelab.experiments.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
     python -m racelab.experiments.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
     python -m racelab.experiments.compare_sb3 --algorithm td3 --env racelab/F1Tenth-v0 --hidden 64 64 --batch 64 ...
+    python -m racelab.experiments.compare_sb3 --algorithm dqn --env racelab/TileRace-v0 \
+        --env-kwargs '{"discrete_actions": true, "frame_skip": 3}' --steps 3000 --seeds 0
 
 ``--env-kwargs`` (JSON) goes to ``gymnasium.make``; racelab's ids are registered on import.
 
@@ -11,21 +13,35 @@ mean undiscounted return of ``--eval-episodes`` deterministic episodes (`common.
 from reset seeds 10_000 + i) and the training speed in env steps per second (wall clock of the
 whole training run, warm-up included; also per CPU second of the process, which a busy machine
 distorts less). ``--out FILE`` rewrites the JSON document after every run, so a long comparison
-keeps what it finished. The hyper-parameters are mapped one to one (`sb3_model`):
+keeps what it finished. ``--hidden``, ``--batch-size``, ``--lr`` and ``--learning-starts`` default
+to the algorithm's config (SAC and TD3: 256 256, 256, 3e-4, 1000; DQN: paper 003's). The
+hyper-parameters are mapped one to one (`sb3_model`):
 
-- both: ``net_arch`` = ``hidden`` (actor and critics), ``learning_rate`` = ``--lr`` (our actor,
-  critic and, for SAC, temperature rates), ``tau`` = 1 − polyak, ``train_freq`` /
-  ``gradient_steps`` = our ``update_every`` / ``gradient_steps``; batch, buffer, warm-up, γ alike.
+- all: ``learning_rate`` = ``--lr`` (our actor, critic and, for SAC, temperature rates),
+  ``train_freq`` / ``gradient_steps`` = our ``update_every`` / ``gradient_steps``; batch, buffer,
+  warm-up, γ alike.
+- SAC and TD3: ``net_arch`` = ``hidden`` (actor and critics), ``tau`` = 1 − polyak.
 - SAC: ``ent_coef="auto_<alpha>"`` starts SB3's learned temperature where ours starts.
 - TD3: ``policy_delay``, ``target_policy_noise`` = σ̃, ``target_noise_clip`` = c, and the
   exploration noise ``NormalActionNoise(0, σ)`` with our σ unchanged: SB3 adds it to the actor's
   tanh output in [-1, 1] (``scale_action`` of the prediction, plus noise, clipped, then
   ``unscale_action``), where ours adds it too, so no rescaling by the action range.
+- DQN: images go through a features extractor made of our `dqn.PaperCNN`'s layers (paper 003's
+  conv, pool and FC layers with their dropout; SB3 scales the pixels to [0, 1] as ours does) and a
+  linear layer to the Q-values, so both networks have the same parameters; a vector observation
+  gets SB3's MLP of ``hidden`` (no dropout). SB3's learning rate and ε read its own counters
+  through our `dqn.decayed_lr` and `dqn.epsilon_at` (`dqn_schedules`; ε per episode lags ours by one
+  episode, SB3 counting an episode after the step that sets ε). Hard target copies
+  (``tau`` = 1) every ``target_update_every`` steps, which SB3 counts in env steps and ours in
+  gradient steps (the same with ``update_every`` = 1, shifted by the warm-up); the Huber loss in
+  both; no gradient clipping (SB3's default clips at norm 10). Ours stores each frame once, SB3's
+  replay (o, o') pairs: 6x the memory.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -36,12 +52,14 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
+from stable_baselines3 import DQN as SB3DQN
 from stable_baselines3 import SAC as SB3SAC
 from stable_baselines3 import TD3 as SB3TD3
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 import racelab  # noqa: F401  (registers the racelab/... ids)
-from racelab.agents import sac, td3
+from racelab.agents import dqn, sac, td3
 from racelab.agents.common import evaluate
 from racelab.atomic import write_text
 from racelab.experiments.provenance import provenance
@@ -60,17 +78,53 @@ class Clock:
                 "steps_per_cpu_s": steps / (time.process_time() - self.cpu)}
 
 
+def actor_critic(config) -> dict:
+    """SAC's and TD3's MLPs of ``hidden`` and their Polyak rate."""
+    return {"policy": "MlpPolicy", "tau": 1 - config.polyak, "policy_kwargs": {"net_arch": list(config.hidden)}}
+
+
 def sac_extras(config: sac.SACConfig, env: gym.Env) -> dict:
     """SB3's temperature: learned from our initial α (``auto_<alpha>``) or fixed at it."""
-    return {"ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
+    return {**actor_critic(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
 
 
 def td3_extras(config: td3.TD3Config, env: gym.Env) -> dict:
     """SB3's delay and target smoothing, and its exploration noise N(0, σ²) on the [-1, 1] action (as ours)."""
     n = env.action_space.shape[0]
     noise = NormalActionNoise(np.zeros(n), np.full(n, config.exploration_noise)) if config.exploration_noise else None
-    return {"policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
+    return {**actor_critic(config), "policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
             "target_noise_clip": config.noise_clip, "action_noise": noise}
+
+
+class PaperFeatures(BaseFeaturesExtractor):
+    """Paper 003's network but its last layer, for SB3: our `dqn.PaperCNN`'s conv and FC layers (with
+    their dropout) on the frames SB3 has already scaled to [0, 1]."""
+
+    def __init__(self, observation_space: gym.Space, hidden, dropout: float):
+        super().__init__(observation_space, features_dim=hidden[-1])
+        net = dqn.PaperCNN(observation_space.shape, 1, hidden, dropout)
+        self.layers = torch.nn.Sequential(net.features, net.head[:-1])
+
+    def forward(self, obs):
+        return self.layers(obs)
+
+
+def dqn_extras(config: dqn.DQNConfig, env: gym.Env) -> dict:
+    """Paper 003's network (images) or an MLP of ``hidden`` (vectors), hard target copies, no clipping."""
+    if dqn.is_image(env.observation_space):
+        policy = {"policy": "CnnPolicy", "policy_kwargs": {"features_extractor_class": PaperFeatures, "net_arch": [],
+                  "features_extractor_kwargs": {"hidden": config.hidden, "dropout": config.dropout}}}
+    else:
+        policy = {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": list(config.hidden)}}
+    return {**policy, "tau": 1.0, "target_update_interval": config.target_update_every, "max_grad_norm": math.inf}
+
+
+def dqn_schedules(model, config: dqn.DQNConfig) -> None:
+    """SB3's learning rate and ε as ours, read from its gradient-step and episode counters."""
+    c = config
+    model.lr_schedule = lambda _: dqn.decayed_lr(c.lr, c.lr_decay, c.lr_decay_steps, model._n_updates)
+    count = (lambda: model._episode_num) if c.epsilon_decay_per == "episode" else (lambda: model._n_updates)
+    model.exploration_schedule = lambda _: dqn.epsilon_at(count(), c.epsilon_start, c.epsilon_end, c.epsilon_decay)
 
 
 @dataclass(frozen=True)
@@ -83,10 +137,12 @@ class Algorithm:
     sb3: type
     extras: Callable[[object, gym.Env], dict]
     lr_fields: tuple[str, ...]
+    schedules: Callable[[object, object], None] | None = None  # (model, config): settings reading the built model
 
 
 ALGORITHMS = {"sac": Algorithm(sac.SACConfig, sac.train, SB3SAC, sac_extras, ("lr_actor", "lr_critic", "lr_alpha")),
-              "td3": Algorithm(td3.TD3Config, td3.train, SB3TD3, td3_extras, ("lr_actor", "lr_critic"))}
+              "td3": Algorithm(td3.TD3Config, td3.train, SB3TD3, td3_extras, ("lr_actor", "lr_critic")),
+              "dqn": Algorithm(dqn.DQNConfig, dqn.train, SB3DQN, dqn_extras, ("lr",), dqn_schedules)}
 
 
 def sb3_model(algorithm: Algorithm, config, env: gym.Env, seed: int):
@@ -95,11 +151,13 @@ def sb3_model(algorithm: Algorithm, config, env: gym.Env, seed: int):
     if len(rates) != 1:
         raise ValueError(f"SB3 has one learning rate; give {', '.join(algorithm.lr_fields)} the same value, not "
                          f"{[getattr(config, f) for f in algorithm.lr_fields]}")
-    return algorithm.sb3("MlpPolicy", env, learning_rate=rates.pop(), buffer_size=config.buffer_size,
-                         learning_starts=config.learning_starts, batch_size=config.batch_size,
-                         tau=1 - config.polyak, gamma=config.gamma, train_freq=config.update_every,
-                         gradient_steps=config.gradient_steps, policy_kwargs={"net_arch": list(config.hidden)},
-                         seed=seed, device="cpu", verbose=0, **algorithm.extras(config, env))
+    model = algorithm.sb3(env=env, learning_rate=rates.pop(), buffer_size=config.buffer_size,
+                          learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
+                          train_freq=config.update_every, gradient_steps=config.gradient_steps, seed=seed, device="cpu",
+                          verbose=0, **algorithm.extras(config, env))
+    if algorithm.schedules is not None:
+        algorithm.schedules(model, config)
+    return model
 
 
 def warm_up(make_env) -> None:
@@ -152,16 +210,17 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--hidden", type=int, nargs="+", help="default: the algorithm's config's")
+    parser.add_argument("--batch-size", type=int)
+    parser.add_argument("--lr", type=float)
+    parser.add_argument("--learning-starts", type=int)
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
     parser.add_argument("--out", help="JSON file rewritten with everything finished after every run")
     args = parser.parse_args(argv)
     algorithm = ALGORITHMS[args.algorithm]
-    config = algorithm.config(hidden=tuple(args.hidden), batch_size=args.batch_size,
-                              learning_starts=args.learning_starts, **{f: args.lr for f in algorithm.lr_fields})
+    given = {"hidden": None if args.hidden is None else tuple(args.hidden), "batch_size": args.batch_size,
+             "learning_starts": args.learning_starts, **{f: args.lr for f in algorithm.lr_fields}}
+    config = algorithm.config(**{k: v for k, v in given.items() if v is not None})
     def make_env():
         return gym.make(args.env, **args.env_kwargs)
 

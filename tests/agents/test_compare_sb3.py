@@ -78,3 +78,29 @@ def test_td3_compare_runs_each_seed_on_both_and_writes_as_it_goes(tmp_path):
     assert ratio == pytest.approx(results["summary"]["racelab"]["steps_per_cpu_s"]
                                   / results["summary"]["sb3"]["steps_per_cpu_s"])
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
+
+
+def test_dqn_maps_to_sb3_with_paper_003s_network_and_our_schedules():
+    from racelab.agents.dqn import DQN, DQNConfig, epsilon_at
+
+    env = gym.make("racelab/TileRace-v0", discrete_actions=True, frame_skip=3)
+    config = DQNConfig(buffer_size=1000, learning_starts=10, target_update_every=7, lr_decay=0.5, lr_decay_steps=100)
+    model = sb3_model(ALGORITHMS["dqn"], config, env, seed=0)
+    ours = DQN(env.observation_space, env.action_space, config)
+    shapes = lambda net: [tuple(p.shape) for p in net.parameters()]  # noqa: E731
+    assert shapes(model.q_net) == shapes(ours.q)  # conv 8@7x7, conv 16@3x3, FC 400, FC 256, 5 Q-values
+    assert sum(isinstance(m, torch.nn.Dropout) for m in model.q_net.modules()) == 2
+    assert (model.tau, model.target_update_interval, model.gamma, model.batch_size) == (1.0, 7, 0.95, 64)
+    model._n_updates, model._episode_num = 100, 3
+    assert model.lr_schedule(0.5) == pytest.approx(5e-4 * 0.5)
+    assert model.exploration_schedule(0.5) == epsilon_at(3, 1.0, 0.05, 0.995) == pytest.approx(ours.epsilon * 0.995 ** 3)
+
+
+@pytest.mark.timeout(300)
+def test_dqn_compare_runs_on_discrete_tile_race():
+    results = main(["--algorithm", "dqn", "--env", "racelab/TileRace-v0", "--env-kwargs",
+                    '{"discrete_actions": true, "frame_skip": 3, "max_negative_steps": 10}', "--steps", "120",
+                    "--seeds", "0", "--eval-episodes", "1", "--batch-size", "8", "--learning-starts", "60", "--json"])
+    assert tuple(results["config"]["hidden"]) == (400, 256) and results["config"]["lr"] == 5e-4  # paper 003's defaults
+    assert [r["impl"] for r in results["runs"]] == ["racelab", "sb3"]
+    assert all(run["steps_per_s"] > 0 and np.isfinite(run["mean_return"]) for run in results["runs"])
