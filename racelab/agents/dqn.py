@@ -30,9 +30,9 @@ Paper 003's choices (Tables I-II, §III-V) and where the paper contradicts itsel
   times. Algorithm 1 applies it at every time step (and eq. 5, ε = ε_min + (ε_max − ε_min) e^{−kt}
   with "k = 0.995", is a third formula). Per step, ε would reach 0.05 after ln 0.05 / ln 0.995 = 598
   steps, under two of the paper's ~4,000 episodes of 333 decisions: no exploration phase at all,
-  against its own "early training stages focus on exploration". So n counts **episodes** by default
-  (ε reaches 0.05 after 598 episodes, 15 % of 4,000); ``epsilon_decay_per="step"`` gives the literal
-  rule, n counting gradient steps.
+  against its own "early training stages focus on exploration". So n counts finished **episodes** by
+  default, the warm-up's included (ε reaches 0.05 after 598 episodes, 15 % of 4,000);
+  ``epsilon_decay_per="step"`` gives the literal rule, n counting gradient steps.
 - batch 64, replay 150,000, target copy every 1,000 gradient steps, one gradient step per decision.
 - frame skip 3 (rewards summed) and the early termination on a run of negative rewards are the
   env's: ``racelab/TileRace-v0`` with ``frame_skip=3, max_negative_steps=N`` (`racelab.envs.wrappers`).
