@@ -1,11 +1,12 @@
-"""What every off-policy agent here (SAC, TD3) shares: the agent's plumbing and the training loop.
+"""What every off-policy agent here (SAC, TD3, DQN) shares: the agent's plumbing and the training loop.
 
-- `OffPolicyAgent`: Box spaces, actions rescaled between the env's bounds and [-1, 1] (the replay
-  buffer stores the [-1, 1] action), checkpoints (`save` / `load`, every field of a stranger's
+- `OffPolicyAgent`: a Box observation space; a Box action space with actions rescaled between the
+  env's bounds and [-1, 1] (the replay buffer stores the [-1, 1] action), or for DQN
+  (``ACTION_SPACE = Discrete``) a Discrete one; checkpoints (`save` / `load`, every field of a stranger's
   file checked before a network is built) and the training state a resume checkpoint holds.
   A subclass builds its networks, optimisers and replay buffer, and writes `policy` (the action
   in [-1, 1] for a batch of observations), `explore` (the action taken while training) and
-  `update` (one gradient step on a batch, returning its losses).
+  `update` (one gradient step on a batch, returning its losses); `random_action` is the warm-up's.
 - `train`: the outer loop of both papers' algorithms: uniform random actions for the first
   ``learning_starts`` steps, then ``explore``; every ``update_every`` steps ``gradient_steps``
   updates; a CSV row per episode (``log.csv``) and its averaged losses (``losses.csv``);
@@ -27,7 +28,7 @@ from tqdm.auto import tqdm
 from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, config_from_checkpoint,  # noqa: F401
                                    episode_row,
                                    first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint,
-                                   seed_everything, space_spec)
+                                   seed_everything, space_from_checkpoint, space_spec)
 from racelab.atomic import atomic_write
 
 # ----------------------------------------------------------------------------------------------
@@ -57,20 +58,24 @@ class OffPolicyAgent:
     NETWORKS: tuple[str, ...]
     LOSS_COLUMNS: tuple[str, ...]
     SCALARS: tuple[str, ...] = ("n_updates",)
+    ACTION_SPACE: type = gym.spaces.Box  # the kind of action space the agent acts in (DQN: Discrete)
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config):
         name = type(self).__name__
-        for what, space in (("observation", observation_space), ("action", action_space)):
-            if not isinstance(space, gym.spaces.Box):
-                raise ValueError(f"{name} needs a Box {what} space, got {space} (a Dict observation can be "
-                                 "flattened with gymnasium.wrappers.FlattenObservation)")
-        if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-            raise ValueError(f"{name} needs a bounded action space, got {action_space}")
+        for what, space, kind in (("observation", observation_space, gym.spaces.Box),
+                                  ("action", action_space, self.ACTION_SPACE)):
+            if not isinstance(space, kind):
+                raise ValueError(f"{name} needs a {kind.__name__} {what} space, got {space} (a Dict observation can "
+                                 "be flattened with gymnasium.wrappers.FlattenObservation)")
         self.config = config
         self.observation_space, self.action_space = observation_space, action_space
-        self.obs_dim, self.act_dim = flat_dim(observation_space), flat_dim(action_space)
-        self.act_low = action_space.low.astype(np.float32).ravel()
-        self.act_high = action_space.high.astype(np.float32).ravel()
+        self.obs_dim = flat_dim(observation_space)
+        if isinstance(action_space, gym.spaces.Box):
+            if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+                raise ValueError(f"{name} needs a bounded action space, got {action_space}")
+            self.act_dim = flat_dim(action_space)
+            self.act_low = action_space.low.astype(np.float32).ravel()
+            self.act_high = action_space.high.astype(np.float32).ravel()
         self.n_updates = 0
         self.metadata: dict = {}  # what `save` was given, restored by `load`
 
@@ -97,6 +102,10 @@ class OffPolicyAgent:
         """The action taken while training (after the random warm-up), in the env's units; ``rng`` is
         the training loop's generator, saved in resume checkpoints."""
         raise NotImplementedError
+
+    def random_action(self, rng: np.random.Generator) -> np.ndarray:
+        """A warm-up action: uniform in the action box, in the env's units."""
+        return self.to_env_action(rng.uniform(-1, 1, self.act_dim).astype(np.float32))
 
     # --- training hooks -----------------------------------------------------------------------
     def sample_batches(self) -> tuple[dict, dict | None]:
@@ -138,7 +147,7 @@ class OffPolicyAgent:
         config = config_from_checkpoint(path, ckpt["config"], cls.CONFIG)
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
-        spaces = {k: box_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
+        spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
         agent = cls(spaces["observation"], spaces["action"], config)
         unknown = set(ckpt["state_dicts"]) - set(agent._modules())
         if unknown:
@@ -270,7 +279,7 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
                    initial=loop["step"], total=total_steps)
         for step in bar:
             if step <= config.learning_starts:
-                action = agent.to_env_action(rng.uniform(-1, 1, agent.act_dim).astype(np.float32))
+                action = agent.random_action(rng)
             else:
                 action = agent.explore(obs, rng)
             next_obs, reward, terminated, truncated, info = env.step(action)

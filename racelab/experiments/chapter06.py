@@ -80,7 +80,9 @@ def cell(evaluations: list[dict]) -> dict:
     episodes = [e for ev in evaluations for e in ev["episodes"]]
     laps = [e["lap_time_s"] for e in episodes if e["completed"]]
     return {"episodes": len(episodes), "completion": len(laps) / len(episodes) if episodes else float("nan"),
-            "progress": float(np.mean([min(e["progress"], 1.0) for e in episodes])) if episodes else float("nan"),
+            # share of a lap driven forwards (0 to 1): a car that turns round runs up negative progress
+            "progress": float(np.mean([min(max(e["progress"], 0.0), 1.0) for e in episodes])) if episodes else float("nan"),
+            "wrong_way": sum(e["progress"] < 0 for e in episodes),
             "lap_time_s": float(np.mean(laps)) if laps else None,
             "lap_time_sd": float(np.std(laps)) if len(laps) > 1 else None,
             "crashed": float(np.mean([e["crashed"] for e in episodes])) if episodes else float("nan"),
@@ -202,6 +204,10 @@ def _cross_table(main: list[dict]) -> list[str]:
     if unseen:
         lapped = sum(c["completion"] > 0 for c in unseen)
         lines += ["", f"Unseen tracks: {lapped} of {len(unseen)} (training, evaluation) pairs had a lap."]
+    wrong = [f"{a} on {b} ({c['wrong_way']} of {c['episodes']})" for (a, b), c in table.items() if c["wrong_way"]]
+    if wrong:
+        lines += ["", "Progress counts forwards only. Episodes that ended behind their start (negative progress: the "
+                  "car backed up or turned round and drove the wrong way): " + ", ".join(wrong) + "."]
     return lines + [""]
 
 

@@ -1,10 +1,12 @@
-"""Our SAC, TD3 or PPO against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
+"""Our SAC, TD3, PPO or DQN against Stable-Baselines3's: same env, budget, networks, batch and one torch thread.
 
     python -m racelab.experiments.compare_sb3 --env Pendulum-v1 --steps 10000 --seeds 0 1 --json
     python -m racelab.experiments.compare_sb3 --env racelab/SparseRace-v0 --env-kwargs '{"reward": "progress"}' ...
     python -m racelab.experiments.compare_sb3 --algorithm td3 --env racelab/F1Tenth-v0 --hidden 64 64 --batch 64 ...
     python -m racelab.experiments.compare_sb3 --algorithm ppo --env racelab/DeepRacer-v0 \
         --env-kwargs '{"discrete_actions": true}' --steps 20000 --seeds 0 --config '{"num_envs": 1}'
+    python -m racelab.experiments.compare_sb3 --algorithm dqn --env racelab/TileRace-v0 \
+        --env-kwargs '{"discrete_actions": true, "frame_skip": 3}' --steps 3000 --seeds 0
 
 ``--env-kwargs`` (JSON) goes to ``gymnasium.make``; racelab's ids are registered on import.
 
@@ -13,11 +15,14 @@ mean undiscounted return of ``--eval-episodes`` deterministic episodes (`common.
 from reset seeds 10_000 + i) and the training speed in env steps per second (wall clock of the
 whole training run, warm-up included; also per CPU second of the process, which a busy machine
 distorts less). ``--out FILE`` rewrites the JSON document after every run, so a long comparison
-keeps what it finished. The hyper-parameters are mapped one to one (`sb3_model`):
+keeps what it finished. ``--hidden``, ``--batch-size``, ``--lr`` and ``--learning-starts`` default
+to the algorithm's config (SAC and TD3: 256 256, 256, 3e-4, 1000; DQN: paper 003's). The
+hyper-parameters are mapped one to one (`sb3_model`):
 
-- both: ``net_arch`` = ``hidden`` (actor and critics), ``learning_rate`` = ``--lr`` (our actor,
-  critic and, for SAC, temperature rates), ``tau`` = 1 − polyak, ``train_freq`` /
-  ``gradient_steps`` = our ``update_every`` / ``gradient_steps``; batch, buffer, warm-up, γ alike.
+- all: ``learning_rate`` = ``--lr`` (our actor, critic and, for SAC, temperature rates),
+  ``train_freq`` / ``gradient_steps`` = our ``update_every`` / ``gradient_steps``; batch, buffer,
+  warm-up, γ alike.
+- SAC and TD3: ``net_arch`` = ``hidden`` (actor and critics), ``tau`` = 1 − polyak.
 - SAC: ``ent_coef="auto_<alpha>"`` starts SB3's learned temperature where ours starts.
 - TD3: ``policy_delay``, ``target_policy_noise`` = σ̃, ``target_noise_clip`` = c, and the
   exploration noise ``NormalActionNoise(0, σ)`` with our σ unchanged: SB3 adds it to the actor's
@@ -32,6 +37,17 @@ keeps what it finished. The hyper-parameters are mapped one to one (`sb3_model`)
   on a flat one, ``net_arch`` pi = vf = ``hidden`` with tanh. The JSON's ``differences`` lists what
   is not the same (`PPO_DIFFERENCES`).
 
+- DQN: images go through a features extractor made of our `dqn.PaperCNN`'s layers (paper 003's
+  conv, pool and FC layers with their dropout; SB3 scales the pixels to [0, 1] as ours does) and a
+  linear layer to the Q-values, so both networks have the same parameters; a vector observation
+  gets SB3's MLP of ``hidden`` (no dropout). SB3's learning rate and ε read its own counters
+  through our `dqn.decayed_lr` and `dqn.epsilon_at` (`dqn_schedules`; ε per episode lags ours by one
+  episode, SB3 counting an episode after the step that sets ε). Hard target copies
+  (``tau`` = 1) every ``target_update_every`` steps, which SB3 counts in env steps and ours in
+  gradient steps (the same with ``update_every`` = 1, shifted by the warm-up); the Huber loss in
+  both; no gradient clipping (SB3's default clips at norm 10). Ours stores each frame once, SB3's
+  replay (o, o') pairs: 6x the memory.
+
 For PPO ``--hidden``, ``--batch-size`` and ``--lr`` set ``hidden``, ``minibatch_size`` and ``lr``;
 ``--config JSON`` sets any other field of the algorithm's config.
 """
@@ -39,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -49,6 +66,7 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
+from stable_baselines3 import DQN as SB3DQN
 from stable_baselines3 import PPO as SB3PPO
 from stable_baselines3 import SAC as SB3SAC
 from stable_baselines3 import TD3 as SB3TD3
@@ -59,7 +77,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from torch import nn
 
 import racelab  # noqa: F401  (registers the racelab/... ids)
-from racelab.agents import ppo, sac, td3
+from racelab.agents import dqn, ppo, sac, td3
 from racelab.agents.common import evaluate
 from racelab.atomic import write_text
 from racelab.experiments.provenance import provenance
@@ -79,22 +97,26 @@ class Clock:
 
 
 def off_policy_extras(config) -> dict:
-    """SB3's replay, warm-up, target and update-schedule arguments, and the networks, from SAC's or TD3's config."""
+    """SB3's replay, warm-up and update-schedule arguments from an off-policy config (SAC, TD3, DQN)."""
     return {"buffer_size": config.buffer_size, "learning_starts": config.learning_starts,
-            "batch_size": config.batch_size, "tau": 1 - config.polyak, "train_freq": config.update_every,
-            "gradient_steps": config.gradient_steps, "policy_kwargs": {"net_arch": list(config.hidden)}}
+            "batch_size": config.batch_size, "train_freq": config.update_every, "gradient_steps": config.gradient_steps}
+
+
+def actor_critic(config) -> dict:
+    """SAC's and TD3's: the off-policy arguments, their MLPs of ``hidden`` and their Polyak rate."""
+    return {**off_policy_extras(config), "tau": 1 - config.polyak, "policy_kwargs": {"net_arch": list(config.hidden)}}
 
 
 def sac_extras(config: sac.SACConfig, env: gym.Env) -> dict:
     """SB3's temperature: learned from our initial α (``auto_<alpha>``) or fixed at it."""
-    return {**off_policy_extras(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
+    return {**actor_critic(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
 
 
 def td3_extras(config: td3.TD3Config, env: gym.Env) -> dict:
     """SB3's delay and target smoothing, and its exploration noise N(0, σ²) on the [-1, 1] action (as ours)."""
     n = env.action_space.shape[0]
     noise = NormalActionNoise(np.zeros(n), np.full(n, config.exploration_noise)) if config.exploration_noise else None
-    return {**off_policy_extras(config), "policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
+    return {**actor_critic(config), "policy_delay": config.policy_delay, "target_policy_noise": config.policy_noise,
             "target_noise_clip": config.noise_clip, "action_noise": noise}
 
 
@@ -144,6 +166,38 @@ def on_one_env(train: Callable) -> Callable:
     return lambda make_env, *args, **kwargs: train(make_env(), *args, **kwargs)
 
 
+class PaperFeatures(BaseFeaturesExtractor):
+    """Paper 003's network but its last layer, for SB3: our `dqn.PaperCNN`'s conv and FC layers (with
+    their dropout) on the frames SB3 has already scaled to [0, 1]."""
+
+    def __init__(self, observation_space: gym.Space, hidden, dropout: float):
+        super().__init__(observation_space, features_dim=hidden[-1])
+        net = dqn.PaperCNN(observation_space.shape, 1, hidden, dropout)
+        self.layers = torch.nn.Sequential(net.features, net.head[:-1])
+
+    def forward(self, obs):
+        return self.layers(obs)
+
+
+def dqn_extras(config: dqn.DQNConfig, env: gym.Env) -> dict:
+    """Paper 003's network (images) or an MLP of ``hidden`` (vectors), hard target copies, no clipping."""
+    if dqn.is_image(env.observation_space):
+        policy = {"policy": "CnnPolicy", "policy_kwargs": {"features_extractor_class": PaperFeatures, "net_arch": [],
+                  "features_extractor_kwargs": {"hidden": config.hidden, "dropout": config.dropout}}}
+    else:
+        policy = {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": list(config.hidden)}}
+    return {**off_policy_extras(config), **policy, "tau": 1.0, "target_update_interval": config.target_update_every,
+            "max_grad_norm": math.inf}
+
+
+def dqn_schedules(model, config: dqn.DQNConfig) -> None:
+    """SB3's learning rate and ε as ours, read from its gradient-step and episode counters."""
+    c = config
+    model.lr_schedule = lambda _: dqn.decayed_lr(c.lr, c.lr_decay, c.lr_decay_steps, model._n_updates)
+    count = (lambda: model._episode_num) if c.epsilon_decay_per == "episode" else (lambda: model._n_updates)
+    model.exploration_schedule = lambda _: dqn.epsilon_at(count(), c.epsilon_start, c.epsilon_end, c.epsilon_decay)
+
+
 @dataclass(frozen=True)
 class Algorithm:
     """One algorithm on both sides: our config and ``train`` (called with an env factory), SB3's class,
@@ -155,12 +209,14 @@ class Algorithm:
     sb3: type
     extras: Callable[[object, gym.Env], dict]
     lr_fields: tuple[str, ...]
+    schedules: Callable[[object, object], None] | None = None  # (model, config): settings reading the built model
 
 
 ALGORITHMS = {"sac": Algorithm(sac.SACConfig, on_one_env(sac.train), SB3SAC, sac_extras,
                               ("lr_actor", "lr_critic", "lr_alpha")),
               "td3": Algorithm(td3.TD3Config, on_one_env(td3.train), SB3TD3, td3_extras, ("lr_actor", "lr_critic")),
-              "ppo": Algorithm(ppo.PPOConfig, ppo.train, SB3PPO, ppo_extras, ("lr",))}
+              "ppo": Algorithm(ppo.PPOConfig, ppo.train, SB3PPO, ppo_extras, ("lr",)),
+              "dqn": Algorithm(dqn.DQNConfig, on_one_env(dqn.train), SB3DQN, dqn_extras, ("lr",), dqn_schedules)}
 
 
 def sb3_model(algorithm: Algorithm, config, env, seed: int):
@@ -170,9 +226,13 @@ def sb3_model(algorithm: Algorithm, config, env, seed: int):
     if len(rates) != 1:
         raise ValueError(f"SB3 has one learning rate; give {', '.join(algorithm.lr_fields)} the same value, not "
                          f"{[getattr(config, f) for f in algorithm.lr_fields]}")
-    policy = "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy"
-    return algorithm.sb3(policy, env, learning_rate=rates.pop(), gamma=config.gamma, seed=seed, device="cpu",
-                         verbose=0, **algorithm.extras(config, env))
+    extras = algorithm.extras(config, env)
+    policy = extras.pop("policy", "MultiInputPolicy" if isinstance(env.observation_space, gym.spaces.Dict) else "MlpPolicy")
+    model = algorithm.sb3(policy, env, learning_rate=rates.pop(), gamma=config.gamma, seed=seed, device="cpu",
+                          verbose=0, **extras)
+    if algorithm.schedules is not None:
+        algorithm.schedules(model, config)
+    return model
 
 
 def sb3_env(algorithm: Algorithm, config, make_env):
@@ -225,16 +285,19 @@ def summary(runs: list[dict]) -> dict:
 
 
 def config_fields(args) -> dict:
-    """The config fields the shared options give: SAC's and TD3's with this script's defaults; for PPO only
-    those given (``--batch-size`` is its ``minibatch_size``)."""
-    if args.algorithm != "ppo":
+    """The config fields the shared options give: SAC's and TD3's with this script's defaults; for PPO and
+    DQN only those given (``--batch-size`` is PPO's ``minibatch_size``)."""
+    lr_fields = ALGORITHMS[args.algorithm].lr_fields
+    if args.algorithm in ("sac", "td3"):
         lr = 3e-4 if args.lr is None else args.lr
         return {"hidden": tuple(args.hidden or (256, 256)), "batch_size": args.batch_size or 256,
                 "learning_starts": 1000 if args.learning_starts is None else args.learning_starts,
-                **{f: lr for f in ALGORITHMS[args.algorithm].lr_fields}}
-    if args.learning_starts is not None:
+                **{f: lr for f in lr_fields}}
+    if args.algorithm == "ppo" and args.learning_starts is not None:
         raise SystemExit("error: ppo has no warm-up: drop --learning-starts")
-    given = {"hidden": tuple(args.hidden) if args.hidden else None, "minibatch_size": args.batch_size, "lr": args.lr}
+    given = {"hidden": tuple(args.hidden) if args.hidden else None, "learning_starts": args.learning_starts,
+             ("minibatch_size" if args.algorithm == "ppo" else "batch_size"): args.batch_size,
+             **{f: args.lr for f in lr_fields}}
     return {k: v for k, v in given.items() if v is not None}
 
 
@@ -246,10 +309,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="default: 256 256 (ppo: PPOConfig's)")
-    parser.add_argument("--batch-size", type=int, default=None, help="default: 256 (ppo: PPOConfig's minibatch_size)")
-    parser.add_argument("--lr", type=float, default=None, help="default: 3e-4 (ppo: PPOConfig's)")
-    parser.add_argument("--learning-starts", type=int, default=None, help="default: 1000 (not for ppo)")
+    parser.add_argument("--hidden", type=int, nargs="+", default=None, help="default: 256 256 (ppo, dqn: their config's)")
+    parser.add_argument("--batch-size", type=int, default=None, help="default: 256 (ppo: PPOConfig's minibatch_size; dqn: DQNConfig's)")
+    parser.add_argument("--lr", type=float, default=None, help="default: 3e-4 (ppo, dqn: their config's)")
+    parser.add_argument("--learning-starts", type=int, default=None, help="default: 1000 (dqn: DQNConfig's; not for ppo)")
     parser.add_argument("--config", type=json.loads, default={}, help="JSON: other fields of the algorithm's config")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of a table")
     parser.add_argument("--out", help="JSON file rewritten with everything finished after every run")

@@ -1,4 +1,4 @@
-"""`python -m racelab train` / `evaluate`: the SAC family, TD3 and PPO on a racelab setup, with provenance.
+"""`python -m racelab train` / `evaluate`: the SAC family, TD3, PPO and DQN on a racelab setup, with provenance.
 
 The agents (racelab.agents) know only Gymnasium; this module is where a racelab env, the
 shipped demonstrations and an agent meet. A run directory holds:
@@ -37,15 +37,15 @@ import racelab  # noqa: F401  (registers the ids)
 from racelab.atomic import remove_temporaries, write_json
 from racelab.envs import generated_tracks
 from racelab.envs.env import ARGUMENTS
-from racelab.envs.setups import check_deepracer_mode, check_flag, check_frame_stack
+from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR
 from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
-ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "ppo")
-WITHOUT_DEMOS = ("sac", "sac_d", "td3", "ppo")
+ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "ppo", "dqn")
+WITHOUT_DEMOS = ("sac", "sac_d", "td3", "ppo", "dqn")
 DEMO_DIR = DATA_DIR / "demos"
 IN_PROGRESS, RESUME_FILE, RUN_FILE = "in_progress", "resume.pt", "run.json"
 # What a finished run moves from in_progress/ into its directory; model.json last, as it marks the run trained.
@@ -56,7 +56,9 @@ RESUME_EVERY = 5000  # env steps between resume checkpoints
 # track generator's.
 SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"),
                    "discrete_actions": lambda value: check_flag("discrete_actions", value),
-                   "mode": check_deepracer_mode}
+                   "mode": check_deepracer_mode,
+                   "frame_skip": lambda value: check_count("frame_skip", value, 1),
+                   "max_negative_steps": lambda value: check_count("max_negative_steps", value, 0)}
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000
@@ -159,17 +161,18 @@ def commit(out: Path) -> dict:
 
 
 def agent_config(algorithm: str, config: dict):
-    """The agent's hyper-parameter dataclass (SACConfig, TD3Config or PPOConfig) from ``config``; a field
+    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig or DQNConfig) from ``config``; a field
     the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
     from dataclasses import fields
 
+    from racelab.agents.dqn import DQNConfig
     from racelab.agents.ppo import PPOConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
-    cls = {"td3": TD3Config, "ppo": PPOConfig}.get(algorithm, SACConfig)
+    cls = {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig}.get(algorithm, SACConfig)
     unknown = sorted(set(config) - {f.name for f in fields(cls)} | ({"variant"} & set(config)))
     if unknown:
         raise ValueError(f"{algorithm} has no option {', '.join('--' + k.replace('_', '-') for k in unknown)} "
@@ -180,18 +183,18 @@ def agent_config(algorithm: str, config: dict):
 
 
 def train_agent(algorithm: str, make_env, config, **kwargs):
-    """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train` on one
-    ``make_env()``, or `racelab.agents.ppo.train` on a vector env of them)."""
-    from racelab.agents import ppo, sac, td3
+    """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train`,
+    `racelab.agents.dqn.train` on one ``make_env()``, or `racelab.agents.ppo.train` on a vector env of them)."""
+    from racelab.agents import dqn, ppo, sac, td3
 
     if algorithm == "ppo":
         kwargs.pop("demonstrations")
         return ppo.train(make_env, config, **kwargs)
     env = make_env()
     try:
-        if algorithm == "td3":
+        if algorithm in ("td3", "dqn"):
             kwargs.pop("demonstrations")
-            return td3.train(env, config, **kwargs)
+            return (td3 if algorithm == "td3" else dqn).train(env, config, **kwargs)
         return sac.train(env, config, **kwargs)
     finally:
         env.close()
@@ -342,13 +345,14 @@ def check_spaces_fit(checkpoint, agent, env: gym.Env, env_id: str) -> None:
 
 
 def load_agent(checkpoint):
-    """The agent (SAC, TD3 or PPO) a checkpoint holds, by its kind."""
+    """The agent (SAC, TD3, PPO or DQN) a checkpoint holds, by its kind."""
     from racelab.agents.common import load_checkpoint
+    from racelab.agents.dqn import DQN
     from racelab.agents.ppo import PPO
     from racelab.agents.sac import SAC
     from racelab.agents.td3 import TD3
 
-    agents = {cls.kind: cls for cls in (SAC, TD3, PPO)}
+    agents = {cls.kind: cls for cls in (SAC, TD3, PPO, DQN)}
     data = load_checkpoint(checkpoint, kind=None)
     if data.get("kind") not in agents:
         raise ValueError(f"{checkpoint} holds a {data.get('kind')!r} checkpoint; racelab evaluate knows "
