@@ -181,11 +181,13 @@ def _own_track(main: list[dict], title: str = "On the training track") -> list[s
     return lines + [""]
 
 
-def _ftg_cell(row: dict | None) -> str:
+def _ftg_cell(row: dict | None, progress: bool = False) -> str:
+    """A Follow the Gap row as completion / lap time (with ``progress``: completion / progress / lap time)."""
     if row is None:
         return "-"
     lap = row["mean_lap_time_s"]
-    return f"{_pct(row['completion_rate'])} / {'-' if lap is None else f'{lap:.2f}'}"
+    middle = f" / {_pct(min(row['mean_progress'], 1.0))}" if progress else ""
+    return f"{_pct(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
 def _cross_table(main: list[dict]) -> list[str]:
@@ -199,7 +201,7 @@ def _cross_table(main: list[dict]) -> list[str]:
             lines.append(f"| TD3 {trained} | " + " | ".join("-" if c is None else _summary(c) for c in cells) + " |")
     for label, ftg in ftg_baselines().items():
         if ftg:
-            lines.append(f"| {label} | " + " | ".join(_ftg_summary(ftg.get(t)) for t in PAPER001_TRACKS) + " |")
+            lines.append(f"| {label} | " + " | ".join(_ftg_cell(ftg.get(t), progress=True) for t in PAPER001_TRACKS) + " |")
     unseen = [c for (a, b), c in table.items() if a != b]
     if unseen:
         lapped = sum(c["completion"] > 0 for c in unseen)
@@ -232,13 +234,6 @@ def _summary(c: dict) -> str:
 
 def _reach(c: dict) -> str:
     return f"{_pct(c['completion'])} / {_pct(c['progress'])}"
-
-
-def _ftg_summary(row: dict | None) -> str:
-    if row is None:
-        return "-"
-    lap = row["mean_lap_time_s"]
-    return f"{_pct(row['completion_rate'])} / {_pct(min(row['mean_progress'], 1.0))} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
 def _standstill(chosen: list[dict]) -> list[str]:
