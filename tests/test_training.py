@@ -188,3 +188,9 @@ def test_ppo_trains_on_deepracer_with_discrete_actions_and_evaluates_in_another_
     assert result["track"] == "new_york" and result["action_saturation"] is None and len(result["returns"]) == 1
     with pytest.raises(ValueError, match="unknown DeepRacer mode 'race'"):
         evaluate_checkpoint(out / "model.pt", episodes=1, env_kwargs={"mode": "race"})
+
+
+def test_recorded_checkpoint_paths_are_relative_inside_the_repo(tmp_path):
+    from racelab.paths import REPO_DIR, repo_relative
+    assert repo_relative(REPO_DIR / "data" / "runs" / "x" / "model.pt") == "data/runs/x/model.pt"
+    assert repo_relative(tmp_path / "model.pt") == str((tmp_path / "model.pt").resolve())  # outside: absolute

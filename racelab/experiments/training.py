@@ -39,7 +39,7 @@ from racelab.envs import generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
-from racelab.paths import DATA_DIR
+from racelab.paths import DATA_DIR, repo_relative
 from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
@@ -386,7 +386,7 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     result = summarise(kwargs["track"] if generated else load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
     if generated:  # each episode's own track
         result["track_seeds"] = [r.info["track_seed"] for r in runs]
-    result["checkpoint"] = str(checkpoint)
+    result["checkpoint"] = repo_relative(checkpoint)
     result["seed"] = seed  # episode k is reset with seed + k
     if env_kwargs:
         result["env_kwargs"] = dict(env_kwargs)
