@@ -547,3 +547,52 @@ def test_a_new_sensor_is_one_registration():
         assert obs.shape == (4,) and obs[0] == pytest.approx(2.0)
     finally:
         del SENSORS["speed_test"]
+
+
+def _random_direction_episode(env, seed, steps=40):
+    obs, info = env.reset(seed=seed)
+    out = [info["direction"].encode(), np.asarray(info["pose"]).tobytes()]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(np.array([0.6, 0.1], dtype=np.float32))
+        out += [obs.tobytes(), np.float64(reward).tobytes()]
+        if terminated or truncated:
+            break
+    return b"".join(out), info["direction"]
+
+
+def test_random_direction_is_drawn_from_the_reset_seed_and_drives_the_reversed_track():
+    env = gym.make("racelab/Race-v0", track="default", direction="random", spawn="random", sensors=("lidar",),
+                   obs_format="flat", lidar_rays=36)
+    episodes = {seed: _random_direction_episode(env, seed) for seed in range(12)}
+    assert {direction for _, direction in episodes.values()} == {"forward", "reverse"}
+    # the same seed replays the same direction and episode, after other episodes in the same env
+    # and in a new env
+    fresh = gym.make("racelab/Race-v0", track="default", direction="random", spawn="random", sensors=("lidar",),
+                     obs_format="flat", lidar_rays=36)
+    for seed in (11, 3, 0):
+        assert _random_direction_episode(env, seed) == episodes[seed]
+        assert _random_direction_episode(fresh, seed) == episodes[seed]
+    # a reverse episode is on the reversed track: its centerline runs the other way round
+    reverse_seed = next(seed for seed, (_, direction) in episodes.items() if direction == "reverse")
+    env.reset(seed=reverse_seed)
+    forward = load_track("default")
+    assert env.unwrapped.track.clockwise != forward.clockwise
+    assert env.unwrapped.track.length == pytest.approx(forward.length, rel=1e-3)
+
+
+def test_random_direction_builds_each_direction_once():
+    env = RaceEnv(track="default", direction="random", sensors=("lidar",), lidar_rays=36)
+    worlds = {}
+    for seed in range(10):
+        env.reset(seed=seed)
+        worlds.setdefault(env.direction, set()).add(id(env.world))
+    assert set(worlds) == {"forward", "reverse"} and all(len(ids) == 1 for ids in worlds.values())
+
+
+def test_fixed_directions_draw_nothing_so_their_episodes_are_unchanged():
+    # "reverse" spawns where the seed's generator puts it, with no direction drawn before
+    reverse = RaceEnv(track="default", direction="reverse", spawn="random", sensors=("lidar",), lidar_rays=36)
+    reverse.reset(seed=5)
+    rng = np.random.default_rng(5)  # Gymnasium seeds np_random with default_rng(seed)
+    assert reverse._s == pytest.approx(float(rng.uniform(0.0, reverse.track.length)), abs=0.05)
+    assert reverse.direction == "reverse"

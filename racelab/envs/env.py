@@ -26,6 +26,7 @@ from racelab.sim.world import WALL_THICKNESS_M, World
 
 TERMINATIONS = ("crash", "off_track", "laps", "standstill")
 SPAWNS = ("start", "random")
+DIRECTIONS = ("forward", "reverse", "random")
 RENDER_MODES = ("rgb_array",)
 # The farthest the car may travel in one physics step: half a wall, so a car that reaches a wall
 # within a step is less than half-way into it, and the contact pushes it back onto the road.
@@ -97,7 +98,9 @@ class RaceEnv(gym.Env):
     free half-width, the speed uniform in ``rolling_start_mps``. ``reset(seed=..., options={"s":
     m, "d": m, "speed": m/s})`` pins any of the three; ``d`` must lie on the road and ``|speed|``
     at most the car's top speed (the `validate_env_kwargs` bound). Obstacles are spread over the
-    lap beyond 15 % after the spawn, bots evenly around it.
+    lap beyond 15 % after the spawn, bots evenly around it. ``direction="random"``: each reset
+    first draws the lap direction, forward or reverse with probability 1/2 each, from the same
+    generator (so ``reset(seed=...)`` replays it); the spawn is then drawn on that track.
 
     ## Episode end
 
@@ -110,7 +113,7 @@ class RaceEnv(gym.Env):
 
     ``info``: progress (laps since the spawn, fractional), lap_count, lap_times, checkpoint,
     contact, off_track, tires_off, speed, velocity, pose (x, y, yaw), steering, s, d, time,
-    reward_terms.
+    direction (the episode's: "forward" or "reverse"), reward_terms.
 
     ## Arguments
 
@@ -122,7 +125,7 @@ class RaceEnv(gym.Env):
     | track | str, path or Track | - | "default" | a shipped track name (``racelab tracks``) or a CSV file |
     | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
     | speed_limit_mps | float or None | m/s | None | cap the car's top speed (no motor force above it); None: the car's own |
-    | direction | str | - | "forward" | "forward" or "reverse" (drive the track the other way) |
+    | direction | str | - | "forward" | "forward", "reverse" (drive the track the other way) or "random" (either, drawn at each reset) |
     | sensors | tuple of str | - | ("lidar", "velocity") | the observation's sensors, see above |
     | obs_format | str | - | "dict" | "dict" or "flat" (one vector; not the camera with others) |
     | lidar_rays | int | - | 1080 | lidar beams, >= 1 |
@@ -185,7 +188,9 @@ class RaceEnv(gym.Env):
       car, mu = 1.0489), so episodes of the four ids that drive it differ from those recorded
       before (data/results/determinism_traces.json; DeepRacer-v0, mu = 1, is unchanged); every
       argument is validated; stepping an ended episode raises. Added within v0: ``lidar_pool``
-      (default 1) and ``speed_limit_mps`` (default None), so earlier episodes are unchanged.
+      (default 1) and ``speed_limit_mps`` (default None), so earlier episodes are unchanged;
+      ``direction="random"`` (a direction drawn at every reset; "forward" and "reverse" draw
+      nothing, so their episodes are unchanged) and ``info["direction"]``.
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
@@ -286,26 +291,36 @@ class RaceEnv(gym.Env):
         """Put the world on `track` (a name, a CSV path or a Track; driven in ``direction``): its
         walls, the lidar's segments and the camera's raster. `__init__` calls it; an env that
         changes its track between episodes (`racelab.envs.generated_tracks`) calls it before
-        `reset`. The spaces do not depend on the track."""
+        `reset`. The spaces do not depend on the track. With ``direction="random"`` the env
+        stands on the forward track until a reset draws the episode's direction."""
+        self._source_track = load_track(track)
+        self._layouts: dict[str, _Layout] = {}  # per direction, built when first driven
+        self._use_layout("reverse" if self.config["direction"] == "reverse" else "forward")
+
+    def _use_layout(self, direction: str) -> None:
+        """Switch to the world on the track driven in `direction` ("forward" or "reverse"), built
+        once: a random direction then costs no rebuild of the reversed track, its walls or raster."""
+        if direction not in self._layouts:
+            self._layouts[direction] = self._build_layout(direction)
+        self.track, self.world, self.lidar_index, self._raster, self.camera = self._layouts[direction]
+        self.direction = direction
+        self.car = None
+
+    def _build_layout(self, direction: str) -> "_Layout":
         c = self.config
-        self.track = load_track(track)
-        if c["direction"] == "reverse":
-            self.track = self.track.reversed()
+        track = self._source_track.reversed() if direction == "reverse" else self._source_track
         runoff_m = c["runoff_m"]
-        self.world = World(self.track, runoff_m)
-        line_segments = self.track.boundary_segments(0.0)
-        seen = self.world.wall_segments if (c["lidar_sees"] == "walls" and runoff_m is not None) else line_segments
-        self.lidar_index = SegmentIndex(seen)
-        self._raster = None
-        self.camera = None
+        world = World(track, runoff_m)
+        line_segments = track.boundary_segments(0.0)
+        seen = world.wall_segments if (c["lidar_sees"] == "walls" and runoff_m is not None) else line_segments
+        raster = camera = None
         if "camera" in self.sensors:
             height, width = self.camera_size
             # Raster pixels as large as camera pixels, so the painted lines never fall between samples.
-            self._raster = TrackRaster(self.track.left, self.track.right, c["camera_view_m"] / width,
-                                       tile_edges=self.n_tiles)
-            self.camera = EgoCamera(self._raster, width, height, c["camera_view_m"], c["camera_car_row"],
-                                    ego_length_m=self.car_params.length, ego_width_m=self.car_params.width)
-        self.car = None
+            raster = TrackRaster(track.left, track.right, c["camera_view_m"] / width, tile_edges=self.n_tiles)
+            camera = EgoCamera(raster, width, height, c["camera_view_m"], c["camera_car_row"],
+                               ego_length_m=self.car_params.length, ego_width_m=self.car_params.width)
+        return _Layout(track, world, SegmentIndex(seen), raster, camera)
 
     # ------------------------------------------------------------------ sensors
 
@@ -330,6 +345,8 @@ class RaceEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
+        if self.config["direction"] == "random":  # drawn first; the fixed directions draw nothing
+            self._use_layout("reverse" if rng.random() < 0.5 else "forward")
         world = self.world
         # A fresh car body each episode: no contact state carries over, so a seed replays exactly.
         for car in world.cars:
@@ -497,6 +514,7 @@ class RaceEnv(gym.Env):
             "s": self._s,
             "d": self._d,
             "time": self.time,
+            "direction": self.direction,
             "reward_terms": terms,
         }
 
@@ -515,6 +533,15 @@ class RaceEnv(gym.Env):
 
     def close(self):
         self.car = None
+
+
+class _Layout(NamedTuple):
+    """The world on one track in one direction (`RaceEnv._build_layout`)."""
+    track: Track
+    world: World
+    lidar_index: SegmentIndex
+    raster: TrackRaster | None
+    camera: EgoCamera | None
 
 
 def _reset_option(name: str, value) -> float:
@@ -659,7 +686,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "track": _Rule("a track name, a path to a CSV file or a Track", _track),
     "car": _Rule("a car preset name or a VehicleParams", _car),
     "speed_limit_mps": _optional(_real(0.0, low_open=True)),
-    "direction": _choice("forward", "reverse"),
+    "direction": _choice(*DIRECTIONS),
     "sensors": _names(SENSORS, "sensors", allow_empty=False),
     "obs_format": _choice("dict", "flat"),
     "lidar_rays": _integer(1, 100_000),
