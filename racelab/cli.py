@@ -297,6 +297,15 @@ def cmd_train(args) -> int:
         return 0
     if args.algorithm is None or args.out is None:
         raise ValueError("give an algorithm and --out DIR (or --resume DIR)")
+    if args.curriculum is not None:
+        from racelab.experiments.curriculum import train_curriculum_run
+
+        if args.track is not None:
+            raise ValueError("--curriculum names the tracks of its stages: give no --track with it")
+        record = train_curriculum_run(args.curriculum, args.steps, args.seed, args.out, args.algorithm, args.env,
+                                      replace=args.replace, env_kwargs=args.env_kwargs, **every, **config_from(args))
+        print(json.dumps(record, indent=2))
+        return 0
     from racelab.envs.generated_tracks import ENV_ID, GENERATED
     from racelab.sim.track import load_track
 
@@ -446,6 +455,8 @@ def build_parser() -> Parser:
                    help="replace a run of another configuration recorded in --out (kept until the new run ends)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
                    help='env arguments beyond the track, e.g. \'{"lidar_pool": 10, "action_repeat": 4}\'')
+    p.add_argument("--curriculum", metavar="NAME", help="train ppo on racelab/DeepRacer-v0 through a curriculum's "
+                   "stages (paper, none or hazards; racelab/experiments/curriculum.py), --steps in all")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="env steps between resume checkpoints (written at an episode's end; default: 5000)")
     p.set_defaults(func=cmd_train)

@@ -140,11 +140,12 @@ def check_run_directory(out: Path, wanted: dict, replace: bool) -> None:
                              "--out, or pass --replace to replace it (the recorded files stay until the new run ends)")
 
 
-def commit(out: Path) -> dict:
+def commit(out: Path, extra_files: tuple[str, ...] = ()) -> dict:
     """Move a finished run from ``in_progress/`` into ``out``; safe to repeat after a crash part-way.
 
     The evaluations of the previous run and its model.json go first (they describe other
-    checkpoints), then the new files, model.json last; a run that never lapped leaves no best.pt.
+    checkpoints), then the new files (``extra_files``, e.g. a curriculum's stage checkpoints, with
+    them), model.json last; a run that never lapped leaves no best.pt.
     """
     partial = out / IN_PROGRESS
     record = json.loads((partial / "model.json").read_text())
@@ -153,7 +154,7 @@ def commit(out: Path) -> dict:
     if record["fastest_training_lap"] is None:
         for name in ("best.pt", "best.json"):
             (out / name).unlink(missing_ok=True)
-    for name in RUN_FILES:
+    for name in (*extra_files, *RUN_FILES):
         if (partial / name).exists():
             os.replace(partial / name, out / name)
     shutil.rmtree(partial)  # what is left: run.json, resume.pt
@@ -266,15 +267,22 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
 
 
 def resume_run(out: str | Path, progress: bool = True, resume_every: int = RESUME_EVERY) -> dict:
-    """Continue the run in progress in ``out`` with its own configuration (``train --resume DIR``)."""
+    """Continue the run in progress in ``out`` with its own configuration (``train --resume DIR``), a
+    curriculum's (`racelab.experiments.curriculum`) too."""
     wanted = in_progress_config(Path(out))
     if wanted is None:
         raise FileNotFoundError(f"{out} has no run in progress to resume (no {Path(out) / IN_PROGRESS / RUN_FILE}); "
                                 "start one with racelab train ALGORITHM --out DIR")
+    config = {k: tuple(v) if isinstance(v, list) else v for k, v in wanted["config"].items()}
+    if "curriculum" in wanted:
+        from racelab.experiments.curriculum import train_curriculum_run
+
+        return train_curriculum_run(wanted["curriculum"], wanted["steps"], wanted["seed"], out, wanted["algorithm"],
+                                    wanted["env_id"], progress=progress, resume_every=resume_every,
+                                    env_kwargs=wanted.get("env_kwargs"), **config)
     keys = ("algorithm", "env_id", "track", "steps", "seed")
     return train_run(*(wanted[k] for k in keys), out=out, demos=wanted["demos"], progress=progress,
-                     resume_every=resume_every, env_kwargs=wanted.get("env_kwargs"), **{k: tuple(v) if isinstance(v, list) else v
-                                                   for k, v in wanted["config"].items()})
+                     resume_every=resume_every, env_kwargs=wanted.get("env_kwargs"), **config)
 
 
 # ----------------------------------------------------------------------------------------------
