@@ -16,6 +16,28 @@ def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
     assert len(names) == len(runs)
 
 
+def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3_table():
+    from racelab.experiments.sweep import chapter05, evaluate_command, train_command
+    from racelab.experiments.training import differences, run_config
+
+    runs = chapter05()
+    assert sorted(r.name for r in runs) == sorted(f"ppo_{c}_s{s}" for c in ("paper", "none", "hazards") for s in (0, 1, 2))
+    command = train_command("chapter05", runs[0])
+    assert command[command.index("--curriculum") + 1] == "paper" and "--track" not in command
+    assert command[command.index("--steps") + 1] == "20000"
+    grid = [e for e in runs[0].evaluations if e[0] == "model.pt" and e[1] != "eval.json"]
+    assert {(track, json.loads(kwargs)["mode"]) for _, _, track, kwargs in grid} == {
+        (t, m) for t in ("reinvent2019_wide", "reinvent2019_track", "new_york")
+        for m in ("time_trial", "obstacles", "head_to_bot")}
+    assert "eval_obstacles_on_new_york.json" in {e[1] for e in grid}
+    assert evaluate_command("m.pt", 10, "new_york", grid[0][3])[-3:] == ["--env-kwargs", '{"mode": "time_trial"}', "--json"]
+    # what a curriculum run records is what the sweep asks for, so a recorded run is skipped
+    recorded = {**run_config("ppo", "racelab/DeepRacer-v0", "new_york", 20000, 0), "curriculum": "paper"}
+    def differ(recorded):
+        return differences({k: recorded.get(k) for k in runs[0].identity}, runs[0].identity)
+    assert differ(recorded) == [] and differ({**recorded, "curriculum": "none"}) == ["curriculum 'none' != 'paper'"]
+
+
 @pytest.mark.timeout(300)
 def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)

@@ -64,17 +64,23 @@ class Run:
     eval_episodes: int = EVAL_EPISODES
     # also evaluate model.pt under other env arguments: (name, JSON), into eval_NAME.json
     other_settings: tuple[tuple[str, str], ...] = ()
+    # also evaluate model.pt on a track under other env arguments: (track, name, JSON), into eval_NAME_on_TRACK.json
+    cross_settings: tuple[tuple[str, str, str], ...] = ()
+    curriculum: str = ""  # train through this curriculum's stages (`train --curriculum`; they name the tracks)
 
     @property
     def name(self) -> str:
         budget = "" if self.default_steps in (None, self.steps) else f"_{self.steps}steps"
-        return (f"{self.algorithm}{'_' + self.tag if self.tag else ''}_{self.track}_s{self.seed}"
+        place = "" if self.curriculum else f"_{self.track}"  # a curriculum's stages name their tracks
+        return (f"{self.algorithm}{'_' + self.tag if self.tag else ''}{place}_s{self.seed}"
                 + ("" if self.lam is None else f"_lam{self.lam:g}") + budget)
 
     @property
     def identity(self) -> dict:
         """The fields of `racelab.experiments.training.run_config` the sweep decides."""
         extra = {"env_kwargs": json.loads(self.env_kwargs)} if self.env_kwargs else {}
+        if self.curriculum:
+            extra["curriculum"] = self.curriculum
         return {"algorithm": self.algorithm, "env_id": self.env_id, "track": self.track, "steps": self.steps,
                 "seed": self.seed, **extra}
 
@@ -86,6 +92,7 @@ class Run:
         return ([("best.pt", EVALUATION_FILES["best.pt"], None, None)]
                 + [("model.pt", f"eval_on_{t}.json", t, None) for t in self.cross_tracks]
                 + [("model.pt", f"eval_{name}.json", None, kwargs) for name, kwargs in self.other_settings]
+                + [("model.pt", f"eval_{name}_on_{t}.json", t, kwargs) for t, name, kwargs in self.cross_settings]
                 + [("model.pt", EVALUATION_FILES["model.pt"], None, None)])
 
 
@@ -165,7 +172,27 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     return main[:4] + collapse + main[4:8] + [many] + main[8:] + ablations + unlimited
 
 
-EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06}
+CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
+DEEPRACER_ID = "racelab/DeepRacer-v0"
+PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
+PAPER002_MODES = ("time_trial", "obstacles", "head_to_bot")
+CHAPTER05_CURRICULA = ("paper", "none", "hazards")
+# Paper 002's 3x3 evaluation (Fig. 4): every track in every mode, from the start line, forwards; the
+# obstacles at new places in every evaluation episode (its seed places them).
+PAPER002_GRID = tuple((t, m, json.dumps({"mode": m})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
+
+
+def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
+    """Paper 002's PPO study on a CPU: its curriculum, the no-curriculum baseline and the curriculum
+    with obstacles and bots (its future work; `racelab.experiments.curriculum`) x three seeds, PPO
+    with paper 002's Table 3 (PPOConfig's defaults), each final model evaluated on the 3x3 grid of
+    tracks and modes (10 episodes each)."""
+    return [Run("ppo", "new_york", s, steps, default_steps=CHAPTER05_STEPS, env_id=DEEPRACER_ID, options=(), tag=c,
+                curriculum=c, eval_episodes=10, cross_settings=PAPER002_GRID)
+            for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
+
+
+EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05}
 
 
 def run_directory(experiment: str, run: Run) -> Path:
@@ -173,7 +200,8 @@ def run_directory(experiment: str, run: Run) -> Path:
 
 
 def train_command(experiment: str, run: Run, replace: bool = False) -> list[str]:
-    return [sys.executable, "-m", "racelab", "train", run.algorithm, "--env", run.env_id, "--track", run.track,
+    where = ("--curriculum", run.curriculum) if run.curriculum else ("--track", run.track)
+    return [sys.executable, "-m", "racelab", "train", run.algorithm, "--env", run.env_id, *where,
             "--steps", str(run.steps), "--seed", str(run.seed), "--out", str(run_directory(experiment, run)),
             *(("--env-kwargs", run.env_kwargs) if run.env_kwargs else ()), *run.options,
             *(() if run.lam is None else ("--lam", str(run.lam))), *TRAIN_OPTIONS, *(("--replace",) if replace else ())]
