@@ -30,7 +30,9 @@ def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3
         (t, m) for t in ("reinvent2019_wide", "reinvent2019_track", "new_york")
         for m in ("time_trial", "obstacles", "head_to_bot")}
     assert "eval_obstacles_on_new_york.json" in {e[1] for e in grid}
-    assert evaluate_command("m.pt", 10, "new_york", grid[0][3])[-3:] == ["--env-kwargs", '{"mode": "time_trial"}', "--json"]
+    assert all(json.loads(kwargs)["spawn"] == "random" for _, _, _, kwargs in grid)  # a new start every episode
+    assert evaluate_command("m.pt", 5, "new_york", grid[0][3])[-3:] == [
+        "--env-kwargs", '{"mode": "time_trial", "spawn": "random"}', "--json"]
     # what a curriculum run records is what the sweep asks for, so a recorded run is skipped
     recorded = {**run_config("ppo", "racelab/DeepRacer-v0", "new_york", 20000, 0), "curriculum": "paper"}
     def differ(recorded):

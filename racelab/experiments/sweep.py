@@ -177,18 +177,20 @@ DEEPRACER_ID = "racelab/DeepRacer-v0"
 PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
 PAPER002_MODES = ("time_trial", "obstacles", "head_to_bot")
 CHAPTER05_CURRICULA = ("paper", "none", "hazards")
-# Paper 002's 3x3 evaluation (Fig. 4): every track in every mode, from the start line, forwards; the
-# obstacles at new places in every evaluation episode (its seed places them).
-PAPER002_GRID = tuple((t, m, json.dumps({"mode": m})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
+CHAPTER05_EVAL_EPISODES = 5  # per cell: a lapping episode costs about 20 s of CPU (camera and CNN every step)
+# Paper 002's 3x3 evaluation (Fig. 4): every track in every mode, forwards, from a random start (from
+# the start line a deterministic policy drives one and the same time-trial lap every episode); the
+# obstacles at new places in every evaluation episode (its seed places them and the start).
+PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
 
 
 def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
     """Paper 002's PPO study on a CPU: its curriculum, the no-curriculum baseline and the curriculum
     with obstacles and bots (its future work; `racelab.experiments.curriculum`) x three seeds, PPO
     with paper 002's Table 3 (PPOConfig's defaults), each final model evaluated on the 3x3 grid of
-    tracks and modes (10 episodes each)."""
+    tracks and modes (`CHAPTER05_EVAL_EPISODES` each)."""
     return [Run("ppo", "new_york", s, steps, default_steps=CHAPTER05_STEPS, env_id=DEEPRACER_ID, options=(), tag=c,
-                curriculum=c, eval_episodes=10, cross_settings=PAPER002_GRID)
+                curriculum=c, eval_episodes=CHAPTER05_EVAL_EPISODES, cross_settings=PAPER002_GRID)
             for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
 
 
