@@ -107,6 +107,11 @@ class OffPolicyAgent:
         """A warm-up action: uniform in the action box, in the env's units."""
         return self.to_env_action(rng.uniform(-1, 1, self.act_dim).astype(np.float32))
 
+    def warmup_action(self, obs, info: dict, rng: np.random.Generator) -> np.ndarray:
+        """The action of a warm-up step, given the observation and its ``info``: `random_action` (Dreamer
+        prefills with a given policy instead)."""
+        return self.random_action(rng)
+
     # --- training hooks -----------------------------------------------------------------------
     def sample_batches(self) -> tuple[dict, dict | None]:
         """The arguments of `update`: a batch from the replay buffer (and an agent's extra batch)."""
@@ -188,10 +193,11 @@ RESUME_FORMAT = "racelab-resume"
 
 def loss_row(step: int, episode: int, losses: dict[str, list[float]], columns) -> dict | None:
     """The episode's losses.csv row: each of `update`'s outputs averaged over the gradient steps that
-    returned it; ``updates`` counts the steps (every one returns ``loss_q``)."""
+    returned it; ``updates`` counts the steps (the count of the output returned most often: every step
+    returns its main loss, e.g. ``loss_q``)."""
     if not losses:
         return None
-    return {"env_step": step, "episode": episode, "updates": len(losses["loss_q"]),
+    return {"env_step": step, "episode": episode, "updates": max(len(v) for v in losses.values()),
             **{k: float(np.mean(losses[k])) if k in losses else "" for k in columns[3:]}}
 
 
@@ -233,7 +239,8 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
           resume_every: int | None = None, resume_extra: dict | None = None, label: str = "agent"):
     """Train the agent ``make_agent()`` builds (after seeding) on ``env`` for ``total_steps`` env steps.
 
-    The first ``learning_starts`` steps use uniform random actions; afterwards `explore`, and every
+    The first ``learning_starts`` steps use the agent's `warmup_action` (uniform random actions but for
+    Dreamer's prefill policy); afterwards `explore`, and every
     ``update_every`` steps ``gradient_steps`` calls of ``update`` (all three from the agent's config).
     At each episode's end the episode is logged and handed to ``end_episode`` with its lap time (the
     first entry of ``info["lap_times"]`` when the env reports laps).
@@ -268,18 +275,18 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
         logs = TrainingLogs(log_csv, agent.LOSS_COLUMNS)
         if resume_file is not None and Path(resume_file).exists():
             loop = load_resume(resume_file, agent, rng, env, logs, seed, resume_extra)
-            obs, _ = env.reset()  # the env's np_random is where it was at the saved episode's end
+            obs, info = env.reset()  # the env's np_random is where it was at the saved episode's end
         else:
             loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0}
             logs.start()
-            obs, _ = env.reset(seed=seed)
+            obs, info = env.reset(seed=seed)
         history, episode, saved_at = loop["history"], loop["episode"], loop["step"]
         ep_return, ep_length, losses, start = 0.0, 0, {}, time.perf_counter() - loop["wall_s"]
         bar = tqdm(range(loop["step"] + 1, total_steps + 1), disable=not progress, desc=f"{label} seed {seed}",
                    initial=loop["step"], total=total_steps)
         for step in bar:
             if step <= config.learning_starts:
-                action = agent.random_action(rng)
+                action = agent.warmup_action(obs, info, rng)
             else:
                 action = agent.explore(obs, rng)
             next_obs, reward, terminated, truncated, info = env.step(action)
@@ -304,7 +311,7 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
                     save_resume(resume_file, agent, rng, env, logs, {"seed": seed, "step": step, "episode": episode,
                                 "history": history, "wall_s": time.perf_counter() - start}, resume_extra)
                     saved_at = step
-                obs, _ = env.reset()
+                obs, info = env.reset()
         return agent, history
     finally:
         torch.set_num_threads(previous_threads)
