@@ -233,8 +233,9 @@ def cmd_demos(args) -> int:
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """One option per field of `racelab.agents.sac.SACConfig`, `racelab.agents.td3.TD3Config` and
-    `racelab.agents.ppo.PPOConfig` and `racelab.agents.dqn.DQNConfig` (but `variant`: the algorithm sets it), named after the field, with
+    """One option per field of `racelab.agents.sac.SACConfig`, `racelab.agents.td3.TD3Config`,
+    `racelab.agents.ppo.PPOConfig`, `racelab.agents.dqn.DQNConfig` and `racelab.agents.dreamer.DreamerConfig`
+    (but `variant`: the algorithm sets it), named after the field, with
     the help text and bounds (or choices) of the field's metadata (a field several have, such as
     ``gamma``, is one option, its help naming each default). An option left out keeps the dataclass
     default; one the algorithm's agent lacks is refused by `train_run`."""
@@ -243,15 +244,16 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     from dataclasses import fields
 
     from racelab.agents.dqn import DQNConfig
+    from racelab.agents.dreamer import DreamerConfig
     from racelab.agents.ppo import PPOConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
     group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py), TD3Config "
-                                      "(racelab/agents/td3.py), PPOConfig (racelab/agents/ppo.py) and DQNConfig "
-                                      "(racelab/agents/dqn.py); each defaults "
+                                      "(racelab/agents/td3.py), PPOConfig (racelab/agents/ppo.py), DQNConfig "
+                                      "(racelab/agents/dqn.py) and DreamerConfig (racelab/agents/dreamer.py); each defaults "
                                       "to the dataclass' value")
-    classes = {SACConfig: "", TD3Config: "td3", PPOConfig: "ppo", DQNConfig: "dqn"}
+    classes = {SACConfig: "", TD3Config: "td3", PPOConfig: "ppo", DQNConfig: "dqn", DreamerConfig: "dreamer"}
     seen = {"variant"}
     for config_class, owner in classes.items():
         hints = typing.get_type_hints(config_class)
@@ -431,10 +433,10 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=npz_file, required=True, help="output .npz file (its record: the same name, .json)")
     p.set_defaults(func=cmd_demos)
 
-    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000), TD3 (paper 001), PPO (paper 002) "
-                       "or DQN (paper 003)",
+    p = sub.add_parser("train", help="train an agent of the SAC family (paper 000), TD3 or Dreamer (paper 001), PPO "
+                       "(paper 002) or DQN (paper 003)",
                        late_options=add_config_options)
-    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3, ppo or dqn")
+    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3, ppo, dqn or dreamer")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
                    "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode")

@@ -332,6 +332,26 @@ def test_every_dqnconfig_field_is_a_train_option_and_a_foreign_field_is_refused(
     assert status == 2 and "invalid choice: 'hour'" in err
 
 
+def test_every_dreamerconfig_field_is_a_train_option(capsys, work, tmp_path):
+    from dataclasses import fields
+
+    from racelab.agents.dreamer import DreamerConfig
+    from racelab.experiments.training import agent_config
+
+    status, _, err = run_cli(capsys, "train", "dreamer", "--out", str(tmp_path / "run"), "--env", "racelab/F1Tenth-v0",
+                             "--deter", "64", "--classes", "8", "--horizon", "10", "--no-return-norm")
+    assert status == 0, err
+    (_, args, kwargs), = work
+    config = {k: v for k, v in kwargs.items() if k not in ("demos", "replace", "env_kwargs")}
+    assert args[0] == "dreamer"
+    assert agent_config("dreamer", config) == DreamerConfig(deter=64, classes=8, horizon=10, return_norm=False)
+    train = cli.build_parser()._subparsers._group_actions[0].choices["train"]
+    train.parse_args(["dreamer", "--out", str(tmp_path)])
+    assert {f"config.{f.name}" for f in fields(DreamerConfig)} <= {action.dest for action in train._actions}
+    with pytest.raises(ValueError, match=r"dreamer has no option --policy-delay \(DreamerConfig fields: deter"):
+        agent_config("dreamer", {"policy_delay": 2})
+
+
 def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, tmp_path):
     assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
     (_, _, kwargs), = work

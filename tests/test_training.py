@@ -38,6 +38,25 @@ def test_dqn_trains_on_discrete_tile_race_and_evaluate_plays_its_checkpoint_gree
         train_run("dqn", "racelab/TileRace-v0", "carracing", steps=10, seed=0, out=tmp_path / "x", policy_delay=2)
 
 
+DREAMER_LIDAR = {"lidar_pool": 10, "lidar_normalize": True, "action_repeat": 4, "spawn": "random",
+                 "reward": "progress_crash", "speed_limit_mps": 5.0}
+
+
+@pytest.mark.timeout(240)
+def test_dreamer_prefills_with_follow_the_gap_and_evaluate_replays_its_checkpoint(tmp_path):
+    tiny = dict(deter=16, stoch=4, units=16, batch_size=4, batch_length=8, horizon=5, learning_starts=150,
+                update_every=50, gradient_steps=1)
+    record = train_run("dreamer", "racelab/F1Tenth-v0", "austria", steps=200, seed=0, out=tmp_path, progress=False,
+                       env_kwargs=DREAMER_LIDAR, **tiny)
+    assert record["algorithm"] == "dreamer" and record["run"]["config"]["deter"] == 16
+    result = evaluate_checkpoint(tmp_path / "model.pt", episodes=2)
+    assert result["controller"] == "dreamer" and len(result["returns"]) == 2
+    assert result["returns"][0] == evaluate_checkpoint(tmp_path / "model.pt", episodes=1)["returns"][0]
+    with pytest.raises(ValueError, match="needs the observation to be the lidar alone"):
+        train_run("dreamer", "racelab/F1Tenth-v0", "austria", steps=200, seed=0, out=tmp_path / "stacked",
+                  progress=False, env_kwargs={**DREAMER_LIDAR, "frame_stack": 2}, **tiny)
+
+
 def test_sac_d_uses_the_dense_reward_from_the_racing_line():
     kwargs = env_arguments("sac_d", "monza")
     assert kwargs["reward"] == "dense" and len(kwargs["reference_line"]) > 100

@@ -11,9 +11,10 @@ Three loops run together (Dreamer paper, Algorithm 1; `train` is the shared off-
 2. **Model learning.** Every ``update_every`` env steps, ``gradient_steps`` updates, each on
    ``batch_size`` sequences of ``batch_length`` steps: the world model's loss (the negative ELBO with
    KL balancing and free nats, `racelab.agents.rssm.WorldModel.loss`).
-3. **Behaviour learning.** From every posterior state of the batch, imagine ``horizon`` steps with
-   the prior and the actor (`Dreamer.imagine`): s_{t+1} ~ p(s_{t+1} | s_t, a_t), a_t ~ π_θ(a | s_t),
-   predicted rewards r_t = E[r | s_{t+1}] and continue probabilities c_{t+1} = p(c = 1 | s_{t+1}).
+3. **Behaviour learning.** From every posterior state of the batch (or ``imagine_starts`` of them),
+   imagine ``horizon`` steps with the prior and the actor (`Dreamer.imagine`): s_{t+1} ~ p(s_{t+1} |
+   s_t, a_t), a_t ~ π_θ(a | s_t), predicted rewards r_t = E[r | s_{t+1}] and continue probabilities
+   c_{t+1} = p(c = 1 | s_{t+1}).
    The λ-return (Dreamer paper, eq. 6; `lambda_returns`), with d_t = γ·c_{t+1}:
 
        V_λ(s_t) = r_t + d_t·((1 − λ)·v_ψ'(s_{t+1}) + λ·V_λ(s_{t+1})),      V_λ(s_H) = v_ψ'(s_H)
@@ -95,6 +96,9 @@ class DreamerConfig:
                                                     "max": 10_000})
     horizon: int = field(default=15, metadata={"help": "imagination horizon H; racing_dreamer: 15", "min": 1,
                                                "max": 1000})
+    imagine_starts: int = field(default=0, metadata={
+        "help": "posterior states imagination starts from: 0 all batch_size x batch_length (Dreamer), N a random N "
+                "of them (imagination is most of an update's cost on a CPU)", "min": 0, "max": 10**7})
     gamma: float = field(default=0.99, metadata={"help": "discount γ", "min": 0.0, "max": 1.0})
     return_lambda: float = field(default=0.95, metadata={"help": "λ of the λ-return; racing_dreamer: 0.95", "min": 0.0,
                                                          "max": 1.0})
@@ -373,15 +377,24 @@ class Dreamer(OffPolicyAgent):
         nn.utils.clip_grad_norm_(module.parameters(), self.config.max_grad_norm)
         optimizer.step()
 
+    def start_states(self, states: dict, terminal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Imagination's start states (h, z) and their c_0 = 1 − terminal: every posterior state of the
+        batch, flattened to (B·T, ·), or a random ``imagine_starts`` of them (torch's generator)."""
+        h, z, c0 = states["h"].detach().flatten(0, 1), states["z"].detach().flatten(0, 1), 1.0 - terminal.flatten()
+        n = self.config.imagine_starts
+        if 0 < n < len(h):
+            pick = torch.randperm(len(h))[:n]
+            h, z, c0 = h[pick], z[pick], c0[pick]
+        return h, z, c0
+
     def update(self, batch: dict, extra: dict | None = None) -> dict[str, float]:
         """One world-model step on the batch of sequences, then one actor and one critic step on the
         imagination started from every posterior state of it, then ψ' ← ρ·ψ' + (1 − ρ)·ψ."""
         c = self.config
         loss_model, info, states = self.world_model.loss(batch, c.kl_balance, c.free_nats, c.kl_scale)
         self._step(self.model_opt, loss_model, self.world_model)
-        h, z = states["h"].detach().flatten(0, 1), states["z"].detach().flatten(0, 1)
         with frozen(self.world_model):  # the actor's gradient flows through the model but does not train it
-            loss_actor, loss_critic, behaviour = self.behaviour_losses(h, z, 1.0 - batch["terminal"].flatten())
+            loss_actor, loss_critic, behaviour = self.behaviour_losses(*self.start_states(states, batch["terminal"]))
             self._step(self.actor_opt, loss_actor, self.actor)
         self._step(self.critic_opt, loss_critic, self.critic)
         polyak_update(self.critic, self.critic_slow, c.polyak)

@@ -141,13 +141,15 @@ def ppo_steps_per_second(vector: str, num_envs: int, steps: int, seed: int = 0) 
             "main_cpu_s": round(time.process_time() - cpu, 2), "load_average_1min": [load, load_average()]}
 
 
-DREAMER_CASES = {"dreamer_update": 108}  # chapter 07's lidar: 1080 beams pooled by 10 (+ 0 stacked frames)
+# chapter 07's lidar (1080 beams pooled by 10), imagination from all 16 x 32 posterior states or from 128 of them
+DREAMER_CASES = {"dreamer_update": (108, 0), "dreamer_update_128starts": (108, 128)}
 
 
-def dreamer_update_cost(rays: int, updates: int, seed: int = 0) -> dict:
+def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int = 0) -> dict:
     """Seconds per `racelab.agents.dreamer.Dreamer.update` (world model, imagination, actor, critic) in
     `DreamerConfig`'s compact configuration (deterministic 200, stochastic 30, 200 units, batches of
-    16 x 32 steps, horizon 15) on a ``rays``-beam lidar vector and a 2-D action, in torch's current
+    16 x 32 steps, horizon 15; ``imagine_starts`` as `DreamerConfig`'s) on a ``rays``-beam lidar vector
+    and a 2-D action, in torch's current
     threads (`racelab bench` under OMP_NUM_THREADS=1: one core), after two warm-up updates; the replay
     holds uniform random steps (the cost does not depend on the values). Also the time of one acting
     step (filter an observation, sample the actor)."""
@@ -158,7 +160,7 @@ def dreamer_update_cost(rays: int, updates: int, seed: int = 0) -> dict:
     torch.manual_seed(seed)
     obs_space = gym.spaces.Box(0.0, 1.0, (rays,), np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-    config = DreamerConfig()
+    config = DreamerConfig(imagine_starts=imagine_starts)
     agent = Dreamer(obs_space, act_space, config, seed=seed)
     rng = np.random.default_rng(seed)
     for step in range(2000):
@@ -177,7 +179,8 @@ def dreamer_update_cost(rays: int, updates: int, seed: int = 0) -> dict:
     per_act = (time.perf_counter() - act_start) / len(observations)
     return {"s_per_update": round(per_update, 3), "updates": updates, "ms_per_act": round(1e3 * per_act, 3),
             "torch_threads": torch.get_num_threads(), "rays": rays, "batch": [config.batch_size, config.batch_length],
-            "horizon": config.horizon, "load_average_1min": [load, load_average()]}
+            "horizon": config.horizon, "imagine_starts": imagine_starts,
+            "load_average_1min": [load, load_average()]}
 
 
 CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursuit": ("pure_pursuit", "race"),
@@ -225,7 +228,7 @@ def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
         elif name in PPO_CASES:
             results[name] = ppo_steps_per_second(*PPO_CASES[name], steps=min(steps, 2048))
         elif name in DREAMER_CASES:
-            results[name] = dreamer_update_cost(DREAMER_CASES[name], updates=max(3, min(steps // 1000, 20)))
+            results[name] = dreamer_update_cost(*DREAMER_CASES[name], updates=max(3, min(steps // 1000, 20)))
         elif name == "generated_reset":
             results[name] = generated_track_resets(resets=max(1, min(steps // 500, 40)))
         else:

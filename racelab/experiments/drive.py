@@ -83,7 +83,9 @@ def controller_policy(name: str, env: gym.Env, line: str = "center"):
         # A bubble of 1.5 car widths keeps Follow the Gap off the inside walls it otherwise clips.
         # Under a speed limit it may drive up to the limit, as every other controller may.
         top = {} if base.config["speed_limit_mps"] is None else {"v_max": car.v_max}
-        ftg = FollowTheGap(base.lidar.angles, base.lidar.max_range, bubble_radius_m=1.5 * car.width,
+        # A pooled scan (lidar_pool) has one beam per group of adjacent beams, at the group's mean angle.
+        angles = base.lidar.angles.reshape(-1, base.lidar_pool).mean(axis=1)
+        ftg = FollowTheGap(angles, base.lidar.max_range, bubble_radius_m=1.5 * car.width,
                            max_steer=car.max_steer, **top)
         def policy(obs, info):
             scan = obs["lidar"] if isinstance(obs, dict) else obs

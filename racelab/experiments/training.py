@@ -1,4 +1,4 @@
-"""`python -m racelab train` / `evaluate`: the SAC family, TD3, PPO and DQN on a racelab setup, with provenance.
+"""`python -m racelab train` / `evaluate`: the SAC family, TD3, PPO, DQN and Dreamer on a racelab setup, with provenance.
 
 The agents (racelab.agents) know only Gymnasium; this module is where a racelab env, the
 shipped demonstrations and an agent meet. A run directory holds:
@@ -44,8 +44,8 @@ from racelab.experiments.provenance import provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
-ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "ppo", "dqn")
-WITHOUT_DEMOS = ("sac", "sac_d", "td3", "ppo", "dqn")
+ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "ppo", "dqn", "dreamer")
+WITHOUT_DEMOS = ("sac", "sac_d", "td3", "ppo", "dqn", "dreamer")
 DEMO_DIR = DATA_DIR / "demos"
 IN_PROGRESS, RESUME_FILE, RUN_FILE = "in_progress", "resume.pt", "run.json"
 # What a finished run moves from in_progress/ into its directory; model.json last, as it marks the run trained.
@@ -161,18 +161,19 @@ def commit(out: Path) -> dict:
 
 
 def agent_config(algorithm: str, config: dict):
-    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig or DQNConfig) from ``config``; a field
-    the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
+    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig, DQNConfig or DreamerConfig) from
+    ``config``; a field the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
     from dataclasses import fields
 
     from racelab.agents.dqn import DQNConfig
+    from racelab.agents.dreamer import DreamerConfig
     from racelab.agents.ppo import PPOConfig
     from racelab.agents.sac import SACConfig
     from racelab.agents.td3 import TD3Config
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
-    cls = {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig}.get(algorithm, SACConfig)
+    cls = {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig, "dreamer": DreamerConfig}.get(algorithm, SACConfig)
     unknown = sorted(set(config) - {f.name for f in fields(cls)} | ({"variant"} & set(config)))
     if unknown:
         raise ValueError(f"{algorithm} has no option {', '.join('--' + k.replace('_', '-') for k in unknown)} "
@@ -182,16 +183,34 @@ def agent_config(algorithm: str, config: dict):
     return cls(**config)
 
 
+def follow_the_gap_prefill(env: gym.Env):
+    """Dreamer's prefill policy ``(obs, info) -> action``: Follow the Gap (racing_dreamer's) on the
+    observation, which must be the lidar alone (no frame stack: the RSSM remembers the past itself)."""
+    from racelab.experiments.drive import controller_policy
+
+    base = env.unwrapped
+    rays = getattr(base, "lidar", None) and len(base.lidar.angles) // base.lidar_pool
+    if env.observation_space.shape != (rays,):
+        raise ValueError(f"dreamer prefills with Follow the Gap, which needs the observation to be the lidar alone, "
+                         f"got {env.observation_space}: give a lidar setup without frame_stack, e.g. --env "
+                         "racelab/F1Tenth-v0 --env-kwargs '{\"lidar_pool\": 10, \"lidar_normalize\": true}'")
+    return controller_policy("ftg", env)[0]
+
+
 def train_agent(algorithm: str, make_env, config, **kwargs):
     """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train`,
-    `racelab.agents.dqn.train` on one ``make_env()``, or `racelab.agents.ppo.train` on a vector env of them)."""
-    from racelab.agents import dqn, ppo, sac, td3
+    `racelab.agents.dqn.train`, `racelab.agents.dreamer.train` with `follow_the_gap_prefill` on one
+    ``make_env()``, or `racelab.agents.ppo.train` on a vector env of them)."""
+    from racelab.agents import dqn, dreamer, ppo, sac, td3
 
     if algorithm == "ppo":
         kwargs.pop("demonstrations")
         return ppo.train(make_env, config, **kwargs)
     env = make_env()
     try:
+        if algorithm == "dreamer":
+            kwargs.pop("demonstrations")
+            return dreamer.train(env, config, prefill_policy=follow_the_gap_prefill(env), **kwargs)
         if algorithm in ("td3", "dqn"):
             kwargs.pop("demonstrations")
             return (td3 if algorithm == "td3" else dqn).train(env, config, **kwargs)
@@ -345,14 +364,15 @@ def check_spaces_fit(checkpoint, agent, env: gym.Env, env_id: str) -> None:
 
 
 def load_agent(checkpoint):
-    """The agent (SAC, TD3, PPO or DQN) a checkpoint holds, by its kind."""
+    """The agent (SAC, TD3, PPO, DQN or Dreamer) a checkpoint holds, by its kind."""
     from racelab.agents.common import load_checkpoint
     from racelab.agents.dqn import DQN
+    from racelab.agents.dreamer import Dreamer
     from racelab.agents.ppo import PPO
     from racelab.agents.sac import SAC
     from racelab.agents.td3 import TD3
 
-    agents = {cls.kind: cls for cls in (SAC, TD3, PPO, DQN)}
+    agents = {cls.kind: cls for cls in (SAC, TD3, PPO, DQN, Dreamer)}
     data = load_checkpoint(checkpoint, kind=None)
     if data.get("kind") not in agents:
         raise ValueError(f"{checkpoint} holds a {data.get('kind')!r} checkpoint; racelab evaluate knows "
@@ -380,7 +400,11 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     def policy(obs, info):
         actions.append(agent.act(obs, deterministic=True))
         return actions[-1]
-    runs = [rollout(env, policy, seed=seed + k) for k in range(episodes)]
+    runs = []
+    for k in range(episodes):
+        if hasattr(agent, "reset"):  # an agent with a memory (Dreamer's latent state) starts each episode afresh
+            agent.reset()
+        runs.append(rollout(env, policy, seed=seed + k))
     env.close()
     generated = kwargs["track"] == generated_tracks.GENERATED
     result = summarise(kwargs["track"] if generated else load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
