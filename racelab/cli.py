@@ -164,8 +164,8 @@ def cmd_bench(args) -> int:
             if "steps_per_s" in r:
                 print(f"{name:<28}{r['steps_per_s']:>10.0f} steps/s  ({r['us_per_step']:.1f} us/step)")
             elif "s_per_update" in r:
-                print(f"{name:<28}{r['s_per_update']:>10.3f} s per update ({r['ms_per_act']:.2f} ms per act, "
-                      f"{r['torch_threads']} torch thread(s))")
+                print(f"{name:<28}{r['s_per_update']:>10.3f} s per update ({r['cpu_s_per_update']:.3f} s CPU, "
+                      f"{r['ms_per_act']:.2f} ms per act, {r['torch_threads']} torch thread(s))")
             else:
                 extra = f", median QP solve {r['solve_ms_median']:.2f} ms" if "solve_ms_median" in r else ""
                 print(f"{name:<28}{r['us_per_call_median']:>10.1f} us per call (median){extra}")

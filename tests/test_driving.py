@@ -25,6 +25,11 @@ def test_follow_the_gap_laps_paper001s_easy_tracks(name):
     assert all(r.completed and not r.crashed for r in runs)
 
 
+def test_follow_the_gap_reads_a_pooled_normalised_scan_at_its_beams_mean_angles():
+    pooled, = drive("ftg", "ciirc", env_kwargs={"lidar_pool": 10, "lidar_normalize": True})
+    assert pooled.completed and not pooled.crashed
+
+
 def test_under_a_speed_limit_follow_the_gap_drives_up_to_it_and_no_faster():
     free, = drive("ftg", "ciirc")
     limited, = drive("ftg", "ciirc", env_kwargs={"speed_limit_mps": 2.5})

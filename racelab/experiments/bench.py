@@ -149,10 +149,10 @@ def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int 
     """Seconds per `racelab.agents.dreamer.Dreamer.update` (world model, imagination, actor, critic) in
     `DreamerConfig`'s compact configuration (deterministic 200, stochastic 30, 200 units, batches of
     16 x 32 steps, horizon 15; ``imagine_starts`` as `DreamerConfig`'s) on a ``rays``-beam lidar vector
-    and a 2-D action, in torch's current
-    threads (`racelab bench` under OMP_NUM_THREADS=1: one core), after two warm-up updates; the replay
-    holds uniform random steps (the cost does not depend on the values). Also the time of one acting
-    step (filter an observation, sample the actor)."""
+    and a 2-D action, in torch's current threads (`racelab bench` under OMP_NUM_THREADS=1: one core),
+    after two warm-up updates; the replay holds uniform random steps (the cost does not depend on the
+    values). Wall and CPU time (on a shared machine the CPU time is the fairer figure), and the wall
+    time of one acting step (filter an observation, sample the actor)."""
     import torch
 
     from racelab.agents.dreamer import Dreamer, DreamerConfig
@@ -168,17 +168,17 @@ def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int 
                          step // 500)
     for _ in range(2):  # warm-up
         agent.update(*agent.sample_batches())
-    load, start = load_average(), time.perf_counter()
+    load, start, cpu = load_average(), time.perf_counter(), time.process_time()
     for _ in range(updates):
         agent.update(*agent.sample_batches())
-    per_update = (time.perf_counter() - start) / updates
+    per_update, cpu_per_update = (time.perf_counter() - start) / updates, (time.process_time() - cpu) / updates
     observations = [torch.as_tensor(rng.random(rays), dtype=torch.float32) for _ in range(200)]
     act_start = time.perf_counter()
     for obs in observations:
         agent.policy(obs, deterministic=False)
     per_act = (time.perf_counter() - act_start) / len(observations)
-    return {"s_per_update": round(per_update, 3), "updates": updates, "ms_per_act": round(1e3 * per_act, 3),
-            "torch_threads": torch.get_num_threads(), "rays": rays, "batch": [config.batch_size, config.batch_length],
+    return {"s_per_update": round(per_update, 3), "cpu_s_per_update": round(cpu_per_update, 3), "updates": updates,
+            "ms_per_act": round(1e3 * per_act, 3), "torch_threads": torch.get_num_threads(), "rays": rays, "batch": [config.batch_size, config.batch_length],
             "horizon": config.horizon, "imagine_starts": imagine_starts,
             "load_average_1min": [load, load_average()]}
 
