@@ -9,6 +9,7 @@ a stochastic part z_t (``stoch`` Gaussians as in Dreamer V1, or ``stoch`` catego
     sequence model   h_t = f_φ(h_{t−1}, z_{t−1}, a_{t−1})            `RSSM.img_step` (a GRU cell)
     prior            ẑ_t ~ p_φ(ẑ_t | h_t)                             `RSSM.img_step`, `RSSM.imagine_step`
     posterior        z_t ~ q_φ(z_t | h_t, e_t),  e_t = enc_φ(o_t)      `RSSM.obs_step`, `RSSM.observe`
+    open loop        h_t, ẑ_t from the actions alone, no o_t seen         `WorldModel.open_loop`
     decoder          p_φ(o_t | s_t) = N(symlog o_t; dec_φ(s_t), 1)     `WorldModel.decoder`
     reward           p_φ(r_t | s_t) = N(symlog r_t; rew_φ(s_t), 1)     `WorldModel.reward`
     continue         p_φ(c_t | s_t) = Bernoulli(σ(cont_φ(s_t)))        `WorldModel.cont`, c_t = 1 − terminal_t
@@ -164,15 +165,23 @@ class RSSM(nn.Module):
         h, prior = self.img_step(h, z, action)
         return h, self.latent.sample(prior)
 
-    def observe(self, embed: torch.Tensor, prev_action: torch.Tensor, first: torch.Tensor) -> dict:
+    def observe(self, embed: torch.Tensor, prev_action: torch.Tensor, first: torch.Tensor, context: int | None = None,
+                sample: bool = True) -> dict:
         """Filter a batch of sequences, ``embed`` (B, T, E), ``prev_action`` (B, T, A), ``first`` (B, T),
         from the zero state; where ``first`` is set the state and the previous action are zeroed first.
-        Returns h, z, prior and post stacked to (B, T, ·)."""
+        With ``context`` = c, only the first c steps see their observation: the rest are predicted open
+        loop, ẑ_t from the prior (post = prior there). ``sample``: z sampled, else the distributions'
+        modes. Returns h, z, prior and post stacked to (B, T, ·)."""
         h, z = self.initial(embed.shape[0])
         out = {k: [] for k in ("h", "z", "prior", "post")}
         for t in range(embed.shape[1]):
             keep = (1.0 - first[:, t]).unsqueeze(-1)
-            h, z, prior, post = self.obs_step(h * keep, z * keep, prev_action[:, t] * keep, embed[:, t])
+            h, z, action = h * keep, z * keep, prev_action[:, t] * keep
+            if context is None or t < context:
+                h, z, prior, post = self.obs_step(h, z, action, embed[:, t], sample)
+            else:
+                h, prior = self.img_step(h, z, action)
+                z, post = self.latent.sample(prior) if sample else self.latent.mode(prior), prior
             for key, value in zip(out, (h, z, prior, post)):
                 out[key].append(value)
         return {k: torch.stack(v, 1) for k, v in out.items()}
@@ -216,3 +225,15 @@ class WorldModel(nn.Module):
         parts = {"loss_model": loss.item(), "loss_obs": loss_obs.item(), "loss_reward": loss_reward.item(),
                  "loss_cont": loss_cont.item(), "kl": kl.item()}
         return loss, parts, {"h": states["h"], "z": states["z"]}
+
+    def open_loop(self, batch: dict, context: int) -> dict[str, torch.Tensor]:
+        """What the model foresees (`loss`'s batch keys): the first ``context`` steps filtered, the
+        rest imagined from the recorded actions alone, every state its distribution's mode. Returns
+        the decoded observations symexp(dec(s_t)), the rewards E[r | s_t] and continue probabilities,
+        each (B, T, ·): beside ``batch["obs"]`` and ``batch["reward"]``, the imagined-against-real lidar."""
+        with torch.no_grad():
+            states = self.rssm.observe(self.embed(batch["obs"]), batch["prev_action"], batch["first"], context,
+                                       sample=False)
+            feat = torch.cat([states["h"], states["z"]], -1)
+            return {"obs": symexp(self.decoder(feat)), "reward": self.predicted_reward(feat),
+                    "continue": self.continue_prob(feat)}

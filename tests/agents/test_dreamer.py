@@ -262,3 +262,16 @@ def test_bad_checkpoints_are_refused_with_the_reason(trained, tmp_path):
         Dreamer.load(save(lambda d: {"state_dicts": {**d["state_dicts"], "actor": nan_actor}}))
     with pytest.raises(ValueError, match="state dict 'world_model' does not fit"):
         Dreamer.load(save(lambda d: {"config": {**d["config"], "deter": 17}}))
+
+
+def test_open_loop_predictions_see_only_the_context_observations():
+    model = WorldModel(obs_dim=5, act_dim=2, deter=8, stoch=3, classes=0, hidden=8)
+    batch = {"obs": torch.rand(2, 6, 5), "prev_action": torch.rand(2, 6, 2), "reward": torch.randn(2, 6),
+             "first": torch.zeros(2, 6), "terminal": torch.zeros(2, 6)}
+    seen = model.open_loop(batch, context=3)
+    assert seen["obs"].shape == (2, 6, 5) and seen["reward"].shape == seen["continue"].shape == (2, 6)
+    changed = {**batch, "obs": batch["obs"].clone()}
+    changed["obs"][:, 3:] += 1.0  # observations after the context: the open-loop prediction must not see them
+    again = model.open_loop(changed, context=3)
+    assert all(torch.equal(seen[k], again[k]) for k in seen)
+    assert not torch.equal(model.open_loop(changed, context=6)["obs"], model.open_loop(batch, context=6)["obs"])
