@@ -326,7 +326,8 @@ class Dreamer(OffPolicyAgent):
         return self.to_env_action(action)
 
     def warmup_action(self, obs, info: dict, rng: np.random.Generator) -> np.ndarray:
-        """The prefill policy's action (env units), or a uniform one without a prefill policy."""
+        """The prefill policy's action (env units), or a uniform one without a prefill policy. The latent
+        state is not filtered meanwhile: an episode that outlasts the prefill goes on from the zero state."""
         if self.prefill_policy is None:
             return self.random_action(rng)
         return np.asarray(self.prefill_policy(obs, info), np.float32)

@@ -137,7 +137,7 @@ class RSSM(nn.Module):
     def __init__(self, embed_dim: int, act_dim: int, deter: int, stoch: int, classes: int, hidden: int):
         super().__init__()
         self.latent = Latent(stoch, classes)
-        self.deter, self.act_dim = deter, act_dim
+        self.deter = deter
         self.feat_size = deter + self.latent.size
         self.img_in = dense(self.latent.size + act_dim, hidden)
         self.gru = nn.GRUCell(hidden, deter)
