@@ -9,7 +9,8 @@ import pytest
 import racelab.experiments.sweep as sweep_module
 from racelab.experiments import chapter06
 from racelab.experiments.sweep import (CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
-                                       PAPER001_TRACKS, UNLIMITED_ENV, chapter06 as grid, train_command)
+                                       PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, UNLIMITED_ENV, chapter06 as grid,
+                                       train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 
@@ -20,7 +21,10 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
     assert many.env_id == "racelab/F1TenthGenerated-v0" and many.cross_tracks == PAPER001_TRACKS
     assert ("model.pt", "eval_heldout.json", None, '{"track_seeds": [0, 1000]}') in many.evaluations
     assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
-    assert {r.tag for r in runs} == {"", "nolimit", *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
+    assert {r.tag for r in runs} == {"", "nolimit", SLOW_TAG, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
+    slow = [r for r in runs if r.tag == SLOW_TAG]  # the same grid at the slower limit
+    assert sorted((r.track, r.seed) for r in slow) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
+    assert all(r.identity["env_kwargs"] == {**CHAPTER06_ENV, "speed_limit_mps": SLOW_LIMIT_MPS} for r in slow)
     assert len({r.name for r in runs}) == len(runs)
     unlimited = [r for r in runs if r.tag == "nolimit"]
     assert sorted(r.track for r in unlimited) == sorted(PAPER001_TRACKS) and CHAPTER06_ENV["speed_limit_mps"] == 5.0
@@ -91,7 +95,12 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
                 for i, t in enumerate(PAPER001_TRACKS)]
         baselines[tmp_path / f"{label}.json"] = label
         (tmp_path / f"{label}.json").write_text(json.dumps({"rows": rows}))
-    monkeypatch.setattr(chapter06, "FTG_LABELS", baselines)
+    monkeypatch.setattr(chapter06, "FTG_LABELS", {**baselines, tmp_path / "FTG slow.json": "FTG slow"})
+    monkeypatch.setattr(chapter06, "MAIN_FTGS", tuple(baselines))
+    monkeypatch.setattr(chapter06, "SLOW_FTGS", (tmp_path / "FTG tuned.json", tmp_path / "FTG slow.json"))
+    (tmp_path / "FTG slow.json").write_text(json.dumps({"rows": [
+        {"track": t, "controller": "ftg", "completion_rate": 1.0, "mean_lap_time_s": 30.0, "mean_progress": 1.0}
+        for t in PAPER001_TRACKS]}))
     root = tmp_path / "chapter06"
     fake_run(root, "td3_columbia_s0", "columbia", {"columbia", "ciirc"})
     fake_run(root, "td3_columbia_s1", "columbia", set(), seed=1)
@@ -102,7 +111,11 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     fake_run(root, "td3_onescan_columbia_s0", "columbia", set())
     fake_run(root, "td3_generated_s0", "generated", {"ciirc"})
     (root / "td3_generated_s0" / "eval_heldout.json").write_text((root / "td3_generated_s0" / "eval_on_ciirc.json").read_text())
+    fake_run(root, f"td3_{SLOW_TAG}_austria_s0", "austria", {"austria"})
     text = chapter06.report()
+    slow = text.split(f"## At {SLOW_LIMIT_MPS:g} m/s")[1].split("## Cross-track at")[0]
+    assert "FTG slow: completion / lap" in slow and "FTG limited" not in slow  # beside its own limit's FTG
+    assert next(line for line in slow.splitlines() if line.startswith("| austria |")).startswith("| austria | 1/1 | 100 %")
     own = next(line for line in text.splitlines() if line.startswith("| columbia |"))
     assert own == "| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | 100 % / 15.00 | 0 % / - | TD3 |"
     row = next(line for line in text.splitlines() if line.startswith("| TD3 columbia |"))

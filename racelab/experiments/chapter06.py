@@ -17,12 +17,16 @@ import numpy as np
 
 from racelab.paths import DATA_DIR
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
-                                       SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
+                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter06"
 BASELINE = DATA_DIR / "results" / "baseline_paper001.json"
 LIMITED_BASELINE = DATA_DIR / "results" / f"baseline_paper001_{SPEED_LIMIT_MPS:g}mps.json"
-FTG_LABELS = {BASELINE: "FTG (chapter 03, 4 m/s)", LIMITED_BASELINE: f"FTG at {SPEED_LIMIT_MPS:g} m/s"}
+SLOW_BASELINE = DATA_DIR / "results" / f"baseline_paper001_{SLOW_TAG}.json"
+FTG_LABELS = {BASELINE: "FTG (chapter 03, 4 m/s)", LIMITED_BASELINE: f"FTG at {SPEED_LIMIT_MPS:g} m/s",
+              SLOW_BASELINE: f"FTG at {SLOW_LIMIT_MPS:g} m/s"}
+MAIN_FTGS = (BASELINE, LIMITED_BASELINE)  # the Follow the Gaps beside each grid: chapter 03's and the same limit's
+SLOW_FTGS = (BASELINE, SLOW_BASELINE)
 FIGURES = {"curves": "chapter06_learning_curves.png", "cross_track": "chapter06_cross_track.png",
            "trajectories": "chapter06_td3_vs_ftg.png", "collapse": "chapter06_collapse.png",
            "ablations": "chapter06_ablations.png"}
@@ -34,7 +38,7 @@ PAPER_FINDINGS = (
     "One TD3 collapsed to the action [1, 1] (full throttle, full left) and its reward fell to zero (Sec. 8.2).",
 )
 UNLIMITED = "nolimit"
-VARIANT_TAGS = (UNLIMITED, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS)
+VARIANT_TAGS = (UNLIMITED, SLOW_TAG, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS)
 COLLAPSE_SETUPS = {"fix": "chapter 06's preprocessing and crash penalty", "nocrash": "the same, paper 001's reward",
                    "nocrashtanh": "the same, with the pre-activation penalty",
                    "paper": "paper 001's (1080 ranges in m, 100 Hz, start line, its reward, SB3 defaults)",
@@ -70,9 +74,10 @@ def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
     return {row["track"]: row for row in json.loads(path.read_text())["rows"] if row["controller"] == "ftg"}
 
 
-def ftg_baselines() -> dict[str, dict[str, dict]]:
-    """{label: Follow the Gap's rows}: as tuned in chapter 03, and under chapter 06's speed limit."""
-    return {label: ftg_rows(path) for path, label in FTG_LABELS.items()}
+def ftg_baselines(paths=None) -> dict[str, dict[str, dict]]:
+    """{label: Follow the Gap's rows} of the baseline tables at ``paths`` (`MAIN_FTGS` if None: as
+    tuned in chapter 03, and under chapter 06's speed limit)."""
+    return {FTG_LABELS[path]: ftg_rows(path) for path in (MAIN_FTGS if paths is None else paths)}
 
 
 def cell(evaluations: list[dict]) -> dict:
@@ -134,13 +139,17 @@ def report() -> str:
     all_runs = runs()
     main = [r for r in all_runs if r["tag"] == "" and r["track"] != GENERATED]
     unlimited = [r for r in all_runs if r["tag"] == UNLIMITED]
+    slow = [r for r in all_runs if r["tag"] == SLOW_TAG]
     lines = [f"# Chapter 06: TD3 on lidar against Follow the Gap ({len(all_runs)} recorded runs)", "",
              f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
-             f"tagged {UNLIMITED} drive paper 001's unlimited car.", ""]
+             f"tagged {SLOW_TAG} are limited to {SLOW_LIMIT_MPS:g} m/s, those tagged {UNLIMITED} drive paper 001's "
+             "unlimited car.", ""]
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += (_budget(all_runs) + _own_track(main) + _cross_table(main) + _many_tracks(all_runs)
+              + (_own_track(slow, f"At {SLOW_LIMIT_MPS:g} m/s", SLOW_FTGS)
+                 + _cross_table(slow, SLOW_FTGS, f"Cross-track at {SLOW_LIMIT_MPS:g} m/s") if slow else [])
               + (_own_track(unlimited, "Without the speed limit (paper 001's car)") if unlimited else [])
               + _standstill(all_runs) + _collapse(all_runs) + _ablations(all_runs))
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
@@ -158,8 +167,8 @@ def _budget(all_runs: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def _own_track(main: list[dict], title: str = "On the training track") -> list[str]:
-    baselines = ftg_baselines()
+def _own_track(main: list[dict], title: str = "On the training track", ftgs=None) -> list[str]:
+    baselines = ftg_baselines(ftgs)
     lines = [f"## {title} (5 episodes per seed from random spawns)", "",
              "Final model; best model: the checkpoint of the fastest training lap (runs with one). "
              "Faster: the final model's mean lap against every Follow the Gap that laps there.", "",
@@ -190,16 +199,16 @@ def _ftg_cell(row: dict | None, progress: bool = False) -> str:
     return f"{_pct(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
-def _cross_table(main: list[dict]) -> list[str]:
+def _cross_table(main: list[dict], ftgs=None, title: str = "Cross-track") -> list[str]:
     table = cross_track(main)
     head = "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |"
-    lines = ["## Cross-track: completion / progress / lap time (s)", "", head,
+    lines = [f"## {title}: completion / progress / lap time (s)", "", head,
              "| --- |" + " --- |" * len(PAPER001_TRACKS)]
     for trained in PAPER001_TRACKS:
         cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
         if any(cells):
             lines.append(f"| TD3 {trained} | " + " | ".join("-" if c is None else _summary(c) for c in cells) + " |")
-    for label, ftg in ftg_baselines().items():
+    for label, ftg in ftg_baselines(ftgs).items():
         if ftg:
             lines.append(f"| {label} | " + " | ".join(_ftg_cell(ftg.get(t), progress=True) for t in PAPER001_TRACKS) + " |")
     unseen = [c for (a, b), c in table.items() if a != b]

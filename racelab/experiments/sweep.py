@@ -126,6 +126,13 @@ LIDAR_PREPROCESSING = {"lidar_pool": 10, "lidar_normalize": True, "frame_stack":
 SPEED_LIMIT_MPS = 5.0
 UNLIMITED_ENV = {**LIDAR_PREPROCESSING, "reward": "progress_crash"}
 CHAPTER06_ENV = {**UNLIMITED_ENV, "speed_limit_mps": SPEED_LIMIT_MPS}
+# The slower limit: below sqrt(mu g R) = 3.4 m/s, the grip limit of the tightest bends of Austria and
+# Treitlstrasse (R = 1.1-1.7 m), so the car never has to brake; at 5 m/s it must, and seeds 0 and 1
+# never lapped those two tracks in evaluation. Paper 001's real car ran at 1-3 m/s (its 7.6).
+SLOW_LIMIT_MPS = 3.0
+SLOW_TAG = f"{SLOW_LIMIT_MPS:g}mps"
+SLOW_ENV = {**UNLIMITED_ENV, "speed_limit_mps": SLOW_LIMIT_MPS}
+SLOW_STEPS = 100_000  # the pilot at 3 m/s lapped Treitlstrasse in training from about 25k steps
 # The TD3 paper's 10,000 warm-up steps (SB3's default is 100).
 TD3_OPTIONS = ("--hidden", "64", "64", "--batch", "64", "--learning-starts", "10000")
 # Paper 001's set-up with SB3's TD3 defaults: the raw 1080 ranges in metres, 100 Hz control, the start
@@ -149,7 +156,8 @@ CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normaliz
 
 def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x three seeds, each evaluated
-    on all four (5 episodes); the same without the speed limit (seed 0); one TD3 on a new generated
+    on all four (5 episodes); the same at 3 m/s (`SLOW_ENV`, 3 seeds) and without the speed limit
+    (seed 0); one TD3 on a new generated
     track every episode, evaluated zero-shot on the four paper tracks and on held-out generated
     tracks; the [1, 1] collapse study on Austria (2 seeds, `COLLAPSE_STEPS`); and the preprocessing
     ablations on Columbia (2 seeds, `ABLATION_STEPS`)."""
@@ -167,9 +175,12 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     many = Run("td3", "generated", 0, GENERATED_STEPS, env_id=GENERATED_ID, env_kwargs=json.dumps(CHAPTER06_ENV),
                options=TD3_OPTIONS, default_steps=GENERATED_STEPS, cross_tracks=PAPER001_TRACKS, eval_episodes=5,
                other_settings=(("heldout", HELD_OUT_TRACKS),))
-    # seed 0 of every track first, then the collapse study, seed 1, the many-track agent, seed 2 and
-    # the ablations; the unlimited runs were recorded first (before the limit).
-    return main[:4] + collapse + main[4:8] + [many] + main[8:] + ablations + unlimited
+    slow = [Run("td3", t, s, SLOW_STEPS, env_kwargs=json.dumps(SLOW_ENV), options=TD3_OPTIONS, tag=SLOW_TAG,
+                default_steps=SLOW_STEPS, **common) for s in (0, 1, 2) for t in PAPER001_TRACKS]
+    # In the order they were recorded or are to run: seed 0 of every track, the collapse study, seed 1,
+    # the many-track agent, the 3 m/s runs seed by seed, the ablations and seed 2 (the unlimited runs
+    # were recorded first, before the limit).
+    return main[:4] + collapse + main[4:8] + [many] + slow + ablations + main[8:] + unlimited
 
 
 CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
