@@ -192,6 +192,15 @@ def mlp(sizes, activation=nn.ReLU, output_activation=nn.Identity) -> nn.Sequenti
     return nn.Sequential(*layers)
 
 
+def fc_layers(n_in: int, hidden, dropout: float = 0.0) -> list[nn.Module]:
+    """Linear -> ReLU -> Dropout (none at 0) for each of ``hidden``'s sizes (paper 003's FC layers)."""
+    layers = []
+    for size in hidden:
+        layers += [nn.Linear(n_in, size), nn.ReLU(), *([nn.Dropout(dropout)] if dropout else [])]
+        n_in = size
+    return layers
+
+
 class QNet(nn.Module):
     """Q_φ(o, a): an MLP on the observation and action joined."""
 

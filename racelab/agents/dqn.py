@@ -45,8 +45,9 @@ Where each piece lives:
 - Double DQN's y ............................. `double_dqn_target`
 - ℓ, the Huber loss .......................... `huber_loss`
 - ε_n and α_t ................................ `epsilon_at`, `decayed_lr`
-- the replay of frames stored once ........... `FrameReplayBuffer` (vector observations: `common.ReplayBuffer`)
-- Q_θ ........................................ `PaperCNN` (images), `MLPQNet` (vectors, e.g. CartPole-v1)
+- the replay of frames stored once ........... `frames.FrameReplayBuffer` (vector observations: `common.ReplayBuffer`)
+- Q_θ ........................................ `frames.PaperCNN` (images; PPO and SAC share it), `MLPQNet`
+                                               (vectors, e.g. CartPole-v1)
 - one gradient step and θ⁻ ← θ ............... `DQN.update`
 - the outer loop ............................. `train` (`racelab.agents.off_policy.train`: warm-up, logs, resume)
 
@@ -65,7 +66,8 @@ import torch
 from torch import nn
 
 from racelab.agents import off_policy
-from racelab.agents.common import ReplayBuffer, adam
+from racelab.agents.common import ReplayBuffer, adam, fc_layers
+from racelab.agents.frames import FrameReplayBuffer, PaperCNN, is_image, stack_shape
 from racelab.agents.off_policy import OffPolicyAgent
 
 LOSS_COLUMNS = ("env_step", "episode", "updates", "loss_q", "q_mean", "epsilon", "lr")
@@ -149,141 +151,11 @@ def decayed_lr(lr: float, decay: float, decay_steps: int, step: int) -> float:
 
 
 # ----------------------------------------------------------------------------------------------
-# Replay of image frames, each stored once
-# ----------------------------------------------------------------------------------------------
-def is_image(space: gym.Space) -> bool:
-    """A uint8 Box of shape (H, W) or (k, H, W): camera frames, stacked or not."""
-    return isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) in (2, 3)
-
-
-def stack_shape(shape) -> tuple[int, int, int]:
-    """(k, H, W) of an image observation; a single frame (H, W) is k = 1."""
-    return (1, *shape) if len(shape) == 2 else tuple(shape)
-
-
-class FrameReplayBuffer:
-    """Replay of image observations o = the last k frames, (k, H, W) uint8, each frame stored once.
-
-    One slot per env step holds one frame, the newest of o', with the step's a, r and d; o and o' of
-    the transition in slot j are rebuilt from the slots before it (indices modulo the capacity):
-
-        o = frames[j−k .. j−1],    o' = frames[j−k+1 .. j]
-
-    An observation that does not continue the stored chain (an episode's first, found by comparing
-    o with the chain's last k frames) first writes its own k frames into k slots that are not
-    transitions. A truncated episode's last o' is its slot's frame, so bootstrapping from it is
-    exact (SB3's ``optimize_memory_usage`` loses it). The oldest k slots of a full ring lost a
-    frame of their o to the write head and are not sampled. 150,000 slots of 96x96 frames hold
-    150,000 x 9,216 B = 1.38 GB (`nbytes`), against 4.1 GB for stacks of k = 3 stored once and
-    8.3 GB for (o, o') pairs; an episode start costs k slots (1 % of a 333-step episode).
-    """
-
-    ARRAYS = ("frames", "action", "reward", "terminated", "is_transition", "episode")
-
-    def __init__(self, obs_shape, capacity: int, seed: int | None = None):
-        self.obs_shape = tuple(obs_shape)
-        self.k, height, width = stack_shape(self.obs_shape)
-        if capacity <= self.k:
-            raise ValueError(f"a frame buffer of {self.k}-frame observations needs a capacity above {self.k}, "
-                             f"got {capacity}")
-        self.frames = np.zeros((capacity, height, width), np.uint8)
-        self.action = np.zeros(capacity, np.int64)
-        self.reward = np.zeros(capacity, np.float32)
-        self.terminated = np.zeros(capacity, np.float32)
-        self.is_transition = np.zeros(capacity, bool)  # False: a frame of a chain's first observation
-        self.episode = np.full(capacity, -1, np.int64)
-        self.capacity, self.n_slots, self._next = capacity, 0, 0
-        self.rng = np.random.default_rng(seed)
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of all the buffer's arrays."""
-        return sum(getattr(self, k).nbytes for k in self.ARRAYS)
-
-    @property
-    def n_main(self) -> int:
-        """Transitions stored (the training loop's name for the ring's fill)."""
-        return int(self.is_transition[:self.n_slots].sum())
-
-    def _write(self, frame, transition: bool, action=0, reward=0.0, terminated=0.0, episode=-1) -> None:
-        j = self._next
-        self.frames[j], self.is_transition[j] = frame, transition
-        self.action[j], self.reward[j], self.terminated[j], self.episode[j] = action, reward, terminated, episode
-        self._next = (j + 1) % self.capacity
-        self.n_slots = min(self.n_slots + 1, self.capacity)
-
-    def _last_frames(self) -> np.ndarray:
-        return self.frames[(self._next - self.k + np.arange(self.k)) % self.capacity]
-
-    def add(self, obs, action, reward, next_obs, terminated, episode: int = -1) -> None:
-        """Store the transition (o, a, r, o', d); ``action`` is the action index (any shape of one element)."""
-        o, o_next = (np.asarray(x, np.uint8).reshape(self.k, *self.frames.shape[1:]) for x in (obs, next_obs))
-        if not np.array_equal(o_next[:-1], o[1:]):
-            raise ValueError(f"o' does not continue o: the observations are not a stack of the last {self.k} frames "
-                             "(gymnasium.wrappers.FrameStackObservation), which this buffer rebuilds them as")
-        if self.n_slots < self.k or not np.array_equal(self._last_frames(), o):
-            for frame in o:
-                self._write(frame, transition=False)
-        self._write(o_next[-1], True, int(np.ravel(action)[0]), reward, terminated, episode)
-
-    def _sampleable(self, slots: np.ndarray) -> np.ndarray:
-        age = (self._next - 1 - slots) % self.capacity  # writes since the slot's
-        return self.is_transition[slots] & (age < self.capacity - self.k)
-
-    def sample(self, batch_size: int, source: str = "main") -> dict[str, torch.Tensor]:
-        """A uniform batch (with replacement) of stored transitions: obs and next_obs (B, k, H, W) uint8,
-        action (B,) int64, reward and terminated (B,) float32."""
-        if source != "main" or self.n_slots == 0:
-            raise ValueError(f"a frame buffer samples its stored transitions ('main'; it holds {self.n_slots} slots), "
-                             f"not {source!r}")
-        slots = self.rng.integers(0, self.n_slots, batch_size)
-        while not (ok := self._sampleable(slots)).all():  # redraw the frames that are no transition
-            slots[~ok] = self.rng.integers(0, self.n_slots, int((~ok).sum()))
-        window = (slots[:, None] + np.arange(-self.k, 1)) % self.capacity  # slots j-k .. j
-        return {"obs": torch.from_numpy(self.frames[window[:, :-1]]), "action": torch.from_numpy(self.action[slots]),
-                "reward": torch.from_numpy(self.reward[slots]), "next_obs": torch.from_numpy(self.frames[window[:, 1:]]),
-                "terminated": torch.from_numpy(self.terminated[slots])}
-
-    def state_dict(self) -> dict:
-        """The filled slots, counters and sampler state (what ``torch.load(weights_only=True)`` reads)."""
-        return {"arrays": {k: torch.from_numpy(getattr(self, k)[:self.n_slots]) for k in self.ARRAYS},
-                "n_slots": self.n_slots, "next": self._next, "rng": self.rng.bit_generator.state}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore `state_dict` into a buffer of the same capacity and frame shape."""
-        for k in self.ARRAYS:
-            values = state["arrays"][k].numpy()
-            getattr(self, k)[:len(values)] = values
-        self.n_slots, self._next = state["n_slots"], state["next"]
-        self.rng.bit_generator.state = state["rng"]
-
-
-# ----------------------------------------------------------------------------------------------
 # Q networks
 # ----------------------------------------------------------------------------------------------
 def q_head(n_in: int, hidden, n_actions: int, dropout: float) -> nn.Sequential:
-    """Linear -> ReLU -> Dropout (none at 0) for each hidden size, then a linear layer to the |A| Q-values."""
-    layers = []
-    for size in hidden:
-        layers += [nn.Linear(n_in, size), nn.ReLU(), *([nn.Dropout(dropout)] if dropout else [])]
-        n_in = size
-    return nn.Sequential(*layers, nn.Linear(n_in, n_actions))
-
-
-class PaperCNN(nn.Module):
-    """Paper 003 §V-A: Q_θ(s, ·) of k stacked frames (B, k, H, W) uint8, scaled to [0, 1]: conv 8@7x7
-    stride 4, ReLU, max pool 2 -> conv 16@3x3, ReLU, max pool 2 -> `q_head` (96x96: 16 x 4 x 4 = 256 features)."""
-
-    def __init__(self, obs_shape, n_actions: int, hidden, dropout: float):
-        super().__init__()
-        self.features = nn.Sequential(nn.Conv2d(obs_shape[0], 8, 7, stride=4), nn.ReLU(), nn.MaxPool2d(2),
-                                      nn.Conv2d(8, 16, 3), nn.ReLU(), nn.MaxPool2d(2), nn.Flatten())
-        with torch.no_grad():
-            n_features = self.features(torch.zeros(1, *obs_shape)).shape[1]
-        self.head = q_head(n_features, hidden, n_actions, dropout)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(obs.to(torch.float32, copy=True).mul_(1 / 255)))
+    """`fc_layers` of ``hidden`` (with dropout), then a linear layer to the |A| Q-values."""
+    return nn.Sequential(*fc_layers(n_in, hidden, dropout), nn.Linear(hidden[-1], n_actions))
 
 
 class MLPQNet(nn.Module):

@@ -37,7 +37,7 @@ hyper-parameters are mapped one to one (`sb3_model`):
   on a flat one, ``net_arch`` pi = vf = ``hidden`` with tanh. The JSON's ``differences`` lists what
   is not the same (`PPO_DIFFERENCES`).
 
-- DQN: images go through a features extractor made of our `dqn.PaperCNN`'s layers (paper 003's
+- DQN: images go through a features extractor made of our `frames.PaperCNN`'s layers (paper 003's
   conv, pool and FC layers with their dropout; SB3 scales the pixels to [0, 1] as ours does) and a
   linear layer to the Q-values, so both networks have the same parameters; a vector observation
   gets SB3's MLP of ``hidden`` (no dropout). SB3's learning rate and ε read its own counters
@@ -77,7 +77,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from torch import nn
 
 import racelab  # noqa: F401  (registers the racelab/... ids)
-from racelab.agents import dqn, ppo, sac, td3
+from racelab.agents import dqn, frames, ppo, sac, td3
 from racelab.agents.common import evaluate
 from racelab.atomic import write_text
 from racelab.experiments.provenance import provenance
@@ -167,12 +167,12 @@ def on_one_env(train: Callable) -> Callable:
 
 
 class PaperFeatures(BaseFeaturesExtractor):
-    """Paper 003's network but its last layer, for SB3: our `dqn.PaperCNN`'s conv and FC layers (with
+    """Paper 003's network but its last layer, for SB3: our `frames.PaperCNN`'s conv and FC layers (with
     their dropout) on the frames SB3 has already scaled to [0, 1]."""
 
     def __init__(self, observation_space: gym.Space, hidden, dropout: float):
         super().__init__(observation_space, features_dim=hidden[-1])
-        net = dqn.PaperCNN(observation_space.shape, 1, hidden, dropout)
+        net = frames.PaperCNN(observation_space.shape, 1, hidden, dropout)
         self.layers = torch.nn.Sequential(net.features, net.head[:-1])
 
     def forward(self, obs):
@@ -181,7 +181,7 @@ class PaperFeatures(BaseFeaturesExtractor):
 
 def dqn_extras(config: dqn.DQNConfig, env: gym.Env) -> dict:
     """Paper 003's network (images) or an MLP of ``hidden`` (vectors), hard target copies, no clipping."""
-    if dqn.is_image(env.observation_space):
+    if frames.is_image(env.observation_space):
         policy = {"policy": "CnnPolicy", "policy_kwargs": {"features_extractor_class": PaperFeatures, "net_arch": [],
                   "features_extractor_kwargs": {"hidden": config.hidden, "dropout": config.dropout}}}
     else:
