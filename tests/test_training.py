@@ -188,3 +188,22 @@ def test_ppo_trains_on_deepracer_with_discrete_actions_and_evaluates_in_another_
     assert result["track"] == "new_york" and result["action_saturation"] is None and len(result["returns"]) == 1
     with pytest.raises(ValueError, match="unknown DeepRacer mode 'race'"):
         evaluate_checkpoint(out / "model.pt", episodes=1, env_kwargs={"mode": "race"})
+
+
+@pytest.mark.timeout(240)
+def test_ppo_and_sac_train_on_tile_race_frames_from_the_command_line_and_evaluate(tmp_path, capsys):
+    from racelab import cli
+
+    for algorithm, extra, options in (("ppo", {"discrete_actions": True}, ["--rollout-steps", "64", "--epochs", "1"]),
+                                      ("sac", {}, ["--learning-starts", "30", "--batch-size", "8", "--buffer-size", "200",
+                                                   "--hidden", "32", "32"])):
+        env_kwargs = {**extra, "frame_skip": 3, "max_negative_steps": 10}
+        out = tmp_path / algorithm
+        args = ["train", algorithm, "--env", "racelab/TileRace-v0", "--track", "carracing", "--steps", "64",
+                "--out", str(out), "--env-kwargs", json.dumps(env_kwargs), "--frame-hidden", "64", "32", *options]
+        assert cli.main(args) == 0, capsys.readouterr().err
+        record = json.loads((out / "model.json").read_text())
+        assert record["env_kwargs"] == {"track": "carracing", **env_kwargs} and record["run"]["config"]["frame_hidden"] == [64, 32]
+        assert not (out / "in_progress").exists()
+        first, again = (evaluate_checkpoint(out / "model.pt", episodes=1)["returns"][0] for _ in range(2))
+        assert np.isfinite(first) and first == again  # deterministic policy, seeded episodes

@@ -153,6 +153,10 @@ class OffPolicyAgent:
         if unknown:
             raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that this {cls.kind} agent "
                              f"does not have (it has {list(agent._modules())})")
+        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"]]
+        if missing:
+            raise ValueError(f"checkpoint {path} is missing the key(s) {', '.join('state_dicts.' + m for m in missing)} "
+                             f"that its config and spaces call for")
         agent.load_training_state({**ckpt, "buffer": None}, path)
         agent.metadata = ckpt["metadata"]
         return agent

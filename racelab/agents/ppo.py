@@ -42,7 +42,12 @@ training loop, so a resume checkpoint can rebuild the episodes in progress by re
 seeds and actions (`EpisodeRecorder`): a run resumed at a rollout boundary continues bit for bit.
 
 Networks. A flat Box observation goes through two MLPs (actor and critic, ``hidden``, tanh: the
-Stable-Baselines3 and CleanRL default). A Dict observation goes through paper 002's multimodal
+Stable-Baselines3 and CleanRL default). An image Box observation (uint8 frames, (H, W) or (k, H, W)
+stacked, e.g. TileRace-v0's) goes through paper 003's CNN, the network DQN uses (`frames.PaperCNN`:
+conv 8@7x7/4, pool, conv 16@3x3, pool, FC ``frame_hidden`` = 400, 256, ReLU), ending at its last
+hidden layer and shared by both heads, as in CleanRL's Atari PPO; without the paper's dropout,
+which would make π_θ(a|s) a random function, so that the ratio r_t differs from 1 at θ = θold and
+the clip acts on noise (paper 003 gives PPO's network nowhere). A Dict observation goes through paper 002's multimodal
 encoder (its Table 2, `MultimodalEncoder`), shared by both heads: a CNN per image (uint8 scaled to
 [0, 1] inside the network), an MLP on the vectors (the lidar), joined into ``fusion_dim`` units with
 a LayerNorm. Heads: a categorical distribution over a Discrete action space; for a Box action space
@@ -68,6 +73,7 @@ from tqdm.auto import tqdm
 
 from racelab.agents.common import (TrainingLogs, adam, config_from_checkpoint, episode_row, flat_dim, load_checkpoint,
                                    read_tagged, save_checkpoint, seed_everything, space_from_checkpoint, space_spec)
+from racelab.agents.frames import PaperCNN, is_image
 from racelab.atomic import atomic_write
 
 LOSS_COLUMNS = ("env_step", "update", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
@@ -111,6 +117,9 @@ class PPOConfig:
         "min": 1, "max": 1024})
     vector_hidden: tuple[int, ...] = field(default=(128, 128), metadata={
         "help": "MLP on a Dict observation's vectors (the lidar); paper 002: 128 128", "min": 1, "max": 4096})
+    frame_hidden: tuple[int, ...] = field(default=(400, 256), metadata={
+        "help": "fully connected layers after paper 003's CNN on an image Box observation (frames); paper 003's "
+                "DQN: 400 256", "min": 1, "max": 4096})
     fusion_dim: int = field(default=512, metadata={
         "help": "units of the layer joining camera and lidar features (ReLU, LayerNorm); paper 002: 512", "min": 1,
         "max": 65_536})
@@ -255,8 +264,9 @@ class MultimodalEncoder(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """π_θ(·|s) and V_θ(s): separate tanh MLPs for a flat Box observation, one shared
-    `MultimodalEncoder` for a Dict; a categorical (Discrete) or Gaussian (Box) actor head and a
+    """π_θ(·|s) and V_θ(s): separate tanh MLPs for a flat Box observation, one shared paper-003 CNN
+    (`frames.PaperCNN` without its output layer) for an image Box, one shared `MultimodalEncoder` for a
+    Dict; a categorical (Discrete) or Gaussian (Box) actor head and a
     linear critic head."""
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: PPOConfig):
@@ -265,6 +275,9 @@ class ActorCritic(nn.Module):
         if isinstance(observation_space, gym.spaces.Dict):
             self.body = MultimodalEncoder(observation_space, c.cnn_channels, c.vector_hidden, c.fusion_dim)
             self.critic_body, width = None, c.fusion_dim
+        elif is_image(observation_space):
+            self.body = init_body(PaperCNN(observation_space.shape, None, c.frame_hidden))
+            self.critic_body, width = None, self.body.features_dim
         else:
             obs_dim = flat_dim(observation_space)
             self.body, self.critic_body = mlp_body(obs_dim, c.hidden), mlp_body(obs_dim, c.hidden)
@@ -442,13 +455,16 @@ class PPO:
 
 
 def check_spaces(observation_space: gym.Space, action_space: gym.Space) -> None:
-    """PPO here takes a flat Box or a Dict of Boxes observation, and a Discrete or bounded 1-D Box action."""
-    flat = isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1
+    """PPO here takes a flat Box, an image Box (uint8 frames) or a Dict of Boxes observation, and a Discrete
+    or bounded 1-D Box action."""
+    flat = (isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1
+            or is_image(observation_space))
     multimodal = isinstance(observation_space, gym.spaces.Dict) and all(
         isinstance(s, gym.spaces.Box) for s in observation_space.values())
     if not (flat or multimodal):
-        raise ValueError(f"PPO needs a 1-D Box or a Dict of Boxes observation space, got {observation_space} "
-                         "(gymnasium.wrappers.FlattenObservation flattens other Boxes)")
+        raise ValueError(f"PPO needs a 1-D Box, a uint8 image Box ((H, W) or (k, H, W)) or a Dict of Boxes "
+                         f"observation space, got {observation_space} (gymnasium.wrappers.FlattenObservation "
+                         "flattens other Boxes)")
     box = (isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1
            and np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high)))
     if not (box or (isinstance(action_space, gym.spaces.Discrete) and action_space.start == 0)):

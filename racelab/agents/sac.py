@@ -32,6 +32,24 @@ Spaces: any Gymnasium env with a Box observation (flattened) and a bounded Box a
 actor acts in [-1, 1]^|A|; `SAC.act` rescales to the env's bounds, and the replay buffer stores
 the [-1, 1] action.
 
+Pixels (plain SAC only). On an image Box observation (uint8 frames, (H, W) or (k, H, W) stacked,
+e.g. TileRace-v0's 3 x 96 x 96) every network reads the features h = E_ψ(o) of one encoder, paper
+003's CNN up to its FC ``frame_hidden`` layers (`frames.PaperCNN` without its output layer, no
+dropout: the network DQN and PPO use), with the design of SAC-AE and DrQ (Yarats et al. 2021):
+
+- the critics share E_ψ, Q_φi(E_ψ(o), a), and E_ψ is trained by the critic loss L_Q alone (its
+  parameters are in the critics' optimiser);
+- the actor reads the same features with the gradient stopped, π_θ(·|sg(E_ψ(o))): the actor loss
+  rewards features on which the critics are high, not features that predict the return, and
+  Yarats et al. found that letting it move the encoder destabilises learning from pixels. One
+  encoder for all (not one per network) keeps the CNN's cost to one training pass per batch;
+- the target critics have their own copy E_ψ̄, Polyak-averaged with them: ỹ uses
+  Q_φ̄i(E_ψ̄(o'), â'), â' ~ π_θ(·|E_ψ(o')).
+
+Its replay is `frames.FrameReplayBuffer` with continuous actions: each 96x96 frame stored once, so
+``buffer_size`` 150,000 (paper 003's DQN replay; give it, the default of a million would be 9.2 GB)
+holds 150,000 x (9,216 B + 2 x 4 B of action + 18 B) = 1.39 GB.
+
 Demonstrations: a dict of numpy arrays, one row per transition (see `racelab.agents.common`)::
 
     obs (N, *obs_shape), action (N, |A|) in env units, reward (N,), next_obs (N, *obs_shape),
@@ -55,6 +73,7 @@ from torch import nn
 
 from racelab.agents import off_policy
 from racelab.agents.common import PROMOTED, QNet, adam, ReplayBuffer, check_demonstrations, frozen, mlp, polyak_update
+from racelab.agents.frames import FrameReplayBuffer, PaperCNN, is_image
 from racelab.agents.off_policy import OffPolicyAgent, finite_number
 
 VARIANTS = ("sac", "sacfd", "sacbc", "sac_lambda")
@@ -103,6 +122,9 @@ class SACConfig:
         "help": "sac_lambda: promote fast agent episodes, recompute η (Sec. IV-B)"})
     lap_time_threshold: float | None = field(default=None, metadata={
         "help": "promotion threshold (s); None: the demos' mean lap time", "min": 0.0})
+    frame_hidden: tuple[int, ...] = field(default=(400, 256), metadata={
+        "help": "image observations: fully connected layers of paper 003's CNN encoder (its DQN: 400 256)",
+        "min": 1, "max": 4096})
     pu_nonnegative: bool = field(default=False, metadata={
         "help": "Kiryo et al.'s clamp of the negative-class risk; NOT in eq. (5)"})
 
@@ -249,6 +271,15 @@ class SAC(OffPolicyAgent):
         if c.variant not in VARIANTS:
             raise ValueError(f"unknown variant {c.variant!r}; choose one of {VARIANTS}")
         obs_dim, act_dim = self.obs_dim, self.act_dim
+        self.encoder = self.encoder_target = None  # E_ψ and E_ψ̄ of image observations (module docstring)
+        if is_image(observation_space):
+            if c.variant != "sac":
+                raise ValueError(f"variant {c.variant!r} needs flat observations (its demonstrations and "
+                                 f"discriminator are vectors); on the image observation {observation_space} use "
+                                 "variant 'sac'")
+            self.encoder = PaperCNN(observation_space.shape, None, c.frame_hidden)
+            self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+            obs_dim = self.encoder.features_dim
 
         self.actor = Actor(obs_dim, act_dim, c.hidden)
         self.q1, self.q2 = QNet(obs_dim, act_dim, c.hidden), QNet(obs_dim, act_dim, c.hidden)
@@ -256,7 +287,8 @@ class SAC(OffPolicyAgent):
         for p in (*self.q1_target.parameters(), *self.q2_target.parameters()):
             p.requires_grad_(False)
         self.actor_opt = adam(self.actor.parameters(), c.lr_actor)
-        self.critic_opt = adam([*self.q1.parameters(), *self.q2.parameters()], c.lr_critic)
+        encoder = [*self.encoder.parameters()] if self.encoder is not None else []
+        self.critic_opt = adam([*self.q1.parameters(), *self.q2.parameters(), *encoder], c.lr_critic)
         self.log_alpha = torch.tensor(math.log(c.alpha), requires_grad=c.autotune)
         self.alpha_opt = adam([self.log_alpha], c.lr_alpha) if c.autotune else None
         self.target_entropy = -float(act_dim)
@@ -272,8 +304,11 @@ class SAC(OffPolicyAgent):
         # a fixed copy for its behaviour-cloning batches.
         n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
         keep_copy = c.variant == "sacbc"
-        self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if keep_copy else 0,
-                                   seed=seed)
+        if self.encoder is not None:
+            self.buffer = FrameReplayBuffer(observation_space.shape, c.buffer_size, seed=seed, act_dim=act_dim)
+        else:
+            self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if keep_copy else 0,
+                                       seed=seed)
         self.lap_time_threshold = c.lap_time_threshold
         if demonstrations is not None and c.variant != "sac":
             self.buffer.add_demonstrations(demonstrations, fixed=False, normalize_action=self.normalize_action)
@@ -284,9 +319,14 @@ class SAC(OffPolicyAgent):
                 self.lap_time_threshold = float(np.nanmean(laps))
 
     # --- acting -------------------------------------------------------------------------------
+    def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """The networks' input h: E_ψ(o) (E_ψ̄(o) when ``target``) of image observations, o itself otherwise."""
+        encoder = self.encoder_target if target else self.encoder
+        return obs if encoder is None else encoder(obs)
+
     def policy(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         """â ~ π_θ(·|o), or tanh(μ_θ(o)) when deterministic."""
-        return self.actor(obs, deterministic)[0]
+        return self.actor(self.encode(obs), deterministic)[0]
 
     def explore(self, obs, rng: np.random.Generator) -> np.ndarray:
         """SAC explores with its own stochastic policy (the noise comes from torch's generator)."""
@@ -319,28 +359,34 @@ class SAC(OffPolicyAgent):
         target critics φ̄ (Sec. IV-C step 2). For SAC, Q̃ = Q and this is SAC's soft target."""
         next_obs = batch["next_obs"]
         with torch.no_grad():
-            next_action, next_logp = self.actor(next_obs)
-            q1_next, q2_next = self.q1_target(next_obs, next_action), self.q2_target(next_obs, next_action)
+            next_action, next_logp = self.actor(self.encode(next_obs))
+            h_target = self.encode(next_obs, target=True)
+            q1_next, q2_next = self.q1_target(h_target, next_action), self.q2_target(h_target, next_action)
             logit = self.disc(next_obs, next_action, next_logp) if self.disc is not None else None
             return augmented_critic_target(batch["reward"], batch["terminated"], q1_next, q2_next, logit, next_logp,
                                            self.config.gamma, self.alpha, self.config.lam)
 
     def critic_loss(self, batch: dict) -> tuple[torch.Tensor, float]:
         """L_Q = Σ_i E_B[(Q̃_φi(o, a) − ỹ)²] (Sec. IV-C step 2). With D fixed, Q̃_φi − Q_φi does not
-        depend on φ_i: it shifts each regression target by a constant. Returns (L_Q, mean Q_φ1 on the batch)."""
+        depend on φ_i: it shifts each regression target by a constant. Returns (L_Q, mean Q_φ1 on the batch).
+        On images the critics read h = E_ψ(o), and L_Q trains E_ψ too."""
         obs, action = batch["obs"], batch["action"]
         y = self.critic_target(batch)
+        h = self.encode(obs)
         with torch.no_grad():
-            shift = self.augmented_q(torch.zeros_like(y), obs, action, self.actor.log_prob(obs, action))
-        q1 = self.q1(obs, action)
-        return F.mse_loss(q1 + shift, y) + F.mse_loss(self.q2(obs, action) + shift, y), q1.detach().mean().item()
+            shift = self.augmented_q(torch.zeros_like(y), obs, action, self.actor.log_prob(h, action))
+        q1 = self.q1(h, action)
+        return F.mse_loss(q1 + shift, y) + F.mse_loss(self.q2(h, action) + shift, y), q1.detach().mean().item()
 
     def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
         """L_π = E_B[α·log π(â|o) − min_i Q̃_φi(o, â)] (Sec. IV-C step 3; eq. (4) without its last
         term, which the practical algorithm drops), plus for sacbc the behaviour-cloning term
-        bc_weight·mean_D[(tanh(μ_θ(o)) − a)²]. Returns (loss, log π(â|o), bc term or None)."""
-        action, logp = self.actor(obs)
-        q = torch.min(self.q1(obs, action), self.q2(obs, action))
+        bc_weight·mean_D[(tanh(μ_θ(o)) − a)²]. Returns (loss, log π(â|o), bc term or None). On images
+        actor and critics read h = E_ψ(o) with the gradient stopped: L_π does not move the encoder."""
+        with torch.no_grad():
+            h = self.encode(obs)
+        action, logp = self.actor(h)
+        q = torch.min(self.q1(h, action), self.q2(h, action))
         loss = (self.alpha * logp - self.augmented_q(q, obs, action, logp)).mean()
         bc = None
         if self.config.variant == "sacbc":
@@ -390,6 +436,8 @@ class SAC(OffPolicyAgent):
 
         polyak_update(self.q1, self.q1_target, c.polyak)
         polyak_update(self.q2, self.q2_target, c.polyak)
+        if self.encoder is not None:
+            polyak_update(self.encoder, self.encoder_target, c.polyak)
         self.update_prior()
         self.n_updates += 1
         info.update(loss_q=loss_q.item(), loss_pi=loss_pi.item(), alpha=self.alpha.item())
@@ -414,10 +462,11 @@ class SAC(OffPolicyAgent):
 
     # --- checkpoints --------------------------------------------------------------------------
     MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
-    NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "disc")
+    NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "disc", "encoder", "encoder_target")
 
     def _modules(self) -> tuple[str, ...]:
-        return self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
+        return (self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
+                + (("encoder", "encoder_target") if self.encoder is not None else ()))
 
     def scalars(self) -> dict:
         return {"log_alpha": self.log_alpha.detach().clone(), "eta": self.eta, "n_updates": self.n_updates,
