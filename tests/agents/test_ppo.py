@@ -204,7 +204,7 @@ def test_a_checkpoint_round_trips_and_bad_or_foreign_ones_are_refused(tmp_path):
 
 
 def test_bad_spaces_and_settings_are_refused_with_the_reason():
-    with pytest.raises(ValueError, match="1-D Box or a Dict of Boxes observation"):
+    with pytest.raises(ValueError, match="1-D Box, a uint8 image Box .* or a Dict of Boxes observation"):
         PPO(gym.spaces.Box(0, 1, (4, 4)), gym.spaces.Discrete(2))
     with pytest.raises(ValueError, match="bounded 1-D Box action"):
         PPO(gym.spaces.Box(0, 1, (4,)), gym.spaces.Box(-np.inf, np.inf, (2,)))
