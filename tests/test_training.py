@@ -213,3 +213,22 @@ def test_recorded_checkpoint_paths_are_relative_inside_the_repo(tmp_path):
     from racelab.paths import REPO_DIR, repo_relative
     assert repo_relative(REPO_DIR / "data" / "runs" / "x" / "model.pt") == "data/runs/x/model.pt"
     assert repo_relative(tmp_path / "model.pt") == str((tmp_path / "model.pt").resolve())  # outside: absolute
+
+
+@pytest.mark.timeout(240)
+def test_ppo_and_sac_train_on_tile_race_frames_from_the_command_line_and_evaluate(tmp_path, capsys):
+    from racelab import cli
+
+    for algorithm, extra, options in (("ppo", {"discrete_actions": True}, ["--rollout-steps", "64", "--epochs", "1"]),
+                                      ("sac", {}, ["--learning-starts", "30", "--batch-size", "8", "--buffer-size", "200",
+                                                   "--hidden", "32", "32"])):
+        env_kwargs = {**extra, "frame_skip": 3, "max_negative_steps": 10}
+        out = tmp_path / algorithm
+        args = ["train", algorithm, "--env", "racelab/TileRace-v0", "--track", "carracing", "--steps", "64",
+                "--out", str(out), "--env-kwargs", json.dumps(env_kwargs), "--frame-hidden", "64", "32", *options]
+        assert cli.main(args) == 0, capsys.readouterr().err
+        record = json.loads((out / "model.json").read_text())
+        assert record["env_kwargs"] == {"track": "carracing", **env_kwargs} and record["run"]["config"]["frame_hidden"] == [64, 32]
+        assert not (out / "in_progress").exists()
+        first, again = (evaluate_checkpoint(out / "model.pt", episodes=1)["returns"][0] for _ in range(2))
+        assert np.isfinite(first) and first == again  # deterministic policy, seeded episodes
