@@ -164,21 +164,32 @@ class ReplayBuffer:
     ARRAYS = ("obs", "action", "reward", "next_obs", "terminated", "episode", "label")
 
     def state_dict(self) -> dict:
-        """The filled slots, counters and sampler state, as tensors and plain values (what
-        ``torch.load(weights_only=True)`` reads back)."""
-        used = self.demo_capacity + self.n_main
-        return {"arrays": {k: torch.from_numpy(getattr(self, k)[:used].copy()) for k in self.ARRAYS},
-                "n_demo": self.n_demo, "n_main": self.n_main, "next": self._next,
-                "rng": self.rng.bit_generator.state}
+        """The filled slots, counters and sampler state (`replay_state`)."""
+        return replay_state(self, self.ARRAYS, self.demo_capacity + self.n_main, n_demo=self.n_demo,
+                            n_main=self.n_main, next=self._next)
 
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict` into a buffer of the same capacities and dimensions."""
-        for k in self.ARRAYS:
-            values = state["arrays"][k].numpy()
-            getattr(self, k)[:len(values)] = values
+        load_replay_state(self, self.ARRAYS, state)
         self.n_demo, self.n_main, self._next = state["n_demo"], state["n_main"], state["next"]
-        self.rng.bit_generator.state = state["rng"]
         self._positives = None
+
+
+def replay_state(replay, arrays, used: int, **counters) -> dict:
+    """A replay's state as tensors and plain values (what ``torch.load(weights_only=True)`` reads back):
+    the first ``used`` rows of each of its numpy ``arrays`` (views, not copies: a 150k-frame replay
+    is 1.4 GB; ``torch.save`` writes only the rows in view), its sampler's state and ``counters``."""
+    return {"arrays": {k: torch.from_numpy(getattr(replay, k)[:used]) for k in arrays},
+            "rng": replay.rng.bit_generator.state, **counters}
+
+
+def load_replay_state(replay, arrays, state: dict) -> None:
+    """Write `replay_state`'s rows and sampler state back into a replay of the same capacity and shapes
+    (its counters are the caller's to restore)."""
+    for k in arrays:
+        values = state["arrays"][k].numpy()
+        getattr(replay, k)[:len(values)] = values
+    replay.rng.bit_generator.state = state["rng"]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -64,7 +64,7 @@ import torch
 from torch import nn
 
 from racelab.agents import off_policy
-from racelab.agents.common import adam, frozen, polyak_update
+from racelab.agents.common import adam, frozen, load_replay_state, polyak_update, replay_state
 from racelab.agents.off_policy import OffPolicyAgent
 from racelab.agents.rssm import WorldModel, mlp_head
 from racelab.agents.td3 import exploration_action
@@ -256,16 +256,13 @@ class SequenceReplay:
         return {k: torch.from_numpy(getattr(self, k)[rows]) for k in self.KEYS}
 
     def state_dict(self) -> dict:
-        return {"arrays": {k: torch.from_numpy(getattr(self, k)[:self.n].copy()) for k in self.KEYS},
-                "n": self.n, "next": self._next, "episode": self.episode, "rng": self.rng.bit_generator.state}
+        """The stored steps, counters and sampler state (`racelab.agents.common.replay_state`)."""
+        return replay_state(self, self.KEYS, self.n, n=self.n, next=self._next, episode=self.episode)
 
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict` into a replay of the same capacity and dimensions."""
-        for k in self.KEYS:
-            values = state["arrays"][k].numpy()
-            getattr(self, k)[:len(values)] = values
+        load_replay_state(self, self.KEYS, state)
         self.n, self._next, self.episode = state["n"], state["next"], state["episode"]
-        self.rng.bit_generator.state = state["rng"]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from racelab.agents.common import fc_layers
+from racelab.agents.common import fc_layers, load_replay_state, replay_state
 
 
 # ----------------------------------------------------------------------------------------------
@@ -124,17 +124,13 @@ class FrameReplayBuffer:
                 "terminated": torch.from_numpy(self.terminated[slots])}
 
     def state_dict(self) -> dict:
-        """The filled slots, counters and sampler state (what ``torch.load(weights_only=True)`` reads)."""
-        return {"arrays": {k: torch.from_numpy(getattr(self, k)[:self.n_slots]) for k in self.ARRAYS},
-                "n_slots": self.n_slots, "next": self._next, "rng": self.rng.bit_generator.state}
+        """The filled slots, counters and sampler state (`racelab.agents.common.replay_state`)."""
+        return replay_state(self, self.ARRAYS, self.n_slots, n_slots=self.n_slots, next=self._next)
 
     def load_state_dict(self, state: dict) -> None:
         """Restore `state_dict` into a buffer of the same capacity, frame shape and action kind."""
-        for k in self.ARRAYS:
-            values = state["arrays"][k].numpy()
-            getattr(self, k)[:len(values)] = values
+        load_replay_state(self, self.ARRAYS, state)
         self.n_slots, self._next = state["n_slots"], state["next"]
-        self.rng.bit_generator.state = state["rng"]
 
 
 # ----------------------------------------------------------------------------------------------
