@@ -1,4 +1,4 @@
-"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,sweep,report,grade,bench}``
+"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sweep,report,grade,bench}``
 (``--help`` on each); ``python -m racelab ...`` is the same."""
 from __future__ import annotations
 
@@ -332,6 +332,16 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_slim(args) -> int:
+    from racelab.agents.common import slim_checkpoint
+
+    if Path(args.out).resolve() == Path(args.checkpoint).resolve():
+        raise ValueError(f"--out {args.out} is the checkpoint itself; write the slim copy beside it")
+    path = slim_checkpoint(args.checkpoint, args.out, half=args.half)
+    print(f"{path}: {path.stat().st_size / 1e6:.1f} MB (from {Path(args.checkpoint).stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from racelab.experiments.sweep import sweep
 
@@ -474,6 +484,14 @@ def build_parser() -> Parser:
                    help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("slim", help="copy a checkpoint without its optimiser states (and in float16): the file "
+                                    "to ship for evaluation")
+    p.add_argument("checkpoint")
+    p.add_argument("--out", required=True, help="the slim checkpoint to write")
+    p.add_argument("--half", action="store_true", help="store the weights in float16 (evaluate the copy itself: "
+                                                       "a policy's actions can change)")
+    p.set_defaults(func=cmd_slim)
 
     p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")

@@ -20,7 +20,7 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
     many, = [r for r in runs if r.track == "generated"]
     assert many.env_id == "racelab/F1TenthGenerated-v0" and many.cross_tracks == PAPER001_TRACKS
     assert ("model.pt", "eval_heldout.json", None, '{"track_seeds": [0, 1000]}') in many.evaluations
-    assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
+    assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1))
     assert {r.tag for r in runs} == {"", "nolimit", SLOW_TAG, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
     slow = [r for r in runs if r.tag == SLOW_TAG]  # the same grid at the slower limit
     assert sorted((r.track, r.seed) for r in slow) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
@@ -131,7 +131,7 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert '| onescan | {"frame_stack": 1} | 1 | 0 | 5.0 | 2 | 0 % / 25 % |' in text
     assert ("| td3_generated_s0 | 0 % / 25 % / - | 0 % / 25 % / - | 0 % / 25 % / - | 100 % / 100 % / 13.00 ± 0.00 "
             "| 100 % / 100 % / 13.00 ± 0.00 |") in text
-    assert "Not recorded yet:" in text and "td3_ciirc_s2 (not run)" in text
+    assert "Not recorded yet:" in text and "td3_ciirc_s1 (not run)" in text
     monkeypatch.setattr(chapter06, "_plot_td3_vs_ftg", lambda main, path: None)  # it drives real checkpoints
     paths = chapter06.figures(tmp_path / "figures")
     assert {"curves", "cross_track", "collapse", "ablations"} <= set(paths) and all(p.stat().st_size > 1000 for p in paths.values())

@@ -356,3 +356,22 @@ def test_train_without_config_options_uses_the_dataclass_defaults(capsys, work, 
     assert run_cli(capsys, "train", "sac", "--out", str(tmp_path / "run"))[0] == 0
     (_, _, kwargs), = work
     assert kwargs == {"demos": None, "replace": False, "env_kwargs": None}
+
+
+def test_slim_writes_an_evaluation_copy_and_refuses_to_overwrite_its_source_or_read_junk(capsys, tmp_path):
+    from racelab.agents.td3 import TD3, TD3Config
+    import gymnasium as gym
+
+    box = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    source = TD3(box, gym.spaces.Box(-1.0, 1.0, (1,), np.float32), TD3Config(hidden=(8,))).save(tmp_path / "model.pt")
+    status, out, err = run_cli(capsys, "slim", str(source), "--out", str(tmp_path / "slim.pt"))
+    assert status == 0 and out.startswith(f"{tmp_path / 'slim.pt'}: ") and "MB (from" in out, err
+    assert TD3.load(tmp_path / "slim.pt").metadata["slimmed_from"] == "model.pt"
+    before = source.read_bytes()
+    status, _, err = run_cli(capsys, "slim", str(source), "--out", str(source))
+    assert status == 2 and "is the checkpoint itself" in err and len(err.splitlines()) == 1
+    assert source.read_bytes() == before
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    status, _, err = run_cli(capsys, "slim", str(tmp_path / "junk.pt"), "--out", str(tmp_path / "j.pt"))
+    assert status == 2 and "cannot be read" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "j.pt").exists()

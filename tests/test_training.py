@@ -78,8 +78,8 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
     saved = []
 
     class FakeAgent:
-        def save(self, path, metadata=None):
-            saved.append((path.name, metadata))
+        def save(self, path, metadata=None, evaluation_only=False):
+            saved.append((path.name, metadata, evaluation_only))
             path.write_bytes(b"checkpoint")
 
     def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
@@ -95,7 +95,8 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
     monkeypatch.setattr(sac, "train", fake_train)
     record = train_run("sac", "racelab/SparseRace-v0", "silverstone1967", steps=400, seed=0, out=tmp_path,
                        progress=False)
-    best = [meta for name, meta in saved if name == "best.pt"]
+    best = [meta for name, meta, _ in saved if name == "best.pt"]
+    assert all(evaluation_only for _, _, evaluation_only in saved)  # model.pt and best.pt: no optimiser states
     assert [m["training_lap_time_s"] for m in best] == [30.0, 25.0]  # saved when a lap beat the best so far
     assert record["fastest_training_lap"] == {"lap_time_s": 25.0, "env_step": 400}
     assert record["first_lap_step"] == 200
@@ -159,7 +160,7 @@ def fake_training(monkeypatch, laps, crash=False):
     import racelab.agents.sac as sac
 
     class FakeAgent:
-        def save(self, path, metadata=None):
+        def save(self, path, metadata=None, evaluation_only=False):
             path.write_bytes(b"checkpoint")
 
     def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):

@@ -310,19 +310,57 @@ def check_demonstrations(demos: dict) -> int:
 FORMAT = "racelab-checkpoint"
 
 
-def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: dict | None = None, **extra) -> Path:
-    """``torch.save`` a dict {format, kind, config, state_dicts, metadata, **extra} to ``path``.
+FP16_MAX = 65504.0
+
+
+def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: dict | None = None,
+                    evaluation_only: bool = False, half: bool = False, **extra) -> Path:
+    """``torch.save`` a dict {format, kind, config, state_dicts, metadata, evaluation_only, half, **extra}
+    to ``path``.
 
     ``metadata`` must be JSON-like (str, numbers, bools, None, lists, dicts); it is checked here,
-    so a checkpoint never fails to load because of it. The write goes through a temporary file,
-    so an interrupted save leaves any previous checkpoint intact.
+    so a checkpoint never fails to load because of it. ``evaluation_only`` leaves out the optimisers'
+    states (half or more of the file; evaluating never reads them, resuming reads ``resume.pt``);
+    ``half`` also stores the networks' weights as float16 (loading casts them back: for shipping large
+    networks; a policy's actions can differ, so evaluate the half-precision file itself). The write
+    goes through a temporary file, so an interrupted save leaves any previous checkpoint intact.
     """
     path = Path(path)
     metadata = json.loads(json.dumps(metadata or {}, allow_nan=True))
+    if evaluation_only or half:
+        state_dicts = {name: sd for name, sd in state_dicts.items() if not is_optimizer_state(sd)}
+    if half:
+        state_dicts = {name: half_precision(sd, f"{path}: {name}") for name, sd in state_dicts.items()}
     with atomic_write(path, "wb") as fh:
         torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
-                    "metadata": metadata, **extra}, fh)
+                    "metadata": metadata, "evaluation_only": evaluation_only or half, "half": half, **extra}, fh)
     return path
+
+
+def is_optimizer_state(state) -> bool:
+    """Whether a state dict is a ``torch.optim.Optimizer``'s (its two entries, 'state' and 'param_groups')."""
+    return isinstance(state, dict) and set(state) == {"state", "param_groups"}
+
+
+def half_precision(state_dict: dict, what: str) -> dict:
+    """A module's state dict with its floating-point tensors as float16; ValueError naming ``what`` for a
+    weight beyond float16's range (it would load as infinite)."""
+    too_big = [key for key, tensor in state_dict.items()
+               if tensor.is_floating_point() and tensor.numel() and tensor.abs().max().item() > FP16_MAX]
+    if too_big:
+        raise ValueError(f"{what}.{too_big[0]} holds values beyond float16's range ({FP16_MAX:g}); save it without half")
+    return {key: tensor.half() if tensor.is_floating_point() else tensor for key, tensor in state_dict.items()}
+
+
+def slim_checkpoint(src, dst, half: bool = False) -> Path:
+    """Write ``src``'s checkpoint to ``dst`` as `save_checkpoint` does with ``evaluation_only`` (and
+    ``half``): the file to ship for evaluation. Its metadata gains ``slimmed_from`` (the source's name)."""
+    ckpt = load_checkpoint(src, kind=None)
+    extra = {k: v for k, v in ckpt.items()
+             if k not in ("format", "kind", "config", "state_dicts", "metadata", "evaluation_only", "half")}
+    metadata = {**ckpt["metadata"], "slimmed_from": Path(src).name, "half": half or bool(ckpt.get("half"))}
+    return save_checkpoint(dst, ckpt["kind"], ckpt["config"], ckpt["state_dicts"], metadata, evaluation_only=True,
+                           half=half or bool(ckpt.get("half")), **extra)
 
 
 def read_tagged(path, tag: str, what: str) -> dict:

@@ -136,19 +136,20 @@ class OffPolicyAgent:
             raise ValueError(f"checkpoint {path}: n_updates must be a count, got {state['n_updates']!r}")
         self.n_updates = state["n_updates"]
 
-    def save(self, path, metadata: dict | None = None) -> Path:
-        """Save config, networks, optimisers, `scalars` and spaces (not the replay buffer)."""
+    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False) -> Path:
+        """Save config, networks, optimisers (not with ``evaluation_only``), `scalars` and spaces (not the
+        replay buffer)."""
         spaces = {"observation": space_spec(self.observation_space), "action": space_spec(self.action_space)}
         return save_checkpoint(path, self.kind, asdict(self.config),
-                               {n: getattr(self, n).state_dict() for n in self._modules()}, metadata, spaces=spaces,
-                               **self.scalars())
+                               {n: getattr(self, n).state_dict() for n in self._modules()}, metadata,
+                               evaluation_only=evaluation_only, spaces=spaces, **self.scalars())
 
     @classmethod
     def load(cls, path, data: dict | None = None):
         """Rebuild an agent saved by `save` (``data``: the file as `load_checkpoint` read it, if it
         was). A checkpoint is data: its config and spaces are checked (types and bounds) before any
         network is built, and its weights must be finite; errors name the file and what is wrong."""
-        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", *cls.SCALARS), state_dicts=cls.MODULES, data=data)
+        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", *cls.SCALARS), data=data)
         config = config_from_checkpoint(path, ckpt["config"], cls.CONFIG)
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
@@ -158,10 +159,11 @@ class OffPolicyAgent:
         if unknown:
             raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that this {cls.kind} agent "
                              f"does not have (it has {list(agent._modules())})")
-        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"]]
+        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"]
+                   and not (ckpt.get("evaluation_only") and isinstance(getattr(agent, name), torch.optim.Optimizer))]
         if missing:
-            raise ValueError(f"checkpoint {path} is missing the key(s) {', '.join('state_dicts.' + m for m in missing)} "
-                             f"that its config and spaces call for")
+            raise ValueError(f"checkpoint {path} is missing the key {', '.join(repr('state_dicts.' + m) for m in missing)}"
+                             " that its config and spaces call for")
         agent.load_training_state({**ckpt, "buffer": None}, path)
         agent.metadata = ckpt["metadata"]
         return agent

@@ -414,7 +414,11 @@ class PPO:
         if unknown:
             raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that a ppo agent does not have "
                              "(it has net, optimizer)")
+        if "optimizer" not in state["state_dicts"] and not state.get("evaluation_only"):
+            raise ValueError(f"checkpoint {path} is missing the key 'state_dicts.optimizer'")
         for name, module in (("net", self.net), ("optimizer", self.optimizer)):
+            if name not in state["state_dicts"]:
+                continue  # an evaluation-only checkpoint (`save_checkpoint`) has no optimiser state
             try:
                 module.load_state_dict(state["state_dicts"][name])
             except (AttributeError, RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
@@ -428,10 +432,12 @@ class PPO:
             raise ValueError(f"checkpoint {path}: n_updates must be a count, got {n!r}")
         self.n_updates = n
 
-    def save(self, path, metadata: dict | None = None) -> Path:
-        """Config, network, optimiser, update count and spaces (`racelab.agents.common.save_checkpoint`)."""
+    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False) -> Path:
+        """Config, network, optimiser (not with ``evaluation_only``), update count and spaces
+        (`racelab.agents.common.save_checkpoint`)."""
         state = self.training_state()
         return save_checkpoint(path, self.kind, asdict(self.config), state["state_dicts"], metadata,
+                               evaluation_only=evaluation_only,
                                spaces={"observation": space_spec(self.observation_space),
                                        "action": space_spec(self.action_space)}, n_updates=self.n_updates)
 
@@ -439,8 +445,7 @@ class PPO:
     def load(cls, path, data: dict | None = None) -> "PPO":
         """Rebuild an agent saved by `save` (``data``: the file as `load_checkpoint` read it, if it was).
         Config and spaces are checked (types and bounds) before the network is built."""
-        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", "n_updates"), state_dicts=("net", "optimizer"),
-                               data=data)
+        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", "n_updates"), state_dicts=("net",), data=data)
         config = config_from_checkpoint(path, ckpt["config"], PPOConfig)
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")

@@ -208,7 +208,7 @@ def train_curriculum_run(curriculum: str, steps: int, seed: int, out: str | Path
         (partial / stage_folder(k) / RESUME_FILE).unlink(missing_ok=True)
     history = join_logs(partial, finished)
     record = final_record(curriculum, steps, seed, out, stages, finished, history, base, env_kwargs, config, wanted)
-    load_stage_agent(partial, finished).save(partial / "model.pt", metadata=record)
+    load_stage_agent(partial, finished).save(partial / "model.pt", metadata=record, evaluation_only=True)
     write_json(partial / "model.json", record)
     return commit(out, checkpoints + (CURRICULUM_FILE,))
 

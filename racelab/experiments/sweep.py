@@ -155,15 +155,16 @@ CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normaliz
 
 
 def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
-    """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x three seeds, each evaluated
-    on all four (5 episodes); the same at 3 m/s (`SLOW_ENV`, 3 seeds) and without the speed limit
-    (seed 0); one TD3 on a new generated
+    """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x three seeds at 3 m/s
+    (`SLOW_ENV`), each evaluated on all four (5 episodes); the same at 5 m/s (`CHAPTER06_ENV`, two seeds:
+    a third was dropped for CPU time once seeds 0 and 1 showed the limit's effect) and without the
+    speed limit (seed 0); one TD3 on a new generated
     track every episode, evaluated zero-shot on the four paper tracks and on held-out generated
     tracks; the [1, 1] collapse study on Austria (2 seeds, `COLLAPSE_STEPS`); and the preprocessing
     ablations on Columbia (2 seeds, `ABLATION_STEPS`)."""
     common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5)
     main = [Run("td3", t, s, steps, env_kwargs=json.dumps(CHAPTER06_ENV), options=TD3_OPTIONS,
-                default_steps=CHAPTER06_STEPS, **common) for s in (0, 1, 2) for t in PAPER001_TRACKS]
+                default_steps=CHAPTER06_STEPS, **common) for s in (0, 1) for t in PAPER001_TRACKS]
     unlimited = [Run("td3", t, 0, steps, env_kwargs=json.dumps(UNLIMITED_ENV), options=TD3_OPTIONS, tag="nolimit",
                      default_steps=CHAPTER06_STEPS, **common) for t in PAPER001_TRACKS]
     collapse = [Run("td3", "austria", s, COLLAPSE_STEPS, env_kwargs=json.dumps(kwargs), options=options, tag=tag,
@@ -178,9 +179,9 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
     slow = [Run("td3", t, s, SLOW_STEPS, env_kwargs=json.dumps(SLOW_ENV), options=TD3_OPTIONS, tag=SLOW_TAG,
                 default_steps=SLOW_STEPS, **common) for s in (0, 1, 2) for t in PAPER001_TRACKS]
     # In the order they were recorded or are to run: seed 0 of every track, the collapse study, seed 1,
-    # the many-track agent, the 3 m/s runs seed by seed, the ablations and seed 2 (the unlimited runs
-    # were recorded first, before the limit).
-    return main[:4] + collapse + main[4:8] + [many] + slow + ablations + main[8:] + unlimited
+    # the many-track agent, the 3 m/s runs seed by seed and the ablations (the unlimited runs were
+    # recorded first, before the limit).
+    return main[:4] + collapse + main[4:] + [many] + slow + ablations + unlimited
 
 
 CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)

@@ -262,7 +262,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
         if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < state["lap_time_s"]:
             state.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
             meta = {**base, "training_lap_time_s": row["lap_time_s"], "env_step": row["env_step"]}
-            agent.save(partial / "best.pt", metadata=meta)
+            agent.save(partial / "best.pt", metadata=meta, evaluation_only=True)
             write_json(partial / "best.json", meta)
         return False
 
@@ -280,7 +280,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
                         first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None),
                         run=wanted)
-    agent.save(partial / "model.pt", metadata=record)
+    agent.save(partial / "model.pt", metadata=record, evaluation_only=True)
     write_json(partial / "model.json", record)
     return commit(out)
 

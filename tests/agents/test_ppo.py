@@ -203,6 +203,35 @@ def test_a_checkpoint_round_trips_and_bad_or_foreign_ones_are_refused(tmp_path):
         PPO.load(tmp_path / "missing.pt")
 
 
+def test_a_half_precision_copy_holds_the_rounded_weights_and_no_optimiser(tmp_path):
+    from racelab.agents.common import slim_checkpoint
+
+    agent, _ = ppo.train(cartpole, PPOConfig(rollout_steps=128, hidden=(16,)), total_steps=256, seed=0,
+                         progress=False)
+    full = agent.save(tmp_path / "model.pt", metadata={"note": "test"})
+    half = slim_checkpoint(full, tmp_path / "half.pt", half=True)
+    data = torch.load(half, weights_only=True)
+    assert data["half"] and data["evaluation_only"] and set(data["state_dicts"]) == {"net"}
+    assert all(t.dtype == torch.float16 for t in data["state_dicts"]["net"].values() if t.is_floating_point())
+    assert data["metadata"] == {"note": "test", "slimmed_from": "model.pt", "half": True}
+    loaded = PPO.load(half)
+    assert all(torch.equal(a.half().float(), b) for a, b in zip(weights(agent), weights(loaded)))
+    assert not all(torch.equal(a, b) for a, b in zip(weights(agent), weights(loaded)))  # rounded, not copied
+    # A weight float16 cannot hold is refused, not written as infinity.
+    big = torch.load(full, weights_only=True)
+    big["state_dicts"]["net"]["actor_head.bias"][0] = 1e6
+    torch.save(big, tmp_path / "big.pt")
+    with pytest.raises(ValueError, match="net.actor_head.bias holds values beyond float16's range"):
+        slim_checkpoint(tmp_path / "big.pt", tmp_path / "big_half.pt", half=True)
+    assert not (tmp_path / "big_half.pt").exists()
+    # A training checkpoint must keep its optimiser.
+    no_opt = torch.load(full, weights_only=True)
+    del no_opt["state_dicts"]["optimizer"]
+    torch.save(no_opt, tmp_path / "no_opt.pt")
+    with pytest.raises(ValueError, match="no_opt.pt is missing the key 'state_dicts.optimizer'"):
+        PPO.load(tmp_path / "no_opt.pt")
+
+
 def test_bad_spaces_and_settings_are_refused_with_the_reason():
     with pytest.raises(ValueError, match="1-D Box, a uint8 image Box .* or a Dict of Boxes observation"):
         PPO(gym.spaces.Box(0, 1, (4, 4)), gym.spaces.Discrete(2))
