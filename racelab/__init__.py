@@ -8,6 +8,7 @@ import gymnasium
 ENV_IDS = {
     "racelab/Race-v0": "racelab.envs.setups:make_race",
     "racelab/F1Tenth-v0": "racelab.envs.setups:make_f1tenth",
+    "racelab/F1TenthReal-v0": "racelab.envs.setups:make_f1tenth_real",
     "racelab/F1TenthGenerated-v0": "racelab.envs.generated_tracks:make_f1tenth_generated",
     "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
     "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",

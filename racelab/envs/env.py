@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from racelab.envs.real_car import ActionDelay, delay_steps, episode_value
 from racelab.envs.rewards import Reward, StepFacts
 from racelab.envs.sensors import SENSORS
 from racelab.sim.camera import EgoCamera, TrackRaster, render_frame
@@ -125,6 +126,7 @@ class RaceEnv(gym.Env):
     | track | str, path or Track | - | "default" | a shipped track name (``racelab tracks``) or a CSV file |
     | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
     | speed_limit_mps | float or None | m/s | None | cap the car's top speed (no motor force above it); None: the car's own |
+    | friction_scale | float | - | 1.0 | multiplies the car's tyre-road friction mu (a real floor's lower grip) |
     | direction | str | - | "forward" | "forward", "reverse" (drive the track the other way) or "random" (either, drawn at each reset) |
     | sensors | tuple of str | - | ("lidar", "velocity") | the observation's sensors, see above |
     | obs_format | str | - | "dict" | "dict" or "flat" (one vector; not the camera with others) |
@@ -133,7 +135,7 @@ class RaceEnv(gym.Env):
     | lidar_range | (float, float) | m | (0.06, 10.0) | (min, max) reading, 0 <= min < max |
     | lidar_normalize | bool | - | False | divide readings by the max range |
     | lidar_pool | int | - | 1 | min-pool groups of this many adjacent beams into one (divides lidar_rays) |
-    | lidar_noise_std | float | m | 0.0 | std of Gaussian noise added to each reading (then clipped) |
+    | lidar_noise_std | float or (float, float) | m | 0.0 | std of Gaussian noise added to each reading (then clipped); a (low, high) range: drawn at every reset |
     | lidar_sees | str | - | "walls" | "walls" (wall faces) or "lines" (the boundary lines) |
     | camera_size | (int, int) | px | (96, 96) | camera image (height, width) |
     | camera_view_m | float | m | 8.0 | width of the ground the camera sees |
@@ -144,6 +146,7 @@ class RaceEnv(gym.Env):
     | reward_params | dict or None | - | None | reward parameters (t_standard, beta, d_safe, ...) |
     | physics_dt | float | s | 0.01 | physics step, at most the car's wall bound (see below) |
     | action_repeat | int | - | 1 | physics steps per action (control step = physics_dt * action_repeat) |
+    | action_delay_s | float or (float, float) | s | 0.0 | actuation latency, in [0, 1]: the car executes the action of round(delay / control step) steps ago (no motor, wheels straight before); a (low, high) range: drawn at every reset |
     | boundary | str | - | "walls" | "walls" (contact) or "lines" (tires off counted) |
     | runoff_m | float or None | m | 0.0 | walls this far beyond the lines; None: no walls (boundary "lines") |
     | spawn | str | - | "start" | "start" or "random" |
@@ -190,7 +193,11 @@ class RaceEnv(gym.Env):
       argument is validated; stepping an ended episode raises. Added within v0: ``lidar_pool``
       (default 1) and ``speed_limit_mps`` (default None), so earlier episodes are unchanged;
       ``direction="random"`` (a direction drawn at every reset; "forward" and "reverse" draw
-      nothing, so their episodes are unchanged) and ``info["direction"]``.
+      nothing, so their episodes are unchanged) and ``info["direction"]``. Added within v0 for the
+      sim-to-real proxy (`racelab.envs.real_car`, ``racelab/F1TenthReal-v0``): ``friction_scale``
+      (default 1), ``action_delay_s`` (default 0) and ``(low, high)`` ranges of it and of
+      ``lidar_noise_std``, drawn at every reset after the spawn (fixed values draw nothing, so
+      earlier episodes are unchanged).
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
@@ -199,6 +206,7 @@ class RaceEnv(gym.Env):
         track="default",
         car="f1tenth",
         speed_limit_mps: float | None = None,
+        friction_scale: float = 1.0,
         direction: str = "forward",
         sensors=("lidar", "velocity"),
         obs_format: str = "dict",
@@ -207,7 +215,7 @@ class RaceEnv(gym.Env):
         lidar_range: tuple[float, float] = (0.06, 10.0),
         lidar_normalize: bool = False,
         lidar_pool: int = 1,
-        lidar_noise_std: float = 0.0,
+        lidar_noise_std: float | tuple[float, float] = 0.0,
         lidar_sees: str = "walls",
         camera_size: tuple[int, int] = (96, 96),
         camera_view_m: float = 8.0,
@@ -218,6 +226,7 @@ class RaceEnv(gym.Env):
         reward_params: dict | None = None,
         physics_dt: float = 0.01,
         action_repeat: int = 1,
+        action_delay_s: float | tuple[float, float] = 0.0,
         boundary: str = "walls",
         runoff_m: float | None = 0.0,
         spawn: str = "start",
@@ -242,7 +251,7 @@ class RaceEnv(gym.Env):
         # Every argument, checked and in its normal form (tuples, floats, ints).
         c = validate_env_kwargs({k: v for k, v in locals().items() if k not in ("self", "__class__")})
         self.config = c
-        self.car_params = vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"])
+        self.car_params = car_params(c)
         self.sensors = c["sensors"]
         self.obs_format, self.boundary, self.spawn = c["obs_format"], c["boundary"], c["spawn"]
         self.spawn_lateral = c["spawn_lateral"]
@@ -265,7 +274,9 @@ class RaceEnv(gym.Env):
         self.render_mode = c["render_mode"]
 
         self.lidar = Lidar(c["lidar_rays"], math.radians(c["lidar_fov_deg"]), *c["lidar_range"])
-        self.lidar_normalize, self.lidar_noise_std = c["lidar_normalize"], c["lidar_noise_std"]
+        self.lidar_normalize = c["lidar_normalize"]
+        # This episode's lidar noise std (m) and actuation delay: set at every reset (`_draw_real_car`).
+        self.lidar_noise_std, self.action_delay = 0.0, ActionDelay(0)
         self.lidar_pool = c["lidar_pool"]
         self.preview_offsets = c["preview_spacing_m"] * np.arange(1, c["preview_points"] + 1)
         self.camera_size = c["camera_size"]
@@ -383,6 +394,7 @@ class RaceEnv(gym.Env):
         x, y, psi = track.pose_at(s0, d0)
         self.car.place(x, y, psi, speed)
         self._place_obstacles_and_bots(rng, s0)
+        self._draw_real_car(rng)
 
         self._s, self._d, self._index = track.project(x, y)
         self._reference_index = -1
@@ -400,6 +412,12 @@ class RaceEnv(gym.Env):
         self._trail = [(x, y)]
         self._ended = None
         return self._sense(), self._info({})
+
+    def _draw_real_car(self, rng) -> None:
+        """This episode's lidar noise and actuation delay: the settings, or drawn from their ranges
+        (after the spawn, so a range leaves the spawn of a seed unchanged)."""
+        self.lidar_noise_std = episode_value(self.config["lidar_noise_std"], rng)
+        self.action_delay = ActionDelay(delay_steps(episode_value(self.config["action_delay_s"], rng), self.dt))
 
     def _place_obstacles_and_bots(self, rng, s0: float) -> None:
         track = self.track
@@ -437,7 +455,7 @@ class RaceEnv(gym.Env):
         motor, steer = min(1.0, max(-1.0, motor)), min(1.0, max(-1.0, steer))
         car, world, track = self.car, self.world, self.track
         car.start_step()
-        controls = [(motor, steer)]
+        controls = [self.action_delay.push((motor, steer))]
         for _ in range(self.action_repeat):
             world.step(controls, self.physics_dt)
         self.time += self.dt
@@ -552,6 +570,11 @@ def _reset_option(name: str, value) -> float:
 
 # ---------------------------------------------------------------------- the arguments' bounds
 
+def car_params(c: dict) -> VehicleParams:
+    """The car of the validated arguments `c`: its preset, speed-limited, its friction scaled."""
+    return vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"]).scaled(mu=c["friction_scale"])
+
+
 def top_speed(params: VehicleParams, domain_randomization: dict | None = None) -> float:
     """m/s: the fastest the car can be driven, forwards or backwards, at the highest randomised factors."""
     worst = _worst_case(params, domain_randomization)
@@ -638,6 +661,15 @@ def _names(known, what: str, allow_empty: bool) -> _Rule:
     return _Rule(f"a {empty}tuple of distinct {what}; known {what}: {', '.join(known)}", convert)
 
 
+def _value_or_range(rule: _Rule) -> _Rule:
+    """A value, or a (low, high) range of such values drawn at every reset (`real_car.episode_value`)."""
+    ranged = _pair(rule, "(low, high) with low <= high", ordered=True)
+
+    def convert(value):
+        return rule.convert(value) if isinstance(value, numbers.Real) else ranged.convert(value)
+    return _Rule(f"{rule.allowed}, or {ranged.allowed}", convert)
+
+
 def _optional(rule: _Rule) -> _Rule:
     return _Rule(f"None or {rule.allowed}", lambda v: None if v is None else rule.convert(v))
 
@@ -686,6 +718,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "track": _Rule("a track name, a path to a CSV file or a Track", _track),
     "car": _Rule("a car preset name or a VehicleParams", _car),
     "speed_limit_mps": _optional(_real(0.0, low_open=True)),
+    "friction_scale": _real(0.0, 10.0, low_open=True),
     "direction": _choice(*DIRECTIONS),
     "sensors": _names(SENSORS, "sensors", allow_empty=False),
     "obs_format": _choice("dict", "flat"),
@@ -694,7 +727,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "lidar_range": _pair(_real(0.0), "(min, max) with min < max"),
     "lidar_normalize": _flag(),
     "lidar_pool": _integer(1, 100_000),
-    "lidar_noise_std": _real(0.0),
+    "lidar_noise_std": _value_or_range(_real(0.0)),
     "lidar_sees": _choice("walls", "lines"),
     "camera_size": _pair(_integer(1, 4096), "(height, width)"),
     "camera_view_m": _real(0.0, low_open=True),
@@ -705,6 +738,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "reward_params": _mapping(),
     "physics_dt": _real(0.0, low_open=True),
     "action_repeat": _integer(1, 10_000),
+    "action_delay_s": _value_or_range(_real(0.0, 1.0)),
     "boundary": _choice("walls", "lines"),
     "runoff_m": _optional(_real(0.0)),
     "spawn": _choice(*SPAWNS),
@@ -780,7 +814,7 @@ def _check_together(c: dict) -> None:
                  f"({', '.join(_CAR_FACTORS)}) to (low, high) factors with 0 < low <= high")
     c["domain_randomization"] = {k: tuple(float(f) for f in v) for k, v in c["domain_randomization"].items()}
     Reward(c["reward"], {"max_tires_off": c["max_tires_off"], **c["reward_params"]})  # raises naming a bad term
-    car = vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"])
+    car = car_params(c)
     v_top = top_speed(car, c["domain_randomization"])
     dt_max = max_physics_dt(car, c["domain_randomization"])
     if c["physics_dt"] > dt_max:

@@ -21,6 +21,22 @@ F1TENTH = dict(track="columbia", car="f1tenth", sensors=("lidar",), obs_format="
                lidar_fov_deg=270.0, lidar_range=(0.06, 10.0), reward="progress", physics_dt=0.01, action_repeat=1,
                boundary="walls", runoff_m=0.0, terminate_on=("crash", "laps"), max_time_s=60.0)
 
+# Paper 001's real car (its 7.6; `racelab.envs.real_car`), the sim-to-real proxy's settings over F1TENTH:
+# - speed_limit_mps 3: the real car's top speed (7.6: 1-3 m/s; the 1 m/s floor, below which its motor
+#   could not move the car, is not modelled);
+# - friction_scale 0.6: 7.6.1 finds the simulator's traction set too high and gives no value; at 0.6 the
+#   grip limit of CIIRC's tightest bend (R = 1.47 m), sqrt(0.6 * 1.0489 * 9.81 * 1.47) = 3.0 m/s, is
+#   the 3 m/s at which 7.6 says the grip ran out (above it the car could not steer or brake in time);
+# - lidar_noise_std 0.02 m: the Hokuyo UST-10LX's (paper 001 Table 3.3) +/-40 mm accuracy from its
+#   datasheet (not in the paper), read as two standard deviations;
+# - action_delay_s 0.04: a stated choice, one 25 Hz control step: the lidar scans at 40 Hz (25 ms
+#   apart, paper 001 3.3) and the command then goes through ROS2 to the motor controller.
+REAL_CAR = dict(speed_limit_mps=3.0, friction_scale=0.6, lidar_noise_std=0.02, action_delay_s=0.04)
+# Domain randomisation around it (ranges drawn at every reset): friction factors from the real car's to
+# the simulator's, delays from none to twice the real car's, noise from none to twice the real car's.
+DOMAIN_RANDOMIZED = dict(speed_limit_mps=3.0, domain_randomization={"mu": (0.5, 1.0)}, action_delay_s=(0.0, 0.08),
+                         lidar_noise_std=(0.0, 0.04))
+
 # Paper 000: 25 Hz control (four 0.01 s physics steps), o_t = [v, dv, e_psi, C, m (21 rays over
 # +/-100 deg), kappa (30 points ahead), delta_{t-1}], the sparse reward, painted lines with
 # per-tire off-track detection, walls 1 m beyond them, random spawn with a rolling start.
@@ -71,6 +87,13 @@ def make_f1tenth(frame_stack: int = 1, **kwargs):
     1 = one scan, the paper's), which lets a lidar-only policy see its own motion. Keywords override
     `F1TENTH` (any `RaceEnv` argument)."""
     return stacked(RaceEnv(**{**F1TENTH, **kwargs}), frame_stack, "F1Tenth")
+
+
+def make_f1tenth_real(frame_stack: int = 1, **kwargs):
+    """``racelab/F1TenthReal-v0`` (paper 001's real car, the sim-to-real proxy): ``F1Tenth-v0`` with
+    `REAL_CAR` -- 3 m/s top speed, 0.6 of the tyre friction, 0.02 m lidar noise, 0.04 s actuation
+    delay (each value's source beside `REAL_CAR`). Keywords override both (any `RaceEnv` argument)."""
+    return make_f1tenth(frame_stack, **{**REAL_CAR, **kwargs})
 
 
 def make_sparse(**kwargs) -> RaceEnv:
