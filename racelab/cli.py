@@ -1,4 +1,4 @@
-"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,sweep,report,grade,bench}``
+"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,sim2real,sweep,report,grade,bench}``
 (``--help`` on each); ``python -m racelab ...`` is the same."""
 from __future__ import annotations
 
@@ -332,6 +332,34 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def driver_checkpoint(text: str) -> tuple[str, str]:
+    """A sim2real --checkpoint NAME=PATH."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=PATH (e.g. td3=data/runs/chapter06/td3_3mps_ciirc_s0/"
+                                         f"model.pt)")
+    if name == "ftg":
+        raise argparse.ArgumentTypeError("the name ftg is Follow the Gap's, which is always driven; name the checkpoint "
+                                         "otherwise")
+    return name, input_file(path)
+
+
+def cmd_sim2real(args) -> int:
+    from racelab.experiments import sim_to_real
+
+    drivers = {sim_to_real.FTG: None, **dict(args.checkpoint or ())}
+    result = sim_to_real.sim_to_real(drivers, tracks=args.tracks, episodes=args.episodes,
+                                     sweep_episodes=args.sweep_episodes, sweep=not args.no_sweep)
+    if args.out:
+        from racelab.atomic import write_text
+
+        write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
+    if args.figure and "degradation" in result:
+        sim_to_real.plot_degradation(result, args.figure)
+    print(sim_to_real.markdown(result))
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from racelab.experiments.sweep import sweep
 
@@ -474,6 +502,18 @@ def build_parser() -> Parser:
                    help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("sim2real", help="paper 001's Table 7.1 analog: Follow the Gap and checkpoints in the nominal "
+                       "sim and the real-car variant, and the degradation as each real-car effect is swept")
+    p.add_argument("--checkpoint", type=driver_checkpoint, action="append", metavar="NAME=PATH",
+                   help="an agent to drive besides Follow the Gap (repeatable), e.g. td3=DIR/model.pt")
+    p.add_argument("--tracks", nargs="+", default=["ciirc"], help="default: ciirc (paper 001's real track)")
+    p.add_argument("--episodes", type=positive_int, default=5, help="episodes per driver, track and setting")
+    p.add_argument("--sweep-episodes", type=positive_int, default=3, help="episodes per degradation point")
+    p.add_argument("--no-sweep", action="store_true", help="only the Table 7.1 analog")
+    p.add_argument("--out", type=output_file, help="write both tables and their provenance to this JSON file")
+    p.add_argument("--figure", type=figure_file, metavar="OUT.png", help="draw the degradation sweep")
+    p.set_defaults(func=cmd_sim2real)
 
     p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
