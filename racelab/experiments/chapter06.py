@@ -16,8 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
+from racelab.experiments.run_tables import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
+from racelab.experiments.run_tables import ftg_rows as baseline_ftg_rows
+from racelab.experiments.run_tables import lap_text as _lap, pct as _pct, read_json as _read, read_runs
+from racelab.experiments.run_tables import save_figure as _save, smoothed as _smoothed, summary as _summary
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
-                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
+                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
 
 EXPERIMENT = "chapter06"
 BASELINE = DATA_DIR / "results" / "baseline_paper001.json"
@@ -54,56 +58,18 @@ GENERATED = "generated"  # the many-track agent's track (racelab/F1TenthGenerate
 def runs() -> list[dict]:
     """The recorded runs, each with its variant tag ("" for the main grid) and its cross-track
     evaluations ``cross[track]`` (None where missing)."""
-    found = []
-    for run in recorded_runs(EXPERIMENT):
-        directory = run["directory"]
-        run["tag"] = next((t for t in VARIANT_TAGS if run["name"].startswith(f"td3_{t}_")), "")
-        run["cross"] = {t: _read(directory / f"eval_on_{t}.json") for t in PAPER001_TRACKS}
-        found.append(run)
-    return found
-
-
-def _read(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.exists() else None
+    return read_runs(EXPERIMENT, VARIANT_TAGS)
 
 
 def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
     """Follow the Gap's row of a baseline table (chapter 03's by default), per track; {} if not made yet."""
-    if not path.exists():
-        return {}
-    return {row["track"]: row for row in json.loads(path.read_text())["rows"] if row["controller"] == "ftg"}
+    return baseline_ftg_rows(path)
 
 
 def ftg_baselines(paths=None) -> dict[str, dict[str, dict]]:
     """{label: Follow the Gap's rows} of the baseline tables at ``paths`` (`MAIN_FTGS` if None: as
     tuned in chapter 03, and under chapter 06's speed limit)."""
     return {FTG_LABELS[path]: ftg_rows(path) for path in (MAIN_FTGS if paths is None else paths)}
-
-
-def cell(evaluations: list[dict]) -> dict:
-    """Completion, progress and lap time over the episodes of several evaluations (seeds)."""
-    episodes = [e for ev in evaluations for e in ev["episodes"]]
-    laps = [e["lap_time_s"] for e in episodes if e["completed"]]
-    return {"episodes": len(episodes), "completion": len(laps) / len(episodes) if episodes else float("nan"),
-            # share of a lap driven forwards (0 to 1): a car that turns round runs up negative progress
-            "progress": float(np.mean([min(max(e["progress"], 0.0), 1.0) for e in episodes])) if episodes else float("nan"),
-            "wrong_way": sum(e["progress"] < 0 for e in episodes),
-            "lap_time_s": float(np.mean(laps)) if laps else None,
-            "lap_time_sd": float(np.std(laps)) if len(laps) > 1 else None,
-            "crashed": float(np.mean([e["crashed"] for e in episodes])) if episodes else float("nan"),
-            "seeds_lapping": sum(any(e["completed"] for e in ev["episodes"]) for ev in evaluations),
-            "seeds": len(evaluations)}
-
-
-def cross_track(main: list[dict]) -> dict[tuple[str, str], dict]:
-    """(training track, evaluation track) -> `cell` over the seeds trained on the first."""
-    table = {}
-    for trained in PAPER001_TRACKS:
-        for evaluated in PAPER001_TRACKS:
-            evaluations = [r["cross"][evaluated] for r in main if r["track"] == trained and r["cross"][evaluated]]
-            if evaluations:
-                table[(trained, evaluated)] = cell(evaluations)
-    return table
 
 
 def episode_limit(record: dict) -> int:
@@ -125,16 +91,6 @@ def standstill_share(run: dict) -> float:
 # ----------------------------------------------------------------------------------------------
 # The report
 # ----------------------------------------------------------------------------------------------
-def _pct(x: float) -> str:
-    return "-" if x != x else f"{100 * x:.0f} %"
-
-
-def _lap(c: dict) -> str:
-    if c["lap_time_s"] is None:
-        return "-"
-    return f"{c['lap_time_s']:.2f}" + (f" ± {c['lap_time_sd']:.2f}" if c["lap_time_sd"] is not None else "")
-
-
 def report() -> str:
     all_runs = runs()
     main = [r for r in all_runs if r["tag"] == "" and r["track"] != GENERATED]
@@ -154,17 +110,6 @@ def report() -> str:
               + _standstill(all_runs) + _collapse(all_runs) + _ablations(all_runs))
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
     return "\n".join(lines)
-
-
-def _budget(all_runs: list[dict]) -> list[str]:
-    lines = ["## Budget", "", "| run | env steps | wall (min) | env steps/s | first training lap (step) | commit |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for r in all_runs:
-        rec = r["record"]
-        first = rec.get("first_lap_step")
-        lines.append(f"| {r['name']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
-                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
-    return lines + [""]
 
 
 def _own_track(main: list[dict], title: str = "On the training track", ftgs=None) -> list[str]:
@@ -188,15 +133,6 @@ def _own_track(main: list[dict], title: str = "On the training track", ftgs=None
                      f"{_lap(c)} | {_summary(cell(best)) + f' (seeds: {len(best)})' if best else '-'} | "
                      + " | ".join(_ftg_cell(f) for f in ftg) + f" | {faster} |")
     return lines + [""]
-
-
-def _ftg_cell(row: dict | None, progress: bool = False) -> str:
-    """A Follow the Gap row as completion / lap time (with ``progress``: completion / progress / lap time)."""
-    if row is None:
-        return "-"
-    lap = row["mean_lap_time_s"]
-    middle = f" / {_pct(min(row['mean_progress'], 1.0))}" if progress else ""
-    return f"{_pct(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
 def _cross_table(main: list[dict], ftgs=None, title: str = "Cross-track") -> list[str]:
@@ -235,10 +171,6 @@ def _many_tracks(all_runs: list[dict]) -> list[str]:
         lines.append(f"| {r['name']} | " + " | ".join(
             "-" if c is None else _summary(cell([c])) for c in cells) + " |")
     return lines + ["", "Each cell: completion / progress / lap time (s), 5 episodes from random spawns."]
-
-
-def _summary(c: dict) -> str:
-    return f"{_pct(c['completion'])} / {_pct(c['progress'])} / {_lap(c)}"
 
 
 def _reach(c: dict) -> str:
@@ -320,21 +252,6 @@ def figures(out: str | Path) -> dict[str, Path]:
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
     _plot_td3_vs_ftg(main, paths["trajectories"])
     return {k: v for k, v in paths.items() if v.exists()}
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-def _smoothed(run: dict, window: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    steps = np.array([int(row["env_step"]) for row in run["log"]])
-    returns = np.array([float(row["return"]) for row in run["log"]])
-    kernel = np.ones(min(window, len(returns))) / min(window, len(returns))
-    return steps[len(kernel) - 1:], np.convolve(returns, kernel, mode="valid")
 
 
 def _plot_curves(main: list[dict], path: Path) -> None:

@@ -205,7 +205,39 @@ def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
             for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
 
 
-EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05}
+CHAPTER07_STEPS = 100_000
+# Dreamer on chapter 06's 3 m/s set-up (`SLOW_ENV`, so the tables compare with its TD3), but one scan:
+# Dreamer's recurrent state sees the motion, and its Follow the Gap prefill reads the lidar alone.
+DREAMER_ENV = {k: v for k, v in SLOW_ENV.items() if k != "frame_stack"}
+# The compact CPU configuration (DreamerConfig's defaults), imagining from 128 of the batch's 512
+# posterior states, and one update per 4 env steps (250 every 1,000): 25,000 updates in 100k steps.
+DREAMER_OPTIONS = ("--imagine-starts", "128", "--gradient-steps", "250")
+# Paper 001's Dreamers that did most: Treitlstrasse's lapped Columbia (its 7.4.2), CIIRC's drove the real car.
+CHAPTER07_TRACKS = ("treitlstrasse", "ciirc")
+DOMAIN_RANDOMIZED_TAG = f"{SLOW_TAG}dr"
+
+
+def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
+    """Paper 001's Dreamer study on a CPU: Dreamer on two of the four tracks x two seeds at 3 m/s,
+    each evaluated on all four tracks in the nominal sim and in the real-car variant
+    (`racelab.envs.setups.REAL_CAR`, 5 episodes each); then Dreamer and TD3 trained with domain
+    randomisation (`racelab.envs.setups.DOMAIN_RANDOMIZED`) on CIIRC, evaluated the same way."""
+    from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
+
+    real = tuple((t, "real", json.dumps(REAL_CAR)) for t in PAPER001_TRACKS)
+    common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5, cross_settings=real,
+                  default_steps=CHAPTER07_STEPS)
+    dreamer = [Run("dreamer", t, s, steps, env_kwargs=json.dumps(DREAMER_ENV), options=DREAMER_OPTIONS, tag=SLOW_TAG,
+                   **common) for s in (0, 1) for t in CHAPTER07_TRACKS]
+    randomized = [Run("dreamer", "ciirc", 0, steps, env_kwargs=json.dumps({**DREAMER_ENV, **DOMAIN_RANDOMIZED}),
+                      options=DREAMER_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **common),
+                  Run("td3", "ciirc", 0, steps, env_kwargs=json.dumps({**SLOW_ENV, **DOMAIN_RANDOMIZED}),
+                      options=TD3_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **common)]
+    # Seed 0 of both tracks first, so a sweep cut short has both; the randomised runs last.
+    return dreamer + randomized
+
+
+EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter07": chapter07}
 
 
 def run_directory(experiment: str, run: Run) -> Path:

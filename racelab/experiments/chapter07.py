@@ -1,0 +1,264 @@
+"""`python -m racelab report chapter07`: Dreamer on lidar (paper 001), beside chapter 06's TD3 and
+Follow the Gap at the same 3 m/s, in the nominal simulator and in the real-car variant, rebuilt
+from the recorded runs of `python -m racelab sweep chapter07` (``data/runs/chapter07/``).
+
+Every number comes from a file: each run's ``model.json`` (budget, wall time), ``log.csv`` (one
+row per training episode, with its env step and wall-clock seconds), ``eval_on_TRACK.json`` and
+``eval_real_on_TRACK.json`` (the final model on each paper track, 5 episodes, in the nominal sim
+and in `racelab.envs.setups.REAL_CAR`); chapter 06's 3 m/s TD3 runs (``data/runs/chapter06/
+td3_3mps_*``); Follow the Gap at 3 m/s (``data/results/baseline_paper001_3mps.json``); and
+``data/results/sim_to_real.json`` (`racelab.experiments.sim_to_real`: Table 7.1's analog for Follow
+the Gap and TD3, and the degradation sweep). The world model's diagnostics
+(`racelab.experiments.imagination`) are computed from each Dreamer checkpoint on one episode.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from racelab.experiments import chapter06
+from racelab.experiments.run_tables import (budget_lines, cell, cross_track, ftg_cell, ftg_rows, pct, read_json, read_runs,
+                                            save_figure, smoothed, summary)
+from racelab.experiments.sim_to_real import PAPER001_TABLE71
+from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
+                                       SLOW_TAG, unrecorded_runs)
+from racelab.paths import DATA_DIR
+
+EXPERIMENT = "chapter07"
+REAL = "real"  # the evaluation setting name of the real-car variant (eval_real_on_TRACK.json)
+TAGS = (DOMAIN_RANDOMIZED_TAG, SLOW_TAG)
+SIM_TO_REAL = DATA_DIR / "results" / "sim_to_real.json"
+FTG_BASELINE = chapter06.SLOW_BASELINE  # Follow the Gap at 3 m/s
+FIGURES = {"curves": "chapter07_learning_curves.png", "cross_track": "chapter07_cross_track.png",
+           "sim_to_real": "chapter07_sim_to_real.png", "degradation": "chapter07_degradation.png",
+           "imagination": "chapter07_imagination.png"}
+PAPER_FINDINGS = (
+    "A Dreamer trained on Treitlstrasse completed all 5 laps on Columbia, the only lap on an unseen track (7.4.2).",
+    "Dreamers crawled at about 1 m/s on narrow unseen tracks (7.2.2).",
+    "On the real car (CIIRC, 1-3 m/s): FTG 23.95 s, TD3 22.54 s, Dreamer 22.35 s (Table 7.1); the CIIRC agents "
+    "crashed twice in the last hairpin before a lap.",
+    "The sim-to-real gap came from the simulator's traction set too high (7.6.1).",
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading the runs
+# ----------------------------------------------------------------------------------------------
+def runs() -> list[dict]:
+    """Chapter 07's recorded runs, each with its tag (3mps, or 3mpsdr: domain-randomised) and its
+    evaluations on every track, nominal ``cross[track]`` and real car ``settings["real"][track]``."""
+    return read_runs(EXPERIMENT, TAGS, settings=(REAL,))
+
+
+def td3_runs() -> list[dict]:
+    """Chapter 06's TD3 at 3 m/s (the same set-up as chapter 07's Dreamer, two scans stacked)."""
+    return [r for r in chapter06.runs() if r["tag"] == SLOW_TAG]
+
+
+def sim_to_real_result() -> dict | None:
+    """`SIM_TO_REAL`, ``data/results/sim_to_real.json`` (`python -m racelab sim2real`), None before it is made."""
+    return read_json(SIM_TO_REAL)
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+# ----------------------------------------------------------------------------------------------
+def report(diagnostics: bool = True) -> str:
+    """The chapter's Markdown report; `diagnostics`: also run each Dreamer checkpoint's world-model
+    diagnostics (one episode each)."""
+    all_runs = runs()
+    dreamer = [r for r in all_runs if r["algorithm"] == "dreamer" and r["tag"] == SLOW_TAG]
+    randomized = [r for r in all_runs if r["tag"] == DOMAIN_RANDOMIZED_TAG]
+    td3 = td3_runs()
+    lines = [f"# Chapter 07: Dreamer on lidar ({len(all_runs)} recorded runs)", "",
+             f"Every car is limited to {SLOW_LIMIT_MPS:g} m/s, as chapter 06's 3 m/s grid and paper 001's real car.", ""]
+    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    if missing:
+        lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
+    lines += budget_lines(all_runs) + cross_table(dreamer, td3) + real_car_table(dreamer + randomized)
+    lines += table71_lines(sim_to_real_result())
+    if diagnostics:
+        lines += diagnostics_lines(dreamer)
+    lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
+    return "\n".join(lines)
+
+
+def cross_table(dreamer: list[dict], td3: list[dict]) -> list[str]:
+    """Dreamer's and TD3's cross-track cells in the nominal sim (completion / progress / lap time,
+    over seeds) and Follow the Gap's at 3 m/s, one row per (algorithm, training track)."""
+    lines = [f"## Cross-track at {SLOW_LIMIT_MPS:g} m/s: completion / progress / lap time (s)", "",
+             "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |",
+             "| --- |" + " --- |" * len(PAPER001_TRACKS)]
+    for label, chosen in (("Dreamer", dreamer), ("TD3 (chapter 06)", td3)):
+        table = cross_track(chosen)
+        for trained in PAPER001_TRACKS:
+            cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
+            if any(cells):
+                lines.append(f"| {label} {trained} | " + " | ".join("-" if c is None else summary(c) for c in cells)
+                             + " |")
+    ftg = ftg_rows(FTG_BASELINE)
+    if ftg:
+        lines.append(f"| FTG at {SLOW_LIMIT_MPS:g} m/s | "
+                     + " | ".join(ftg_cell(ftg.get(t), progress=True) for t in PAPER001_TRACKS) + " |")
+    return lines + [""]
+
+
+def real_car_table(chosen: list[dict]) -> list[str]:
+    """Each chapter 07 run's final model on CIIRC (paper 001's real track) and on its own track, in
+    the nominal sim and in the real-car variant (chapter 06's TD3: `table71_lines`)."""
+    if not chosen:
+        return []
+    lines = ["## Nominal sim against the real-car variant (5 episodes each)", "",
+             "| run | track | nominal: completion / progress / lap | real car: completion / progress / lap |",
+             "| --- | --- | --- | --- |"]
+    for r in chosen:
+        for track in dict.fromkeys(("ciirc", r["track"])):
+            nominal, real = (r["cross"][track], r["settings"][REAL][track])
+            lines.append(f"| {r['name']} | {track} | {'-' if nominal is None else summary(cell([nominal]))} "
+                         f"| {'-' if real is None else summary(cell([real]))} |")
+    return lines + [""]
+
+
+def table71_lines(result: dict | None) -> list[str]:
+    """Table 7.1's analog (`racelab.experiments.sim_to_real.markdown`) and its command."""
+    if result is None:
+        return ["## Table 7.1 analog", "", "Not made yet: `python -m racelab sim2real` writes "
+                "data/results/sim_to_real.json.", ""]
+    from racelab.experiments.sim_to_real import markdown
+
+    return ["## Table 7.1 analog: Follow the Gap and chapter 06's TD3, nominal sim against the real car", "",
+            f"`{result['provenance']['command']}` (commit {result['provenance']['commit'][:8]}); drivers: "
+            + ", ".join(f"{k} ({v or 'no checkpoint'})" for k, v in result["drivers"].items()) + ".", "",
+            markdown(result), "",
+            "Paper 001's real-car lap times are of agents trained on CIIRC; " + ", ".join(
+                f"{k} {v:.2f} s" for k, v in PAPER001_TABLE71.items()) + ".", ""]
+
+
+def diagnostics_lines(dreamer: list[dict]) -> list[str]:
+    """The world model's open-loop errors (`racelab.experiments.imagination.diagnose`) of each
+    Dreamer's final model, on one episode of its own env."""
+    if not dreamer:
+        return []
+    from racelab.experiments.imagination import diagnose
+
+    lines = ["## What the world model foresees (one episode each, 5 steps filtered, 15 imagined)", "",
+             "| run | windows | filtered lidar RMSE | lidar RMSE 1 / 5 / 15 steps ahead | reward MAE 1 / 5 / 15 |",
+             "| --- | --- | --- | --- | --- |"]
+    for r in dreamer:
+        d = diagnose(r["directory"] / "model.pt")
+        rmse, mae = d["lidar_rmse"], d["reward_mae"]
+        lines.append(f"| {r['name']} | {d['windows']} | {d['filtered_lidar_rmse']:.3f} | "
+                     f"{rmse[0]:.3f} / {rmse[4]:.3f} / {rmse[-1]:.3f} | {mae[0]:.3f} / {mae[4]:.3f} / {mae[-1]:.3f} |")
+    return lines + ["", "Lidar errors in shares of the 10 m range; reward errors in the reward's units.", ""]
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+# ----------------------------------------------------------------------------------------------
+def figures(out: str | Path) -> dict[str, Path]:
+    """Draw the chapter's figures into ``out``; returns {name: path} of those drawn (a figure whose
+    data is not recorded yet is left out)."""
+    out = Path(out)
+    all_runs = runs()
+    dreamer = [r for r in all_runs if r["algorithm"] == "dreamer" and r["tag"] == SLOW_TAG]
+    paths = {name: out / file for name, file in FIGURES.items()}
+    plot_curves(all_runs + td3_runs(), paths["curves"])
+    plot_cross_track(dreamer, td3_runs(), paths["cross_track"])
+    result = sim_to_real_result()
+    if result is not None:
+        from racelab.experiments.sim_to_real import plot_degradation
+
+        plot_sim_to_real(result, paths["sim_to_real"])
+        if "degradation" in result:
+            paths["degradation"].parent.mkdir(parents=True, exist_ok=True)
+            plot_degradation(result, paths["degradation"])
+    if dreamer:
+        from racelab.experiments.imagination import diagnose, plot_imagination
+
+        plot_imagination(diagnose(dreamer[0]["directory"] / "model.pt"), paths["imagination"],
+                         f"{dreamer[0]['name']}: imagined against real lidar")
+    return {k: v for k, v in paths.items() if v.exists()}
+
+
+def plot_curves(chosen: list[dict], path: Path) -> None:
+    """Each run's training return (20-episode mean) against env steps and against wall-clock minutes."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not chosen:
+        return
+    fig, (by_step, by_time) = plt.subplots(1, 2, figsize=(12, 4))
+    for r in sorted(chosen, key=lambda r: r["name"]):
+        style = "-" if r["algorithm"] == "dreamer" else ":"
+        steps, returns = smoothed(r)
+        seconds, _ = smoothed(r, x="wall_s")
+        by_step.plot(steps, returns, style, lw=1.0, label=r["name"])
+        by_time.plot(seconds / 60, returns, style, lw=1.0, label=r["name"])
+    by_step.set_xlabel("env steps")
+    by_time.set_xlabel("wall-clock minutes of training")
+    by_step.set_ylabel("episode return (20-episode mean)")
+    by_time.legend(fontsize=6)
+    fig.suptitle(f"Dreamer (solid) and chapter 06's TD3 (dotted) at {SLOW_LIMIT_MPS:g} m/s")
+    save_figure(fig, path)
+
+
+def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
+    """Mean progress (colour) and completion (text) of every (algorithm, training track) on every track."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, labels = [], []
+    for label, chosen in (("Dreamer", dreamer), ("TD3", td3)):
+        table = cross_track(chosen)
+        for trained in PAPER001_TRACKS:
+            if any((trained, e) in table for e in PAPER001_TRACKS):
+                rows.append([table.get((trained, e)) for e in PAPER001_TRACKS])
+                labels.append(f"{label} {trained}")
+    if not rows:
+        return
+    grid = np.array([[np.nan if c is None else c["progress"] for c in row] for row in rows])
+    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.7 * len(rows)))
+    image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
+    for i, row in enumerate(rows):
+        for j, c in enumerate(row):
+            if c is not None:
+                ax.text(j, i, pct(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else ""),
+                        ha="center", va="center", fontsize=8, color="w" if grid[i, j] < 0.6 else "k")
+    ax.set_xticks(range(len(PAPER001_TRACKS)), PAPER001_TRACKS)
+    ax.set_yticks(range(len(labels)), labels)
+    ax.set_xlabel("evaluated on")
+    fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
+    ax.set_title(f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; colour: progress")
+    save_figure(fig, path)
+
+
+def plot_sim_to_real(result: dict, path: Path) -> None:
+    """Table 7.1's analog as bars: each driver's mean progress (bars) and lap time (labels) on each
+    track, nominal sim beside the real-car variant."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["table71"]
+    pairs = list(dict.fromkeys((r["driver"], r["track"]) for r in rows))
+    cells = {(r["driver"], r["track"], r["setting"]): r for r in rows}
+    fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(pairs), 3.6))
+    for k, setting in enumerate(("sim", "real")):
+        x = np.arange(len(pairs)) + (k - 0.5) * 0.38
+        values = [min(cells[p + (setting,)]["mean_progress"], 1.0) for p in pairs]
+        bars = ax.bar(x, values, 0.38, label="nominal sim" if setting == "sim" else "real-car variant")
+        for bar, p in zip(bars, pairs):
+            c = cells[p + (setting,)]
+            lap = c["mean_lap_time_s"]
+            ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 0.02,
+                    f"{pct(c['completion_rate'])}\n{'-' if lap is None else f'{lap:.1f} s'}", ha="center", fontsize=7)
+    ax.set_xticks(range(len(pairs)), [f"{d}\n{t}" for d, t in pairs])
+    ax.set_ylim(0, 1.35)
+    ax.set_ylabel("mean progress (share of a lap)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("nominal sim against the real-car variant (labels: episodes lapped, mean lap)")
+    save_figure(fig, path)
+

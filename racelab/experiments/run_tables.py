@@ -1,0 +1,119 @@
+"""What the chapters' reports share: reading a sweep's run directories and their evaluations, the
+table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a baseline table,
+and the learning-curve helpers (`racelab.experiments.chapter06`, `racelab.experiments.chapter07`)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from racelab.experiments.sweep import PAPER001_TRACKS, recorded_runs
+
+
+def read_json(path: Path) -> dict | None:
+    """The JSON document at `path`, None if there is none (an evaluation not made yet)."""
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def read_runs(experiment: str, tags, settings=(), tracks=PAPER001_TRACKS) -> list[dict]:
+    """The recorded runs of `experiment`, each with its variant tag (the first of `tags` its name
+    carries after the algorithm, "" for none), its final model's evaluation on each of `tracks`,
+    ``cross[track]``, and in each other setting of `settings`, ``settings[name][track]`` (from
+    ``eval_on_TRACK.json`` and ``eval_NAME_on_TRACK.json``; None where missing)."""
+    found = []
+    for run in recorded_runs(experiment):
+        directory = run["directory"]
+        run["tag"] = next((t for t in tags if run["name"].startswith(f"{run['algorithm']}_{t}_")), "")
+        run["cross"] = {t: read_json(directory / f"eval_on_{t}.json") for t in tracks}
+        run["settings"] = {name: {t: read_json(directory / f"eval_{name}_on_{t}.json") for t in tracks}
+                           for name in settings}
+        found.append(run)
+    return found
+
+
+def budget_lines(all_runs: list[dict]) -> list[str]:
+    """A Markdown table of each run's budget: env steps, wall time, speed, first training lap, commit."""
+    lines = ["## Budget", "", "| run | env steps | wall (min) | env steps/s | first training lap (step) | commit |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for r in all_runs:
+        rec = r["record"]
+        first = rec.get("first_lap_step")
+        lines.append(f"| {r['name']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
+                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
+    return lines + [""]
+
+
+def ftg_rows(path: Path) -> dict[str, dict]:
+    """Follow the Gap's row of a baseline table (`racelab baseline --out`), per track; {} if not made yet."""
+    if not path.exists():
+        return {}
+    return {row["track"]: row for row in json.loads(path.read_text())["rows"] if row["controller"] == "ftg"}
+
+
+def cell(evaluations: list[dict]) -> dict:
+    """Completion, progress and lap time over the episodes of several evaluations (seeds)."""
+    episodes = [e for ev in evaluations for e in ev["episodes"]]
+    laps = [e["lap_time_s"] for e in episodes if e["completed"]]
+    return {"episodes": len(episodes), "completion": len(laps) / len(episodes) if episodes else float("nan"),
+            # share of a lap driven forwards (0 to 1): a car that turns round runs up negative progress
+            "progress": float(np.mean([min(max(e["progress"], 0.0), 1.0) for e in episodes])) if episodes else float("nan"),
+            "wrong_way": sum(e["progress"] < 0 for e in episodes),
+            "lap_time_s": float(np.mean(laps)) if laps else None,
+            "lap_time_sd": float(np.std(laps)) if len(laps) > 1 else None,
+            "crashed": float(np.mean([e["crashed"] for e in episodes])) if episodes else float("nan"),
+            "seeds_lapping": sum(any(e["completed"] for e in ev["episodes"]) for ev in evaluations),
+            "seeds": len(evaluations)}
+
+
+def cross_track(main: list[dict], tracks=PAPER001_TRACKS) -> dict[tuple[str, str], dict]:
+    """(training track, evaluation track) -> `cell` over the seeds trained on the first."""
+    table = {}
+    for trained in tracks:
+        for evaluated in tracks:
+            evaluations = [r["cross"][evaluated] for r in main if r["track"] == trained and r["cross"][evaluated]]
+            if evaluations:
+                table[(trained, evaluated)] = cell(evaluations)
+    return table
+
+
+def pct(x: float) -> str:
+    return "-" if x != x else f"{100 * x:.0f} %"
+
+
+def lap_text(c: dict) -> str:
+    """A cell's mean lap time (± its spread over episodes), "-" without a lap."""
+    if c["lap_time_s"] is None:
+        return "-"
+    return f"{c['lap_time_s']:.2f}" + (f" ± {c['lap_time_sd']:.2f}" if c["lap_time_sd"] is not None else "")
+
+
+def summary(c: dict) -> str:
+    """A cell as completion / progress / lap time."""
+    return f"{pct(c['completion'])} / {pct(c['progress'])} / {lap_text(c)}"
+
+
+def ftg_cell(row: dict | None, progress: bool = False) -> str:
+    """A Follow the Gap row as completion / lap time (with ``progress``: completion / progress / lap time)."""
+    if row is None:
+        return "-"
+    lap = row["mean_lap_time_s"]
+    middle = f" / {pct(min(row['mean_progress'], 1.0))}" if progress else ""
+    return f"{pct(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
+
+
+def save_figure(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+
+def smoothed(run: dict, window: int = 20, x: str = "env_step") -> tuple[np.ndarray, np.ndarray]:
+    """The run's training-episode returns, a `window`-episode running mean, against the log's column
+    `x` (``env_step``, or ``wall_s`` for wall-clock seconds)."""
+    xs = np.array([float(row[x]) for row in run["log"]])
+    returns = np.array([float(row["return"]) for row in run["log"]])
+    kernel = np.ones(min(window, len(returns))) / min(window, len(returns))
+    return xs[len(kernel) - 1:], np.convolve(returns, kernel, mode="valid")
