@@ -349,7 +349,7 @@ def cmd_sim2real(args) -> int:
 
     drivers = {sim_to_real.FTG: None, **dict(args.checkpoint or ())}
     result = sim_to_real.sim_to_real(drivers, tracks=args.tracks, episodes=args.episodes,
-                                     sweep_episodes=args.sweep_episodes, sweep=not args.no_sweep)
+                                     sweep_episodes=args.sweep_episodes, sweep_track=args.sweep_track)
     if args.out:
         from racelab.atomic import write_text
 
@@ -511,7 +511,8 @@ def build_parser() -> Parser:
     p.add_argument("--tracks", nargs="+", default=["ciirc"], help="default: ciirc (paper 001's real track)")
     p.add_argument("--episodes", type=positive_int, default=5, help="episodes per driver, track and setting")
     p.add_argument("--sweep-episodes", type=positive_int, default=3, help="episodes per degradation point")
-    p.add_argument("--no-sweep", action="store_true", help="only the Table 7.1 analog")
+    p.add_argument("--sweep-track", help="also sweep each real-car effect alone on this track, one every driver laps "
+                   "in the nominal sim (default: no sweep)")
     p.add_argument("--out", type=output_file, help="write both tables and their provenance to this JSON file")
     p.add_argument("--figure", type=figure_file, metavar="OUT.png", help="draw the degradation sweep")
     p.set_defaults(func=cmd_sim2real)

@@ -111,11 +111,11 @@ def test_the_sim_to_real_tables_drive_each_driver_in_each_setting(monkeypatch, t
         return summary_of([None] * episodes if slow else [20.0] * episodes)
     monkeypatch.setattr(sim_to_real, "evaluate_driver", fake)
     drivers = {"ftg": None, "td3": "model.pt"}
-    result = sim_to_real.sim_to_real(drivers, tracks=("ciirc",), episodes=2, sweep_episodes=1)
+    result = sim_to_real.sim_to_real(drivers, tracks=("ciirc",), episodes=2, sweep_episodes=1, sweep_track="columbia")
     assert [(c[0], c[3]) for c in calls[:4]] == [("ftg", sim_to_real.NOMINAL), ("ftg", REAL_CAR),
                                                  ("td3", sim_to_real.NOMINAL), ("td3", REAL_CAR)]
     swept = [c[3] for c in calls[4:] if c[0] == "ftg"]
-    assert len(swept) == sum(map(len, sim_to_real.DEGRADATION.values()))
+    assert len(swept) == sum(map(len, sim_to_real.DEGRADATION.values())) and {c[2] for c in calls[4:]} == {"columbia"}
     assert all(len(set(kw) - {"speed_limit_mps"}) == 1 and kw["speed_limit_mps"] == 3.0 for kw in swept)
     text = sim_to_real.markdown(result)
     assert "| ftg | ciirc | 100 % lapped, 20.00 s | 0 % lapped, - | 23.95 s |" in text

@@ -9,7 +9,8 @@ their recorded env and the setting's arguments over it; `racelab.experiments.dri
 Gap, from random places at rest), in `SETTINGS`: the nominal simulator at 3 m/s and the real car.
 
 ``python -m racelab sim2real --checkpoint td3=data/runs/chapter06/td3_3mps_columbia_s0/model.pt
---out data/results/sim_to_real.json`` writes both tables; ``--figure`` draws the degradation.
+--tracks ciirc columbia --sweep-track columbia --out data/results/sim_to_real.json`` writes both
+tables; ``--figure`` draws the degradation.
 """
 from __future__ import annotations
 
@@ -66,13 +67,14 @@ def degradation(drivers: dict[str, str | None], track: str = TRACKS[0], episodes
 
 
 def sim_to_real(drivers: dict[str, str | None], tracks=TRACKS, episodes: int = 5, sweep_episodes: int = 3,
-                sweep: bool = True) -> dict:
-    """Both tables and where they came from (JSON-ready)."""
+                sweep_track: str | None = None) -> dict:
+    """Both tables and where they came from (JSON-ready): Table 7.1's analog on `tracks`, the
+    degradation on `sweep_track` (a track every driver laps in the nominal sim; None: no sweep)."""
     start = time.perf_counter()
     result = {"settings": SETTINGS, "drivers": {k: v for k, v in drivers.items()},
               "paper001_table71_s": PAPER001_TABLE71, "table71": table71(drivers, tracks, episodes)}
-    if sweep:
-        result["degradation"] = degradation(drivers, tracks[0], sweep_episodes)
+    if sweep_track is not None:
+        result["degradation"] = degradation(drivers, sweep_track, sweep_episodes)
     result["provenance"] = provenance(time.perf_counter() - start)
     return result
 
