@@ -8,7 +8,7 @@ a stochastic part z_t (``stoch`` Gaussians as in Dreamer V1, or ``stoch`` catego
 
     sequence model   h_t = f_φ(h_{t−1}, z_{t−1}, a_{t−1})            `RSSM.img_step` (a GRU cell)
     prior            ẑ_t ~ p_φ(ẑ_t | h_t)                             `RSSM.img_step`, `RSSM.imagine_step`
-    posterior        z_t ~ q_φ(z_t | h_t, e_t),  e_t = enc_φ(o_t)      `RSSM.obs_step`, `RSSM.observe`
+    posterior        z_t ~ q_φ(z_t | h_t, e_t),  e_t = enc_φ(o_t)      `rssm_step`, `RSSM.obs_step`, `RSSM.observe`
     open loop        h_t, ẑ_t from the actions alone, no o_t seen         `WorldModel.open_loop`
     decoder          p_φ(o_t | s_t) = N(symlog o_t; dec_φ(s_t), 1)     `WorldModel.decoder`
     reward           p_φ(r_t | s_t) = N(symlog r_t; rew_φ(s_t), 1)     `WorldModel.reward`
@@ -154,10 +154,9 @@ class RSSM(nn.Module):
         return h, self.prior_net(h)
 
     def obs_step(self, h, z, action, embed, sample: bool = True):
-        """One filtering step: `img_step`, then z_t from the posterior q(z_t | h_t, e_t) (its mode when
+        """One filtering step: `rssm_step`, then z_t from the posterior q(z_t | h_t, e_t) (its mode when
         not ``sample``). Returns (h_t, z_t, prior_t, post_t)."""
-        h, prior = self.img_step(h, z, action)
-        post = self.post_net(torch.cat([h, embed], -1))
+        h, prior, post = rssm_step(self, h, z, action, embed)
         return h, self.latent.sample(post) if sample else self.latent.mode(post), prior, post
 
     def imagine_step(self, h, z, action) -> tuple[torch.Tensor, torch.Tensor]:
@@ -185,6 +184,15 @@ class RSSM(nn.Module):
             for key, value in zip(out, (h, z, prior, post)):
                 out[key].append(value)
         return {k: torch.stack(v, 1) for k, v in out.items()}
+
+
+def rssm_step(rssm: RSSM, h: torch.Tensor, z: torch.Tensor, action: torch.Tensor, embed: torch.Tensor) -> tuple[
+        torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One RSSM step, before z_t is drawn: the sequence model h_t = GRU(img_in(cat(z_{t−1}, a_{t−1})),
+    h_{t−1}), the prior's statistics prior_net(h_t) (from h_t alone: what imagination runs on) and the
+    posterior's post_net(cat(h_t, e_t)) (h_t and the observation's embedding). Returns (h_t, prior_t, post_t)."""
+    h, prior = rssm.img_step(h, z, action)
+    return h, prior, rssm.post_net(torch.cat([h, embed], -1))
 
 
 class WorldModel(nn.Module):
