@@ -248,7 +248,7 @@ def plot_sim_to_real(result: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(pairs), 3.6))
     for k, setting in enumerate(("sim", "real")):
         x = np.arange(len(pairs)) + (k - 0.5) * 0.38
-        values = [min(cells[p + (setting,)]["mean_progress"], 1.0) for p in pairs]
+        values = [min(max(cells[p + (setting,)]["mean_progress"], 0.0), 1.0) for p in pairs]  # forwards only
         bars = ax.bar(x, values, 0.38, label="nominal sim" if setting == "sim" else "real-car variant")
         for bar, p in zip(bars, pairs):
             c = cells[p + (setting,)]
