@@ -114,7 +114,7 @@ def real_car_table(chosen: list[dict]) -> list[str]:
              "| --- | --- | --- | --- |"]
     for r in chosen:
         for track in dict.fromkeys(("ciirc", r["track"])):
-            nominal, real = (r["cross"][track], r["settings"][REAL][track])
+            nominal, real = r["cross"][track], r["settings"][REAL][track]
             lines.append(f"| {r['name']} | {track} | {'-' if nominal is None else summary(cell([nominal]))} "
                          f"| {'-' if real is None else summary(cell([real]))} |")
     return lines + [""]

@@ -71,7 +71,7 @@ def sim_to_real(drivers: dict[str, str | None], tracks=TRACKS, episodes: int = 5
     """Both tables and where they came from (JSON-ready): Table 7.1's analog on `tracks`, the
     degradation on `sweep_track` (a track every driver laps in the nominal sim; None: no sweep)."""
     start = time.perf_counter()
-    result = {"settings": SETTINGS, "drivers": {k: v for k, v in drivers.items()},
+    result = {"settings": SETTINGS, "drivers": dict(drivers),
               "paper001_table71_s": PAPER001_TABLE71, "table71": table71(drivers, tracks, episodes)}
     if sweep_track is not None:
         result["degradation"] = degradation(drivers, sweep_track, sweep_episodes)
