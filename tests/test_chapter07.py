@@ -119,6 +119,8 @@ def test_the_sim_to_real_tables_drive_each_driver_in_each_setting(monkeypatch, t
     assert all(len(set(kw) - {"speed_limit_mps"}) == 1 and kw["speed_limit_mps"] == 3.0 for kw in swept)
     text = sim_to_real.markdown(result)
     assert "| ftg | ciirc | 100 % lapped, 20.00 s | 0 % lapped, - | 23.95 s |" in text
+    assert "| action_delay_s | 0.04 | 0 % lapped, - | 0 % lapped, - |" in sim_to_real.degradation_markdown(result)
+    assert "| lidar_noise_std | 0.2 | 100 % lapped, 20.00 s | 100 % lapped, 20.00 s |" in sim_to_real.degradation_markdown(result)
     sim_to_real.plot_degradation(result, tmp_path / "degradation.png")
     assert (tmp_path / "degradation.png").stat().st_size > 1000
 

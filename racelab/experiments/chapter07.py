@@ -125,14 +125,18 @@ def table71_lines(result: dict | None) -> list[str]:
     if result is None:
         return ["## Table 7.1 analog", "", "Not made yet: `python -m racelab sim2real` writes "
                 "data/results/sim_to_real.json.", ""]
-    from racelab.experiments.sim_to_real import markdown
+    from racelab.experiments.sim_to_real import degradation_markdown, markdown
 
-    return ["## Table 7.1 analog: Follow the Gap and chapter 06's TD3, nominal sim against the real car", "",
-            f"`{result['provenance']['command']}` (commit {result['provenance']['commit'][:8]}); drivers: "
-            + ", ".join(f"{k} ({v or 'no checkpoint'})" for k, v in result["drivers"].items()) + ".", "",
-            markdown(result), "",
-            "Paper 001's real-car lap times are of agents trained on CIIRC; " + ", ".join(
-                f"{k} {v:.2f} s" for k, v in PAPER001_TABLE71.items()) + ".", ""]
+    lines = ["## Table 7.1 analog: Follow the Gap and chapter 06's TD3, nominal sim against the real car", "",
+             f"`{result['provenance']['command']}` (commit {result['provenance']['commit'][:8]}); drivers: "
+             + ", ".join(f"{k} ({v or 'no checkpoint'})" for k, v in result["drivers"].items()) + ".", "",
+             markdown(result), "",
+             "Paper 001's real-car lap times are of agents trained on CIIRC; " + ", ".join(
+                 f"{k} {v:.2f} s" for k, v in PAPER001_TABLE71.items()) + ".", ""]
+    if "degradation" in result:
+        lines += [f"## Degradation on {result['degradation'][0]['track']}: each real-car effect alone at "
+                  f"{SLOW_LIMIT_MPS:g} m/s", "", degradation_markdown(result), ""]
+    return lines
 
 
 def diagnostics_lines(dreamer: list[dict]) -> list[str]:

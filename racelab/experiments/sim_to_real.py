@@ -109,11 +109,25 @@ def plot_degradation(result: dict, out) -> None:
     plt.close(fig)
 
 
+def cell(r: dict) -> str:
+    """A row's completion and mean lap time, e.g. "80 % lapped, 15.30 s"."""
+    lap = "-" if r["mean_lap_time_s"] is None else f"{r['mean_lap_time_s']:.2f} s"
+    return f"{100 * r['completion_rate']:.0f} % lapped, {lap}"
+
+
+def degradation_markdown(result: dict) -> str:
+    """The degradation sweep as a table: per effect and value, each driver's completion and lap time."""
+    rows = result["degradation"]
+    drivers = list(dict.fromkeys(r["driver"] for r in rows))
+    cells = {(r["setting"], r["value"], r["driver"]): r for r in rows}
+    lines = ["| effect | value | " + " | ".join(drivers) + " |", "| --- | --- |" + " --- |" * len(drivers)]
+    for effect, value in dict.fromkeys((r["setting"], r["value"]) for r in rows):
+        lines.append(f"| {effect} | {value:g} | " + " | ".join(cell(cells[effect, value, d]) for d in drivers) + " |")
+    return "\n".join(lines)
+
+
 def markdown(result: dict) -> str:
     """Table 7.1's analog: per driver and track, completion and mean lap time in each setting."""
-    def cell(r):
-        lap = "-" if r["mean_lap_time_s"] is None else f"{r['mean_lap_time_s']:.2f} s"
-        return f"{100 * r['completion_rate']:.0f} % lapped, {lap}"
     cells = {(r["driver"], r["track"], r["setting"]): r for r in result["table71"]}
     pairs = list(dict.fromkeys((r["driver"], r["track"]) for r in result["table71"]))
     lines = ["| driver | track | nominal sim (3 m/s) | real-car variant | paper 001's real car |",
