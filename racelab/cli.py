@@ -1,5 +1,5 @@
-"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sweep,report,grade,bench}``
-(``--help`` on each); ``python -m racelab ...`` is the same."""
+"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sim2real,sweep,report,grade,
+bench}`` (``--help`` on each); ``python -m racelab ...`` is the same."""
 from __future__ import annotations
 
 import argparse
@@ -342,6 +342,34 @@ def cmd_slim(args) -> int:
     return 0
 
 
+def driver_checkpoint(text: str) -> tuple[str, str]:
+    """A sim2real --checkpoint NAME=PATH."""
+    name, sep, path = text.partition("=")
+    if not sep or not name or not path:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=PATH (e.g. td3=data/runs/chapter06/td3_3mps_ciirc_s0/"
+                                         f"model.pt)")
+    if name == "ftg":
+        raise argparse.ArgumentTypeError("the name ftg is Follow the Gap's, which is always driven; name the checkpoint "
+                                         "otherwise")
+    return name, input_file(path)
+
+
+def cmd_sim2real(args) -> int:
+    from racelab.experiments import sim_to_real
+
+    drivers = {sim_to_real.FTG: None, **dict(args.checkpoint or ())}
+    result = sim_to_real.sim_to_real(drivers, tracks=args.tracks, episodes=args.episodes,
+                                     sweep_episodes=args.sweep_episodes, sweep_track=args.sweep_track)
+    if args.out:
+        from racelab.atomic import write_text
+
+        write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
+    if args.figure and "degradation" in result:
+        sim_to_real.plot_degradation(result, args.figure)
+    print(sim_to_real.markdown(result))
+    return 0
+
+
 def cmd_sweep(args) -> int:
     from racelab.experiments.sweep import sweep
 
@@ -356,12 +384,13 @@ def cmd_report(args) -> int:
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    if args.experiment == "chapter06":
-        from racelab.experiments import chapter06
+    if args.experiment in ("chapter06", "chapter07"):
+        from importlib import import_module
 
-        print(chapter06.report())
+        chapter = import_module(f"racelab.experiments.{args.experiment}")
+        print(chapter.report())
         if args.figures:
-            for path in chapter06.figures(args.figures).values():
+            for path in chapter.figures(args.figures).values():
                 print(f"wrote {path}")
         return 0
     print(report(args.experiment, figures=args.figures))
@@ -493,6 +522,19 @@ def build_parser() -> Parser:
                                                        "a policy's actions can change)")
     p.set_defaults(func=cmd_slim)
 
+    p = sub.add_parser("sim2real", help="paper 001's Table 7.1 analog: Follow the Gap and checkpoints in the nominal "
+                       "sim and the real-car variant, and the degradation as each real-car effect is swept")
+    p.add_argument("--checkpoint", type=driver_checkpoint, action="append", metavar="NAME=PATH",
+                   help="an agent to drive besides Follow the Gap (repeatable), e.g. td3=DIR/model.pt")
+    p.add_argument("--tracks", nargs="+", default=["ciirc"], help="default: ciirc (paper 001's real track)")
+    p.add_argument("--episodes", type=positive_int, default=5, help="episodes per driver, track and setting")
+    p.add_argument("--sweep-episodes", type=positive_int, default=3, help="episodes per degradation point")
+    p.add_argument("--sweep-track", help="also sweep each real-car effect alone on this track, one every driver laps "
+                   "in the nominal sim (default: no sweep)")
+    p.add_argument("--out", type=output_file, help="write both tables and their provenance to this JSON file")
+    p.add_argument("--figure", type=figure_file, metavar="OUT.png", help="draw the degradation sweep")
+    p.set_defaults(func=cmd_sim2real)
+
     p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--jobs", type=positive_int, default=2, help="runs at a time (local backend)")
@@ -507,7 +549,8 @@ def build_parser() -> Parser:
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--figures", type=output_dir, metavar="DIR",
                    help="also draw the figures (chapter08: Fig. 4, 5b and 6 analogs; chapter06: curves, cross-track, "
-                   "TD3 against FTG, the [1, 1] collapse, the ablations) into DIR")
+                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter07: curves against steps and minutes, "
+                   "cross-track, sim-to-real, degradation, imagined lidar) into DIR")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")
