@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
@@ -343,15 +344,21 @@ def cmd_sweep(args) -> int:
 def cmd_report(args) -> int:
     from racelab.experiments.sweep import RUNS_DIR, recorded_runs, report
 
+    if args.reward_hack:
+        if args.experiment != "chapter05":
+            raise ValueError(f"--reward-hack measures paper 002's reward (chapter05), not {args.experiment}")
+        from racelab.experiments import chapter05
+
+        print(f"wrote {chapter05.write_reward_hack()}")
+        return 0
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    if args.experiment == "chapter06":
-        from racelab.experiments import chapter06
-
-        print(chapter06.report())
+    if args.experiment in ("chapter05", "chapter06"):
+        chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")
+        print(chapter.report())
         if args.figures:
-            for path in chapter06.figures(args.figures).values():
+            for path in chapter.figures(args.figures).values():
                 print(f"wrote {path}")
         return 0
     print(report(args.experiment, figures=args.figures))
@@ -489,7 +496,11 @@ def build_parser() -> Parser:
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--figures", type=output_dir, metavar="DIR",
                    help="also draw the figures (chapter08: Fig. 4, 5b and 6 analogs; chapter06: curves, cross-track, "
-                   "TD3 against FTG, the [1, 1] collapse, the ablations) into DIR")
+                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter05: the 3x3 grids, curves, "
+                   "trajectories, the reward hack) into DIR")
+    p.add_argument("--reward-hack", action="store_true",
+                   help="chapter05: measure how paper 002's reward pays slow laps and circling (scripted drivers, "
+                   "about a minute) into data/results/chapter05_reward_hack.json, instead of the report")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")

@@ -77,3 +77,22 @@ class NegativeRewardStop(gym.Wrapper):
         if self.run >= self.patience and not (terminated or truncated):
             truncated, info = True, {**info, "negative_reward_stop": True}
         return obs, reward, terminated, truncated, info
+
+
+class TermTotals(gym.Wrapper):
+    """Adds ``info["episode_terms"]``: each weighted reward term (``info["reward_terms"]``) summed
+    over the episode so far, to read where a return comes from."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.totals: dict[str, float] = {}
+
+    def reset(self, **kwargs):
+        self.totals = {}
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        for name, value in info["reward_terms"].items():
+            self.totals[name] = self.totals.get(name, 0.0) + float(value)
+        return obs, reward, terminated, truncated, {**info, "episode_terms": dict(self.totals)}

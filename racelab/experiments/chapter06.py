@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
+from racelab.experiments.reporting import (cell, percent as _pct, read_json as _read, save_figure as _save,
+                                           smoothed_returns as _smoothed)
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
 
@@ -63,10 +65,6 @@ def runs() -> list[dict]:
     return found
 
 
-def _read(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.exists() else None
-
-
 def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
     """Follow the Gap's row of a baseline table (chapter 03's by default), per track; {} if not made yet."""
     if not path.exists():
@@ -78,21 +76,6 @@ def ftg_baselines(paths=None) -> dict[str, dict[str, dict]]:
     """{label: Follow the Gap's rows} of the baseline tables at ``paths`` (`MAIN_FTGS` if None: as
     tuned in chapter 03, and under chapter 06's speed limit)."""
     return {FTG_LABELS[path]: ftg_rows(path) for path in (MAIN_FTGS if paths is None else paths)}
-
-
-def cell(evaluations: list[dict]) -> dict:
-    """Completion, progress and lap time over the episodes of several evaluations (seeds)."""
-    episodes = [e for ev in evaluations for e in ev["episodes"]]
-    laps = [e["lap_time_s"] for e in episodes if e["completed"]]
-    return {"episodes": len(episodes), "completion": len(laps) / len(episodes) if episodes else float("nan"),
-            # share of a lap driven forwards (0 to 1): a car that turns round runs up negative progress
-            "progress": float(np.mean([min(max(e["progress"], 0.0), 1.0) for e in episodes])) if episodes else float("nan"),
-            "wrong_way": sum(e["progress"] < 0 for e in episodes),
-            "lap_time_s": float(np.mean(laps)) if laps else None,
-            "lap_time_sd": float(np.std(laps)) if len(laps) > 1 else None,
-            "crashed": float(np.mean([e["crashed"] for e in episodes])) if episodes else float("nan"),
-            "seeds_lapping": sum(any(e["completed"] for e in ev["episodes"]) for ev in evaluations),
-            "seeds": len(evaluations)}
 
 
 def cross_track(main: list[dict]) -> dict[tuple[str, str], dict]:
@@ -125,10 +108,6 @@ def standstill_share(run: dict) -> float:
 # ----------------------------------------------------------------------------------------------
 # The report
 # ----------------------------------------------------------------------------------------------
-def _pct(x: float) -> str:
-    return "-" if x != x else f"{100 * x:.0f} %"
-
-
 def _lap(c: dict) -> str:
     if c["lap_time_s"] is None:
         return "-"
@@ -320,21 +299,6 @@ def figures(out: str | Path) -> dict[str, Path]:
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
     _plot_td3_vs_ftg(main, paths["trajectories"])
     return {k: v for k, v in paths.items() if v.exists()}
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-def _smoothed(run: dict, window: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    steps = np.array([int(row["env_step"]) for row in run["log"]])
-    returns = np.array([float(row["return"]) for row in run["log"]])
-    kernel = np.ones(min(window, len(returns))) / min(window, len(returns))
-    return steps[len(kernel) - 1:], np.convolve(returns, kernel, mode="valid")
 
 
 def _plot_curves(main: list[dict], path: Path) -> None:

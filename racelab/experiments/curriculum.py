@@ -106,9 +106,15 @@ class Stage:
 
     def converged(self, laps: list[int]) -> bool:
         """Whether episodes with these lap flags (1: lapped, oldest first) end the stage."""
-        recent = laps[-self.window:]
-        return (self.advance_laps is not None and len(recent) == self.window
-                and sum(recent) / self.window >= self.advance_laps)
+        return stage_converged(laps, self.advance_laps, self.window)
+
+
+def stage_converged(laps: list[int], advance_laps: float | None, window: int) -> bool:
+    """The convergence rule: at least ``window`` episodes have ended and at least a share
+    ``advance_laps`` of the last ``window`` lapped (``laps``: 1 lapped, 0 not, oldest first);
+    never when ``advance_laps`` is None (a stage that ends only on its budget)."""
+    recent = laps[-window:]
+    return advance_laps is not None and len(recent) == window and sum(recent) / window >= advance_laps
 
 
 WIDE, TRACK, NEW_YORK = "reinvent2019_wide", "reinvent2019_track", "new_york"

@@ -1,0 +1,445 @@
+"""`python -m racelab report chapter05`: PPO with a curriculum on camera and lidar (paper 002),
+rebuilt from the recorded runs of `python -m racelab sweep chapter05` (``data/runs/chapter05/``),
+and the measurement of how paper 002's reward is hacked (`reward_hack`).
+
+Every number comes from a run directory: ``model.json`` (provenance, budget, wall time),
+``curriculum.json`` (the stage switches: env step, stage, why it ended), ``log.csv`` (one row per
+training episode) and ``eval_MODE_on_TRACK.json`` (the final model on each cell of paper 002's
+3x3 grid, 5 episodes from random starts), or from ``data/results/chapter05_reward_hack.json``
+(`reward_hack`, made by ``python -m racelab report chapter05 --reward-hack``).
+
+Each cell of the table is the mean ± standard deviation over the seeds recorded of each seed's
+completion rate, mean progress and mean lap time (the lap time over the seeds that lapped there).
+
+The reward hack. Paper 002's §4.3 pays every step ``0.33 exp(-0.8 (d / (w/2))^2) + 0.33 progress/100``,
+``progress`` the share of the lap covered so far (`racelab.envs.rewards.progress_percent`: a
+cumulative value, not the step's increment), and once per lap a completion bonus of
+``10 clip(250 / S, 0.5, 1.5)`` and +20. The per-step terms grow with the number of steps a lap takes,
+and the bonus can fall by at most 10: a slower lap pays more. `reward_hack` measures it with pure
+pursuit on the centreline at constant speeds (return per lap against lap time) and with the
+policy that holds one of Table 1's actions, (0.6 m/s, full left): a circle that covers no
+distance and is paid until the time limit.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from racelab.atomic import write_json
+from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
+from racelab.experiments.reporting import cell, percent, read_json, save_figure, smoothed_returns
+from racelab.experiments.sweep import (CHAPTER05_CURRICULA, DEEPRACER_ID, PAPER002_MODES, PAPER002_TRACKS, recorded_runs,
+                                       unrecorded_runs)
+from racelab.paths import DATA_DIR
+
+EXPERIMENT = "chapter05"
+REWARD_HACK = DATA_DIR / "results" / "chapter05_reward_hack.json"
+FIGURES = {"grid": "chapter05_grid.png", "curves": "chapter05_learning_curves.png",
+           "trajectories": "chapter05_trajectories.png", "reward_hack": "chapter05_reward_hack.png"}
+TRACK_LENGTHS_M = {"reinvent2019_wide": 16.64, "reinvent2019_track": 23.12, "new_york": 21.88}  # paper 002 Table 1
+ACTION_SPEED_MPS = 0.6  # every action of paper 002's Table 1
+# Paper 002 §5 and Fig. 4, per (mode, track): completion, progress, lap time (s), as the text gives them.
+PAPER002_FIG4 = {
+    ("time_trial", "reinvent2019_wide"): ("100 %", "100 %", "92"),
+    ("time_trial", "reinvent2019_track"): ("100 %", "100 %", "302"),
+    ("time_trial", "new_york"): ("100 %", "100 %", "431"),
+    ("obstacles", "reinvent2019_wide"): ("15 %", "< 30 %", "-"),
+    ("obstacles", "reinvent2019_track"): ("22 %", "< 30 %", "-"),
+    ("obstacles", "new_york"): ("22 %", "< 30 %", "-"),
+    ("head_to_bot", "reinvent2019_wide"): ("~50 %", "-", "-"),
+    ("head_to_bot", "reinvent2019_track"): ("~60 %", "-", "-"),
+    ("head_to_bot", "new_york"): ("~30 %", "40-50 %", "-"),
+}
+PAPER002_LAPS_S = {t: float(PAPER002_FIG4[("time_trial", t)][2]) for t in PAPER002_TRACKS}
+# The reward hack's drives: constant speeds up to the car's 1 m/s, and Table 1's (0.6 m/s, full left).
+HACK_SPEEDS_MPS = (0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)
+CIRCLE_ACTION = 1  # index of (0.6, +1) in racelab.envs.wrappers.DEEPRACER_ACTIONS
+# The reward reads no sensor: the drives leave out the camera, which is most of an env step's cost.
+HACK_ENV = {"sensors": ("velocity",)}
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading the runs
+# ----------------------------------------------------------------------------------------------
+def runs() -> list[dict]:
+    """The recorded runs, each with its curriculum, stage switches (curriculum.json) and its 3x3
+    grid of evaluations ``grid[(mode, track)]`` (None where missing)."""
+    found = []
+    for run in recorded_runs(EXPERIMENT):
+        directory = run["directory"]
+        run["curriculum"] = run["record"].get("curriculum")
+        run["stages"] = (read_json(directory / CURRICULUM_FILE) or {"stages": []})["stages"]
+        run["grid"] = {(m, t): read_json(directory / f"eval_{m}_on_{t}.json") for m in PAPER002_MODES
+                       for t in PAPER002_TRACKS}
+        found.append(run)
+    return found
+
+
+def curricula(all_runs: list[dict]) -> list[str]:
+    """The curricula recorded, in the sweep's order."""
+    known = [c for c in CHAPTER05_CURRICULA if any(r["curriculum"] == c for r in all_runs)]
+    return known + sorted({r["curriculum"] for r in all_runs} - set(known))
+
+
+def seed_cells(members: list[dict], mode: str, track: str) -> list[dict]:
+    """One `cell` per seed of ``members`` that has an evaluation of (mode, track)."""
+    return [cell([r["grid"][(mode, track)]]) for r in members if r["grid"][(mode, track)]]
+
+
+def over_seeds(cells: list[dict]) -> dict:
+    """Mean and standard deviation over seeds of each seed's completion, progress and lap time."""
+    laps = [c["lap_time_s"] for c in cells if c["lap_time_s"] is not None]
+    stats = {"seeds": len(cells), "seeds_lapping": len(laps)}
+    for key, values in (("completion", [c["completion"] for c in cells]), ("progress", [c["progress"] for c in cells]),
+                        ("lap_time_s", laps)):
+        stats[key] = float(np.mean(values)) if values else None
+        stats[key + "_sd"] = float(np.std(values)) if len(values) > 1 else None
+    return stats
+
+
+def grid_table(members: list[dict]) -> dict[tuple[str, str], dict]:
+    """(mode, track) -> `over_seeds` of the runs ``members`` (one curriculum's seeds)."""
+    table = {}
+    for mode in PAPER002_MODES:
+        for track in PAPER002_TRACKS:
+            cells = seed_cells(members, mode, track)
+            if cells:
+                table[(mode, track)] = over_seeds(cells)
+    return table
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+# ----------------------------------------------------------------------------------------------
+def _mean_sd(stats: dict, key: str, share: bool) -> str:
+    mean, sd = stats[key], stats[key + "_sd"]
+    if mean is None:
+        return "-"
+    text = percent(mean) if share else f"{mean:.2f}"
+    if sd is None:
+        return text
+    return text + " ± " + (percent(sd) if share else f"{sd:.2f}")
+
+
+def report() -> str:
+    all_runs = runs()
+    lines = [f"# Chapter 05: PPO with a curriculum on camera and lidar ({len(all_runs)} recorded runs)", "",
+             "Paper 002's set-up (`racelab/DeepRacer-v0`, its three discrete actions at 0.6 m/s, PPO with its Table 3), "
+             "each run's final model evaluated on every track in every mode, 5 episodes per cell from random starts "
+             "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
+             "each seed's completion rate, mean progress (share of a lap) and mean lap time (s; over the seeds that "
+             "lapped).", ""]
+    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    if missing:
+        lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
+    lines += _budget(all_runs) + _switches(all_runs)
+    for name in curricula(all_runs):
+        lines += _grid(name, [r for r in all_runs if r["curriculum"] == name])
+    lines += _differences(all_runs) + _hazards(all_runs) + _reward_hack_section(read_json(REWARD_HACK), all_runs)
+    return "\n".join(lines)
+
+
+def _budget(all_runs: list[dict]) -> list[str]:
+    lines = ["## Budget", "", "| run | curriculum | seed | env steps | wall (min) | env steps/s | training episodes "
+             "| first training lap (step) | commit |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in all_runs:
+        rec = r["record"]
+        first = rec.get("first_lap_step")
+        lines.append(f"| {r['name']} | {r['curriculum']} | {rec['seed']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | "
+                     f"{rec['env_steps_per_s']} | {rec.get('episodes', len(r['log']))} | "
+                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
+    return lines + [""]
+
+
+def _switches(all_runs: list[dict]) -> list[str]:
+    lines = ["## Stage switches (curriculum.json)", "",
+             "Rule: a stage ends once 8 of its last 10 episodes lapped (converged), or when its budget is spent.", "",
+             "| run | stage | track, spawn, direction, mode | env steps | budget | episodes | laps | why it ended | wall (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in all_runs:
+        for s in r["stages"]:
+            where = ", ".join(str(s["settings"][k]) for k in ("track", "spawn", "direction", "mode"))
+            lines.append(f"| {r['name']} | {s['stage']} {s['name']} | {where} | {s['start_step']}-{s['end_step']} | "
+                         f"{s['budget']} | {s['episodes']} | {s['laps']} | {s['why']} | {s['wall_s']:.0f} |")
+    return lines + [""]
+
+
+def _grid(name: str, members: list[dict]) -> list[str]:
+    table = grid_table(members)
+    seeds = ", ".join(str(r["record"]["seed"]) for r in sorted(members, key=lambda r: r["record"]["seed"]))
+    lines = [f"## The 3x3 grid: curriculum `{name}` (seeds {seeds})", "",
+             "| mode | track | seeds | completion | progress | lap time (s) | paper 002 (§5, Fig. 4): completion / "
+             "progress / lap (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for (mode, track), stats in table.items():
+        paper = " / ".join(PAPER002_FIG4[(mode, track)])
+        lap = _mean_sd(stats, "lap_time_s", share=False)
+        if stats["seeds_lapping"] not in (0, stats["seeds"]):
+            lap += f" ({stats['seeds_lapping']} of {stats['seeds']} seeds lapped)"
+        lines.append(f"| {mode} | {track} | {stats['seeds']} | {_mean_sd(stats, 'completion', True)} | "
+                     f"{_mean_sd(stats, 'progress', True)} | {lap} | {paper} |")
+    return lines + [""]
+
+
+def _order(times: dict[str, float]) -> str:
+    return " < ".join(sorted(times, key=times.get))
+
+
+def _differences(all_runs: list[dict]) -> list[str]:
+    """Where ours differ from paper 002, in words computed from the tables."""
+    lines = ["## Against paper 002", ""]
+    for name in curricula(all_runs):
+        table = grid_table([r for r in all_runs if r["curriculum"] == name])
+        laps = {t: table[("time_trial", t)]["lap_time_s"] for t in PAPER002_TRACKS
+                if ("time_trial", t) in table and table[("time_trial", t)]["lap_time_s"] is not None}
+        trial = [table[("time_trial", t)]["completion"] for t in PAPER002_TRACKS if ("time_trial", t) in table]
+        if trial:
+            lines.append(f"- `{name}`, time trial: completion {', '.join(percent(c) for c in trial)} on "
+                         f"{', '.join(t for t in PAPER002_TRACKS if ('time_trial', t) in table)} (paper: 100 % on all "
+                         f"three); {'at least' if min(trial) >= 0.9 else 'below'} 90 % on every track recorded.")
+        if laps:
+            speeds = ", ".join(f"{t} {TRACK_LENGTHS_M[t] / laps[t]:.2f} m/s" for t in laps)
+            lines.append(f"- `{name}`, lap times order the tracks {_order(laps)} (average speeds {speeds}: the action "
+                         f"speed is {ACTION_SPEED_MPS} m/s).")
+        for mode in PAPER002_MODES[1:]:
+            cells = [(t, table[(mode, t)]) for t in PAPER002_TRACKS if (mode, t) in table]
+            if cells:
+                lines.append(f"- `{name}`, {mode}: completion {', '.join(percent(c['completion']) for _, c in cells)}, "
+                             f"progress {', '.join(percent(c['progress']) for _, c in cells)} on "
+                             f"{', '.join(t for t, _ in cells)} (paper: "
+                             f"{', '.join(PAPER002_FIG4[(mode, t)][0] for t, _ in cells)}).")
+    paper_speeds = ", ".join(f"{t} {TRACK_LENGTHS_M[t] / PAPER002_LAPS_S[t]:.2f} m/s" for t in PAPER002_TRACKS)
+    lines += [f"- Paper 002's laps ({', '.join(f'{PAPER002_LAPS_S[t]:g} s' for t in PAPER002_TRACKS)}) order the "
+              f"tracks {_order(PAPER002_LAPS_S)} and imply {paper_speeds}, against its action speed of "
+              f"{ACTION_SPEED_MPS} m/s: seconds do not compare, orderings do. Ours have every action at 0.6 m/s, so "
+              "a lap's time is about its length over 0.6 m/s; the paper's times grow with difficulty, not length "
+              "(the reward hack below is one way a lap gets slow).", ""]
+    return lines
+
+
+def _hazards(all_runs: list[dict]) -> list[str]:
+    """The hazards curriculum (paper 002's future work) against the paper curriculum, in the obstacle and bot rows."""
+    tables = {c: grid_table([r for r in all_runs if r["curriculum"] == c]) for c in ("paper", "hazards")}
+    if not all(tables.values()):
+        return []
+    lines = ["## Obstacles and bots in the curriculum (paper 002's future work)", "",
+             "Difference of the means, `hazards` minus `paper` (completion, progress), against the seeds' spread "
+             "(the larger of the two std).", "", "| mode | track | completion | progress |", "| --- | --- | --- | --- |"]
+    for mode in PAPER002_MODES:
+        for track in PAPER002_TRACKS:
+            a, b = tables["hazards"].get((mode, track)), tables["paper"].get((mode, track))
+            if a and b:
+                lines.append(f"| {mode} | {track} | {_change(a, b, 'completion')} | {_change(a, b, 'progress')} |")
+    return lines + [""]
+
+
+def _change(a: dict, b: dict, key: str) -> str:
+    spreads = [s for s in (a[key + "_sd"], b[key + "_sd"]) if s is not None]
+    spread = f" (spread {100 * max(spreads):.0f})" if spreads else ""
+    return f"{100 * (a[key] - b[key]):+.0f} points{spread}"
+
+
+def _reward_hack_section(result: dict | None, all_runs: list[dict]) -> list[str]:
+    lines = ["## The reward hack (§4.3's reward, §6.2)", ""]
+    if result is None:
+        return lines + [f"Not measured yet: python -m racelab report chapter05 --reward-hack writes {REWARD_HACK.name}.",
+                        ""]
+    lines += [f"`{result['command']}` (commit {result['commit'][:8]}, {result['wall_s']:.0f} s): one episode each from "
+              "the start line, scripted drivers, paper 002's reward. Return per second: the return over the "
+              "episode's simulated time.", "",
+              "| track | driver | lapped | lap time (s) | steps | return | per-step terms (centre, progress) | "
+              "completion bonus + lap | crash | return per s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for row in result["rows"]:
+        lap = "-" if row["lap_time_s"] is None else f"{row['lap_time_s']:.1f}"
+        other = row["return"] - row["per_step_terms"] - row["lap_terms"]
+        lines.append(f"| {row['track']} | {row['driver']} | {'yes' if row['completed'] else 'no'} | {lap} | "
+                     f"{row['steps']} | {row['return']:.1f} | {row['per_step_terms']:.1f} | {row['lap_terms']:.1f} | "
+                     f"{other:.1f} | {row['return_per_s']:.2f} |")
+    lines.append("")
+    for track, fit in result["fits"].items():
+        lines.append(f"- {track}: over the laps of pure pursuit, the return grows by {fit['slope']:.2f} per second "
+                     f"of lap time; the slowest lap pays {fit['slowest_over_fastest']:.1f} times the fastest.")
+    for track in PAPER002_TRACKS:
+        evaluations = [r["grid"][("time_trial", track)] for r in all_runs if r["grid"][("time_trial", track)]]
+        returns = [x for ev in evaluations for x in ev.get("returns", [])]
+        if returns:
+            c = cell(evaluations)
+            lap = "no lap" if c["lap_time_s"] is None else f"mean lap {c['lap_time_s']:.1f} s"
+            lines.append(f"- PPO's time-trial evaluations on {track} (every recorded run, {len(returns)} episodes): "
+                         f"mean return {np.mean(returns):.1f}, {lap}.")
+    return lines + [""]
+
+
+# ----------------------------------------------------------------------------------------------
+# The reward hack
+# ----------------------------------------------------------------------------------------------
+def constant_speed_policy(env, speed: float):
+    """Pure pursuit on the centreline (`racelab.experiments.drive`), its speed profile capped at ``speed``."""
+    from racelab.experiments.drive import controller_policy
+
+    policy, _ = controller_policy("pure_pursuit", env, line="center")
+    policy.controller.speeds = np.minimum(policy.controller.speeds, speed)
+    return policy
+
+
+def hack_row(track: str, driver: str, episode, dt: float) -> dict:
+    """One drive's outcome; ``lap_terms``: the completion bonus and the lap reward, the rest is paid per step."""
+    terms = episode.info["episode_terms"]
+    lap_terms = terms.get("completion_bonus", 0.0) + terms.get("lap_complete", 0.0)
+    return {"track": track, "driver": driver, "completed": episode.completed, "lap_time_s": episode.lap_time,
+            "steps": episode.steps, "progress": round(float(episode.progress), 4), "crashed": episode.crashed,
+            "return": round(episode.total_reward, 3), "lap_terms": round(lap_terms, 3),
+            "per_step_terms": round(terms.get("center", 0.0) + terms.get("progress_percent", 0.0), 3),
+            "terms": {k: round(v, 3) for k, v in terms.items()},
+            "return_per_s": round(episode.total_reward / (episode.steps * dt), 3)}
+
+
+def reward_hack(speeds=HACK_SPEEDS_MPS, tracks=PAPER002_TRACKS) -> dict:
+    """Drive each track once at each of ``speeds`` (m/s) with `constant_speed_policy` and once holding
+    Table 1's (0.6 m/s, full left), under paper 002's reward; returns the rows, a least-squares fit
+    of return against lap time per track, and the provenance."""
+    import gymnasium as gym
+
+    from racelab.envs.wrappers import TermTotals
+    from racelab.experiments.provenance import provenance
+    from racelab.rollout import rollout
+
+    start, rows, fits = time.perf_counter(), [], {}
+    for track in tracks:
+        env = TermTotals(gym.make(DEEPRACER_ID, track=track, **HACK_ENV))
+        dt = env.unwrapped.dt
+        for speed in speeds:
+            episode = rollout(env, constant_speed_policy(env, speed), seed=0)
+            rows.append(hack_row(track, f"pure pursuit at {speed:g} m/s", episode, dt))
+        circling = TermTotals(gym.make(DEEPRACER_ID, track=track, discrete_actions=True, **HACK_ENV))
+        episode = rollout(circling, lambda obs, info: CIRCLE_ACTION, seed=0)
+        rows.append(hack_row(track, "holds (0.6 m/s, full left)", episode, dt))
+        laps = [(r["lap_time_s"], r["return"]) for r in rows if r["track"] == track and r["completed"]
+                and r["driver"].startswith("pure pursuit")]
+        if len(laps) > 1:
+            x, y = np.array(laps).T
+            fits[track] = {"slope": float(np.polyfit(x, y, 1)[0]), "laps": len(laps),
+                           "slowest_over_fastest": float(y[np.argmax(x)] / y[np.argmin(x)])}
+    call = f"racelab.experiments.chapter05.reward_hack(speeds={tuple(speeds)!r}, tracks={tuple(tracks)!r})"
+    return provenance(time.perf_counter() - start, call=call, env_id=DEEPRACER_ID, env_kwargs=HACK_ENV, rows=rows,
+                      fits=fits)
+
+
+def write_reward_hack(path: Path = REWARD_HACK) -> Path:
+    write_json(path, reward_hack())
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+# ----------------------------------------------------------------------------------------------
+def figures(out: str | Path) -> dict[str, Path]:
+    """Draw the chapter's figures into ``out``; returns {name: path} of those drawn."""
+    out = Path(out)
+    all_runs = runs()
+    paths = {name: out / file for name, file in FIGURES.items()}
+    _plot_grid(all_runs, paths["grid"])
+    _plot_curves(all_runs, paths["curves"])
+    _plot_trajectories(all_runs, paths["trajectories"])
+    _plot_reward_hack(read_json(REWARD_HACK), paths["reward_hack"])
+    return {k: v for k, v in paths.items() if v.exists()}
+
+
+def _plot_grid(all_runs: list[dict], path: Path) -> None:
+    """Per curriculum, the 3x3 table as a heat map: colour the mean progress, text the completion and lap."""
+    import matplotlib.pyplot as plt
+
+    names = curricula(all_runs)
+    if not names:
+        return
+    fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.2), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        table = grid_table([r for r in all_runs if r["curriculum"] == name])
+        grid = np.array([[table[(m, t)]["progress"] if (m, t) in table else np.nan for t in PAPER002_TRACKS]
+                         for m in PAPER002_MODES])
+        image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
+        for i, mode in enumerate(PAPER002_MODES):
+            for j, track in enumerate(PAPER002_TRACKS):
+                stats = table.get((mode, track))
+                if stats:
+                    lap = "" if stats["lap_time_s"] is None else f"\n{stats['lap_time_s']:.1f} s"
+                    ax.text(j, i, percent(stats["completion"]) + lap, ha="center", va="center", fontsize=8,
+                            color="w" if grid[i, j] < 0.6 else "k")
+        seeds = max((s["seeds"] for s in table.values()), default=0)
+        ax.set_title(f"{name} ({seeds} seed{'s' if seeds != 1 else ''})")
+        ax.set_xticks(range(len(PAPER002_TRACKS)), [t.replace("reinvent2019_", "") for t in PAPER002_TRACKS])
+        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES)
+    fig.colorbar(image, ax=axes.ravel().tolist(), label="mean progress (share of a lap)", shrink=0.8)
+    fig.suptitle("completion and lap time per cell (mean over seeds); colour: progress")
+    save_figure(fig, path)
+
+
+def _plot_curves(all_runs: list[dict], path: Path) -> None:
+    """Per curriculum, each seed's episode return (10-episode mean); dotted: its stage switches."""
+    import matplotlib.pyplot as plt
+
+    names = curricula(all_runs)
+    if not names:
+        return
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4), squeeze=False, sharey=True)
+    for ax, name in zip(axes[0], names):
+        for r in sorted((r for r in all_runs if r["curriculum"] == name), key=lambda r: r["record"]["seed"]):
+            line, = ax.plot(*smoothed_returns(r, window=10), lw=1.0, label=f"seed {r['record']['seed']}")
+            for stage in r["stages"][:-1]:
+                ax.axvline(stage["end_step"], color=line.get_color(), ls=":", lw=1.0)
+                ax.text(stage["end_step"], 1.0, f" {stage['stage']}→{stage['stage'] + 1} ({stage['ended']})",
+                        transform=ax.get_xaxis_transform(), rotation=90, va="top", fontsize=6, color=line.get_color())
+        ax.set_title(f"{name}: {' → '.join(s.name for s in CURRICULA[name])}" if name in CURRICULA else name,
+                     fontsize=8)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("episode return (10-episode mean)")
+        ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def _plot_trajectories(all_runs: list[dict], path: Path) -> None:
+    """On each track, one time-trial episode of the first seed of the paper curriculum (or of the
+    first run recorded), from its evaluation's first random start; only where model.pt is present."""
+    import gymnasium as gym
+
+    from racelab.experiments.plots import plot_trajectories
+    from racelab.experiments.training import env_from_metadata, load_agent
+    from racelab.rollout import rollout
+
+    shipped = [r for r in all_runs if (r["directory"] / "model.pt").exists()]
+    if not shipped:
+        return
+    run = min(shipped, key=lambda r: (r["curriculum"] != "paper", r["record"]["seed"], r["name"]))
+    agent = load_agent(run["directory"] / "model.pt")
+    panels = []
+    for track in PAPER002_TRACKS:
+        evaluation = run["grid"][("time_trial", track)]
+        env_id, kwargs = env_from_metadata(run["directory"] / "model.json", run["record"], track)
+        env = gym.make(env_id, **{**kwargs, "mode": "time_trial", "spawn": "random"})
+        episode = rollout(env, lambda obs, info: agent.act(obs, deterministic=True),
+                          seed=evaluation["seed"] if evaluation else 10_000)
+        panels.append((f"{run['name']} on {track}: " + (f"{episode.lap_time:.1f} s" if episode.completed else
+                                                        f"no lap ({episode.progress:.0%})"), [episode],
+                       env.unwrapped.track))
+    plot_trajectories(None, panels, str(path), columns=len(panels))
+
+
+def _plot_reward_hack(result: dict | None, path: Path) -> None:
+    """Return per episode against lap time (pure pursuit at constant speeds), per track."""
+    import matplotlib.pyplot as plt
+
+    if result is None:
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for track in dict.fromkeys(r["track"] for r in result["rows"]):
+        laps = [r for r in result["rows"] if r["track"] == track and r["completed"]]
+        line, = ax.plot([r["lap_time_s"] for r in laps], [r["return"] for r in laps], "o-", label=track)
+        circle = [r for r in result["rows"] if r["track"] == track and not r["driver"].startswith("pure pursuit")]
+        for r in circle:
+            ax.axhline(r["return"], color=line.get_color(), ls=":", lw=1.0)
+    ax.set_xlabel("lap time (s)")
+    ax.set_ylabel("return of the lap (paper 002's reward)")
+    ax.set_title("slower laps pay more; dotted: holding (0.6 m/s, full left) until the time limit", fontsize=9)
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
