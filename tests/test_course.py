@@ -200,6 +200,19 @@ PLANTED_BUGS = {
                       "    edges = np.flatnonzero(free[1:] != free[:-1])\n    if edges.size == 0:\n        return 0, 0\n"
                       "    lengths = edges[1::2] - edges[::2]\n    k = len(lengths) - 1 - int(np.argmax(lengths[::-1]))\n"
                       "    return int(edges[::2][k]), int(edges[1::2][k])"},
+    5: {"gae_advantages": "import numpy as np\ndef gae_advantages(rewards, values, next_values, terminated, truncated,"
+                          " gamma, lam):  # the sum runs on across a truncation\n"
+                          "    alive = 1.0 - np.asarray(terminated, np.float32)\n"
+                          "    advantages = np.zeros_like(np.asarray(rewards, np.float32))\n    last = np.zeros_like(advantages[0])\n"
+                          "    for t in reversed(range(len(rewards))):\n"
+                          "        last = rewards[t] + gamma * alive[t] * next_values[t] - values[t] + gamma * lam * alive[t] * last\n"
+                          "        advantages[t] = last\n    return advantages, advantages + np.asarray(values, np.float32)",
+        "clipped_surrogate_loss": "import torch\ndef clipped_surrogate_loss(ratio, advantages, clip):  # max: the optimistic term\n"
+                                  "    return -torch.max(ratio * advantages, ratio.clamp(1 - clip, 1 + clip) * advantages).mean()",
+        "stage_converged": "def stage_converged(laps, advance_laps, window):  # no full window needed\n    recent = laps[-window:]\n"
+                           "    return advance_laps is not None and len(recent) > 0 and sum(recent) / len(recent) >= advance_laps",
+        "stage_budget": "def stage_budget(total, used, shares):  # what is left may go negative\n    left = total - used\n"
+                        "    return left if len(shares) == 1 else round(left * shares[0] / sum(shares))"},
     6: {"clipped_double_q_target": "import torch\ndef clipped_double_q_target(reward, terminated, q1_next, q2_next, gamma):"
                                    "  # no (1 - d)\n    return reward + gamma * torch.min(q1_next, q2_next)",
         "smoothed_target_action": "def smoothed_target_action(target_action, noise, noise_clip):  # the two clips swapped\n"
@@ -229,7 +242,7 @@ def _assert_planted_bugs_fail(rows, chapter):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("chapter", [0, 1, 2, 3, 6])
+@pytest.mark.parametrize("chapter", [0, 1, 2, 3, 5, 6])
 def test_planted_bugs_fail(tmp_path, chapter):
     rows = {r["name"]: r for r in grade(chapter, _notebook_with(tmp_path, list(PLANTED_BUGS[chapter].values())))}
     _assert_planted_bugs_fail(rows, chapter)

@@ -137,7 +137,7 @@ def report() -> str:
     lines += _budget(all_runs) + _switches(all_runs)
     for name in curricula(all_runs):
         lines += _grid(name, [r for r in all_runs if r["curriculum"] == name])
-    lines += _differences(all_runs) + _hazards(all_runs) + _reward_hack_section(read_json(REWARD_HACK), all_runs)
+    lines += _differences(all_runs) + _hazards(all_runs) + reward_hack_table(read_json(REWARD_HACK), all_runs)
     return "\n".join(lines)
 
 
@@ -240,7 +240,9 @@ def _change(a: dict, b: dict, key: str) -> str:
     return f"{100 * (a[key] - b[key]):+.0f} points{spread}"
 
 
-def _reward_hack_section(result: dict | None, all_runs: list[dict]) -> list[str]:
+def reward_hack_table(result: dict | None, all_runs: list[dict]) -> list[str]:
+    """The report's section on the reward hack: `reward_hack`'s ``result`` (None: not measured yet),
+    beside the time-trial returns of the recorded runs ``all_runs``."""
     lines = ["## The reward hack (§4.3's reward, §6.2)", ""]
     if result is None:
         return lines + [f"Not measured yet: python -m racelab report chapter05 --reward-hack writes {REWARD_HACK.name}.",
@@ -334,14 +336,16 @@ def write_reward_hack(path: Path = REWARD_HACK) -> Path:
 # ----------------------------------------------------------------------------------------------
 # Figures
 # ----------------------------------------------------------------------------------------------
-def figures(out: str | Path) -> dict[str, Path]:
-    """Draw the chapter's figures into ``out``; returns {name: path} of those drawn."""
+def figures(out: str | Path, trajectories: bool = True) -> dict[str, Path]:
+    """Draw the chapter's figures into ``out``; returns {name: path} of those drawn. The trajectories
+    drive a shipped checkpoint (a few minutes of CPU): ``trajectories=False`` leaves them out."""
     out = Path(out)
     all_runs = runs()
     paths = {name: out / file for name, file in FIGURES.items()}
     _plot_grid(all_runs, paths["grid"])
     _plot_curves(all_runs, paths["curves"])
-    _plot_trajectories(all_runs, paths["trajectories"])
+    if trajectories:
+        _plot_trajectories(all_runs, paths["trajectories"])
     _plot_reward_hack(read_json(REWARD_HACK), paths["reward_hack"])
     return {k: v for k, v in paths.items() if v.exists()}
 
