@@ -76,8 +76,11 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
         "| time_trial | new_york | 1 | 100 % | 100 % | 35.00 | 100 % / 100 % / 431 |")
     assert "| ppo_paper_s1 | paper | 1 | 20000 | 20.0 | 16.7 | 30 | 4000 | abcdef12 |" in text
     assert "| ppo_paper_s0 | 2 stage_2 | new_york, random, random, time_trial | 5000-9000 | 5000 | 10 | 8 | why 2 | 300 |" in text
-    assert "- `paper`, time trial: completion 100 %, 0 %, 80 % on" in text and "below 90 %" in text
-    assert "- `none`, lap times order the tracks new_york (average speeds new_york 0.63 m/s" in text
+    assert "- `paper`, time trial: completion 100 %, 0 %, 80 % on" in text
+    assert "below 90 % on reinvent2019_track, new_york." in text
+    assert "- `paper`, lap times order the tracks reinvent2019_wide < new_york, not as the paper does" in text
+    assert "- `none`, lap times order the tracks new_york, not as the paper does (centreline length over lap time: " \
+           "new_york 0.63 m/s" in text
     assert "order the tracks reinvent2019_wide < reinvent2019_track < new_york and imply reinvent2019_wide 0.18 m/s" in text
     # hazards (one seed, 4 of 5) against paper (10 ± 10 %) on obstacles/new_york: +70 points
     assert "| obstacles | new_york | +70 points (spread 10) | +49 points (spread 15) |" in text

@@ -193,15 +193,18 @@ def _differences(all_runs: list[dict]) -> list[str]:
         table = grid_table([r for r in all_runs if r["curriculum"] == name])
         laps = {t: table[("time_trial", t)]["lap_time_s"] for t in PAPER002_TRACKS
                 if ("time_trial", t) in table and table[("time_trial", t)]["lap_time_s"] is not None}
-        trial = [table[("time_trial", t)]["completion"] for t in PAPER002_TRACKS if ("time_trial", t) in table]
+        trial = [(t, table[("time_trial", t)]["completion"]) for t in PAPER002_TRACKS if ("time_trial", t) in table]
         if trial:
-            lines.append(f"- `{name}`, time trial: completion {', '.join(percent(c) for c in trial)} on "
-                         f"{', '.join(t for t in PAPER002_TRACKS if ('time_trial', t) in table)} (paper: 100 % on all "
-                         f"three); {'at least' if min(trial) >= 0.9 else 'below'} 90 % on every track recorded.")
+            below = [t for t, c in trial if c < 0.9]
+            lines.append(f"- `{name}`, time trial: completion {', '.join(percent(c) for _, c in trial)} on "
+                         f"{', '.join(t for t, _ in trial)} (paper: 100 % on all three); "
+                         + (f"below 90 % on {', '.join(below)}." if below else "at least 90 % on every track recorded."))
         if laps:
             speeds = ", ".join(f"{t} {TRACK_LENGTHS_M[t] / laps[t]:.2f} m/s" for t in laps)
-            lines.append(f"- `{name}`, lap times order the tracks {_order(laps)} (average speeds {speeds}: the action "
-                         f"speed is {ACTION_SPEED_MPS} m/s).")
+            same = len(laps) == len(PAPER002_TRACKS) and _order(laps) == _order(PAPER002_LAPS_S)
+            lines.append(f"- `{name}`, lap times order the tracks {_order(laps)}, "
+                         f"{'as the paper does' if same else 'not as the paper does'} (centreline length over lap time: "
+                         f"{speeds}; the action speed is {ACTION_SPEED_MPS} m/s).")
         for mode in PAPER002_MODES[1:]:
             cells = [(t, table[(mode, t)]) for t in PAPER002_TRACKS if (mode, t) in table]
             if cells:
@@ -251,10 +254,10 @@ def reward_hack_table(result: dict | None, all_runs: list[dict]) -> list[str]:
               "the start line, scripted drivers, paper 002's reward. Return per second: the return over the "
               "episode's simulated time.", "",
               "| track | driver | lapped | lap time (s) | steps | return | per-step terms (centre, progress) | "
-              "completion bonus + lap | crash | return per s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "completion bonus + lap | crash, obstacle | return per s |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for row in result["rows"]:
         lap = "-" if row["lap_time_s"] is None else f"{row['lap_time_s']:.1f}"
-        other = row["return"] - row["per_step_terms"] - row["lap_terms"]
+        other = round(row["return"] - row["per_step_terms"] - row["lap_terms"], 1) + 0.0  # + 0.0: no "-0.0"
         lines.append(f"| {row['track']} | {row['driver']} | {'yes' if row['completed'] else 'no'} | {lap} | "
                      f"{row['steps']} | {row['return']:.1f} | {row['per_step_terms']:.1f} | {row['lap_terms']:.1f} | "
                      f"{other:.1f} | {row['return_per_s']:.2f} |")
@@ -373,7 +376,7 @@ def _plot_grid(all_runs: list[dict], path: Path) -> None:
         seeds = max((s["seeds"] for s in table.values()), default=0)
         ax.set_title(f"{name} ({seeds} seed{'s' if seeds != 1 else ''})")
         ax.set_xticks(range(len(PAPER002_TRACKS)), [t.replace("reinvent2019_", "") for t in PAPER002_TRACKS])
-        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES)
+        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES if ax is axes[0, 0] else [])
     fig.colorbar(image, ax=axes.ravel().tolist(), label="mean progress (share of a lap)", shrink=0.8)
     fig.suptitle("completion and lap time per cell (mean over seeds); colour: progress")
     save_figure(fig, path)
