@@ -30,7 +30,7 @@ import numpy as np
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
 from racelab.experiments.reporting import cell, percent, read_json, save_figure, smoothed_returns
-from racelab.experiments.sweep import (CHAPTER05_CURRICULA, DEEPRACER_ID, PAPER002_MODES, PAPER002_TRACKS, recorded_runs,
+from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, DEEPRACER_ID, PAPER002_MODES, PAPER002_TRACKS, recorded_runs,
                                        unrecorded_runs)
 from racelab.paths import DATA_DIR
 
@@ -127,7 +127,8 @@ def report() -> str:
     all_runs = runs()
     lines = [f"# Chapter 05: PPO with a curriculum on camera and lidar ({len(all_runs)} recorded runs)", "",
              "Paper 002's set-up (`racelab/DeepRacer-v0`, its three discrete actions at 0.6 m/s, PPO with its Table 3), "
-             "each run's final model evaluated on every track in every mode, 5 episodes per cell from random starts "
+             f"each run's final model evaluated on every track in every mode, {CHAPTER05_EVAL_EPISODES} episodes per cell "
+             "from random starts "
              "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
              "each seed's completion rate, mean progress (share of a lap) and mean lap time (s; over the seeds that "
              "lapped).", ""]
