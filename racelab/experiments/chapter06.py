@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
-from racelab.experiments.run_tables import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
-from racelab.experiments.run_tables import ftg_rows as baseline_ftg_rows
-from racelab.experiments.run_tables import lap_text as _lap, pct as _pct, read_json as _read, read_runs
-from racelab.experiments.run_tables import save_figure as _save, smoothed as _smoothed, summary as _summary
+from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
+from racelab.experiments.reporting import ftg_rows as baseline_ftg_rows
+from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
+from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
 
@@ -58,7 +58,7 @@ GENERATED = "generated"  # the many-track agent's track (racelab/F1TenthGenerate
 def runs() -> list[dict]:
     """The recorded runs, each with its variant tag ("" for the main grid) and its cross-track
     evaluations ``cross[track]`` (None where missing)."""
-    return read_runs(EXPERIMENT, VARIANT_TAGS)
+    return read_runs(EXPERIMENT, VARIANT_TAGS, PAPER001_TRACKS)
 
 
 def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
@@ -136,7 +136,7 @@ def _own_track(main: list[dict], title: str = "On the training track", ftgs=None
 
 
 def _cross_table(main: list[dict], ftgs=None, title: str = "Cross-track") -> list[str]:
-    table = cross_track(main)
+    table = cross_track(main, PAPER001_TRACKS)
     head = "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |"
     lines = [f"## {title}: completion / progress / lap time (s)", "", head,
              "| --- |" + " --- |" * len(PAPER001_TRACKS)]
@@ -275,7 +275,7 @@ def _plot_curves(main: list[dict], path: Path) -> None:
 def _plot_cross_track(main: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    table, ftg = cross_track(main), ftg_rows()
+    table, ftg = cross_track(main, PAPER001_TRACKS), ftg_rows()
     rows = [t for t in PAPER001_TRACKS if any((t, e) in table for e in PAPER001_TRACKS)]
     grid = np.array([[table[(a, b)]["progress"] if (a, b) in table else np.nan for b in PAPER001_TRACKS] for a in rows]
                     + [[min(ftg[b]["mean_progress"], 1.0) if b in ftg else np.nan for b in PAPER001_TRACKS]])

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import chapter06
-from racelab.experiments.run_tables import (budget_lines, cell, cross_track, ftg_cell, ftg_rows, pct, read_json, read_runs,
-                                            save_figure, smoothed, summary)
+from racelab.experiments.reporting import (budget_lines, cell, cross_track, ftg_cell, ftg_rows, percent, read_json,
+                                           read_runs, save_figure, smoothed, summary)
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
 from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
                                        SLOW_TAG, unrecorded_runs)
@@ -48,7 +48,7 @@ PAPER_FINDINGS = (
 def runs() -> list[dict]:
     """Chapter 07's recorded runs, each with its tag (3mps, or 3mpsdr: domain-randomised) and its
     evaluations on every track, nominal ``cross[track]`` and real car ``settings["real"][track]``."""
-    return read_runs(EXPERIMENT, TAGS, settings=(REAL,))
+    return read_runs(EXPERIMENT, TAGS, PAPER001_TRACKS, settings=(REAL,))
 
 
 def td3_runs() -> list[dict]:
@@ -91,7 +91,7 @@ def cross_table(dreamer: list[dict], td3: list[dict]) -> list[str]:
              "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |",
              "| --- |" + " --- |" * len(PAPER001_TRACKS)]
     for label, chosen in (("Dreamer", dreamer), ("TD3 (chapter 06)", td3)):
-        table = cross_track(chosen)
+        table = cross_track(chosen, PAPER001_TRACKS)
         for trained in PAPER001_TRACKS:
             cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
             if any(cells):
@@ -216,7 +216,7 @@ def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
 
     rows, labels = [], []
     for label, chosen in (("Dreamer", dreamer), ("TD3", td3)):
-        table = cross_track(chosen)
+        table = cross_track(chosen, PAPER001_TRACKS)
         for trained in PAPER001_TRACKS:
             if any((trained, e) in table for e in PAPER001_TRACKS):
                 rows.append([table.get((trained, e)) for e in PAPER001_TRACKS])
@@ -229,7 +229,7 @@ def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
     for i, row in enumerate(rows):
         for j, c in enumerate(row):
             if c is not None:
-                ax.text(j, i, pct(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else ""),
+                ax.text(j, i, percent(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else ""),
                         ha="center", va="center", fontsize=8, color="w" if grid[i, j] < 0.6 else "k")
     ax.set_xticks(range(len(PAPER001_TRACKS)), PAPER001_TRACKS)
     ax.set_yticks(range(len(labels)), labels)
@@ -258,7 +258,7 @@ def plot_sim_to_real(result: dict, path: Path) -> None:
             c = cells[p + (setting,)]
             lap = c["mean_lap_time_s"]
             ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height() + 0.02,
-                    f"{pct(c['completion_rate'])}\n{'-' if lap is None else f'{lap:.1f} s'}", ha="center", fontsize=7)
+                    f"{percent(c['completion_rate'])}\n{'-' if lap is None else f'{lap:.1f} s'}", ha="center", fontsize=7)
     ax.set_xticks(range(len(pairs)), [f"{d}\n{t}" for d, t in pairs])
     ax.set_ylim(0, 1.35)
     ax.set_ylabel("mean progress (share of a lap)")

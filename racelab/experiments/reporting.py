@@ -1,6 +1,7 @@
-"""What the chapters' reports share: reading a sweep's run directories and their evaluations, the
-table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a baseline table,
-and the learning-curve helpers (`racelab.experiments.chapter06`, `racelab.experiments.chapter07`)."""
+"""What the chapters' reports share (`racelab.experiments.chapter05`, `chapter06`, `chapter07` and the
+chapter 08 report in `racelab.experiments.sweep`): reading a sweep's run directories and their
+evaluations, the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
+baseline table, percentages and lap times as text, learning curves and saving figures."""
 from __future__ import annotations
 
 import json
@@ -8,19 +9,19 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments.sweep import PAPER001_TRACKS, recorded_runs
-
 
 def read_json(path: Path) -> dict | None:
     """The JSON document at `path`, None if there is none (an evaluation not made yet)."""
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def read_runs(experiment: str, tags, settings=(), tracks=PAPER001_TRACKS) -> list[dict]:
+def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:
     """The recorded runs of `experiment`, each with its variant tag (the first of `tags` its name
     carries after the algorithm, "" for none), its final model's evaluation on each of `tracks`,
     ``cross[track]``, and in each other setting of `settings`, ``settings[name][track]`` (from
     ``eval_on_TRACK.json`` and ``eval_NAME_on_TRACK.json``; None where missing)."""
+    from racelab.experiments.sweep import recorded_runs  # sweep's own report uses this module
+
     found = []
     for run in recorded_runs(experiment):
         directory = run["directory"]
@@ -66,7 +67,7 @@ def cell(evaluations: list[dict]) -> dict:
             "seeds": len(evaluations)}
 
 
-def cross_track(main: list[dict], tracks=PAPER001_TRACKS) -> dict[tuple[str, str], dict]:
+def cross_track(main: list[dict], tracks) -> dict[tuple[str, str], dict]:
     """(training track, evaluation track) -> `cell` over the seeds trained on the first."""
     table = {}
     for trained in tracks:
@@ -77,7 +78,8 @@ def cross_track(main: list[dict], tracks=PAPER001_TRACKS) -> dict[tuple[str, str
     return table
 
 
-def pct(x: float) -> str:
+def percent(x: float) -> str:
+    """A share as "42 %", "-" for NaN."""
     return "-" if x != x else f"{100 * x:.0f} %"
 
 
@@ -90,7 +92,7 @@ def lap_text(c: dict) -> str:
 
 def summary(c: dict) -> str:
     """A cell as completion / progress / lap time."""
-    return f"{pct(c['completion'])} / {pct(c['progress'])} / {lap_text(c)}"
+    return f"{percent(c['completion'])} / {percent(c['progress'])} / {lap_text(c)}"
 
 
 def ftg_cell(row: dict | None, progress: bool = False) -> str:
@@ -98,11 +100,12 @@ def ftg_cell(row: dict | None, progress: bool = False) -> str:
     if row is None:
         return "-"
     lap = row["mean_lap_time_s"]
-    middle = f" / {pct(min(row['mean_progress'], 1.0))}" if progress else ""
-    return f"{pct(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
+    middle = f" / {percent(min(row['mean_progress'], 1.0))}" if progress else ""
+    return f"{percent(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
 def save_figure(fig, path: Path) -> None:
+    """Write ``fig`` to ``path`` (its folder made if needed) and close it."""
     import matplotlib.pyplot as plt
 
     path.parent.mkdir(parents=True, exist_ok=True)
