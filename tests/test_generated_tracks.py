@@ -111,7 +111,7 @@ def test_checkpoint_metadata_may_record_the_generator_only_for_its_id():
         env_from_metadata("m.pt", {**meta, "env_kwargs": {"track": "generated", "track_seeds": [5, 1]}})
     with pytest.raises(ValueError, match="its track 'generated' is not a shipped track"):
         env_from_metadata("m.pt", {**meta, "env_id": "racelab/F1Tenth-v0", "env_kwargs": {"track": "generated"}})
-    with pytest.raises(ValueError, match="track_seeds are arguments of racelab/F1TenthGenerated-v0 only"):
+    with pytest.raises(ValueError, match="track_seeds are arguments of racelab/F1TenthGenerated-v0 and racelab/TileRace-v0 only"):
         check_recorded_env_kwargs("--env-kwargs", {"track": "ciirc", "track_seeds": [0, 9]}, "--env-kwargs",
                                   "racelab/F1Tenth-v0")
 
@@ -141,3 +141,52 @@ def test_train_refuses_the_generated_id_on_a_named_track(capsys, tmp_path):
     err = capsys.readouterr().err
     assert status == 2 and "give --track generated (its default), or --env racelab/F1Tenth-v0" in err
     assert len(err.splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# racelab/TileRace-v0 with track="generated" (chapter 04: CarRacing's new track every episode)
+# ----------------------------------------------------------------------------------------------
+TILES_ID = "racelab/TileRace-v0"
+
+
+def tiles_episode(env, seed=None, steps=6):
+    obs, info = env.reset(seed=seed)
+    frames, returns = [obs], []
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(3)  # gas
+        frames.append(obs)
+        returns.append(reward)
+    return info["track_seed"], np.stack(frames), returns
+
+
+def test_generated_tileraces_are_carracing_sized_new_each_episode_and_replay_by_seed():
+    env = gym.make(TILES_ID, track="generated", track_seeds=HELD_OUT_SEEDS, discrete_actions=True, frame_skip=3)
+    seed_a, frames_a, returns_a = tiles_episode(env, seed=5)
+    following = [tiles_episode(env)[0] for _ in range(2)]
+    assert 0 <= seed_a < 1000 and all(0 <= k < 1000 for k in following) and len({seed_a, *following}) == 3
+    assert env.unwrapped.n_tiles == 300 and abs(env.unwrapped.track.length - 150.0) < 0.01
+    seed_b, frames_b, returns_b = tiles_episode(env, seed=5)
+    assert seed_b == seed_a and np.array_equal(frames_a, frames_b) and returns_a == returns_b
+    named = gym.make(TILES_ID, discrete_actions=True, frame_skip=3)
+    assert named.observation_space == env.observation_space and named.action_space == env.action_space
+    assert not np.array_equal(named.reset(seed=5)[0], frames_a[0])  # another track, another picture
+
+
+def test_carracing_is_generated_track_3_at_tilerace_sizes():
+    from racelab.envs.setups import TILES_TRACK_LENGTH_M, TILES_TRACK_WIDTH_M
+    from racelab.sim.track import load_track
+
+    generated, shipped = generated_track(3, TILES_TRACK_LENGTH_M, TILES_TRACK_WIDTH_M), load_track("carracing")
+    start = shipped.xy[0]
+    assert abs(generated.length - shipped.length) < 0.01
+    assert np.min(np.linalg.norm(generated.xy - start, axis=1)) < 0.05  # the same loop (the file is resampled)
+
+
+def test_tilerace_generator_arguments_are_checked_and_recorded_for_its_id():
+    with pytest.raises(ValueError, match="racelab/TileRace-v0 argument track_seeds"):
+        gym.make(TILES_ID, track="generated", track_seeds=(5, 5))
+    with pytest.raises(ValueError, match="racelab/TileRace-v0 argument track_seeds"):
+        gym.make(TILES_ID, track_seeds=(5, 5))  # checked with a named track too
+    check_recorded_env_kwargs("model.json", {"track": "generated", "track_seeds": [0, 1000]}, env_id=TILES_ID)
+    assert env_from_metadata("m", {"env_id": TILES_ID, "algorithm": "dqn", "env_kwargs": {"track": "generated"}})[1] == {
+        "track": "generated"}

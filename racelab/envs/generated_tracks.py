@@ -1,5 +1,9 @@
 """``racelab/F1TenthGenerated-v0``: paper 001's setup on a new generated track every episode.
 
+`GeneratedTrackEnv` also serves ``racelab/TileRace-v0`` with ``track="generated"`` (chapter 04:
+CarRacing's new random track every episode, `racelab.envs.setups.make_tiles`); `GENERATOR_IDS`
+are the ids that take the generator's arguments.
+
 Chapter 06 trains one TD3 agent on many tracks and evaluates it zero-shot on the paper's four
 (columbia, austria, treitlstrasse, ciirc) and on generated tracks it never saw: training draws
 its tracks from `TRAINING_SEEDS`, held-out evaluation from `HELD_OUT_SEEDS` (``track_seeds=(0,
@@ -18,6 +22,8 @@ from racelab.sim.track import Track
 from racelab.sim.track_generator import random_track
 
 ENV_ID = "racelab/F1TenthGenerated-v0"
+TILES_ID = "racelab/TileRace-v0"  # with track="generated" (`racelab.envs.setups.make_tiles`)
+GENERATOR_IDS = (ENV_ID, TILES_ID)
 GENERATED = "generated"  # the `track` that means "a new generated track every episode"
 TRAINING_SEEDS = (1000, 1_000_000)
 HELD_OUT_SEEDS = (0, 1000)
@@ -42,17 +48,17 @@ ARGUMENTS: dict[str, _Rule] = {
 DEFAULTS = {"track_seeds": TRAINING_SEEDS, "track_length_m": TRACK_LENGTH_M, "track_width_m": TRACK_WIDTH_M}
 
 
-def validate_generator_kwargs(kwargs: dict) -> dict:
-    """The generator's arguments (`ARGUMENTS`, defaults filled in) in their normal form, or
-    ValueError naming the argument, its value and what is allowed."""
-    config = convert_arguments(ENV_ID, ARGUMENTS, DEFAULTS, kwargs)
+def validate_generator_kwargs(kwargs: dict, env_id: str = ENV_ID, defaults: dict | None = None) -> dict:
+    """The generator's arguments (`ARGUMENTS`, ``defaults`` filled in: `DEFAULTS` if None) in their
+    normal form, or ValueError naming the env id, the argument, its value and what is allowed."""
+    config = convert_arguments(env_id, ARGUMENTS, DEFAULTS if defaults is None else defaults, kwargs)
     low, high = config["track_seeds"]
     if not low < high:
-        raise ValueError(f"{ENV_ID} argument track_seeds={kwargs['track_seeds']!r} is not allowed: the range "
+        raise ValueError(f"{env_id} argument track_seeds={kwargs['track_seeds']!r} is not allowed: the range "
                          f"(low, high) is half-open, so low < high, e.g. {list(HELD_OUT_SEEDS)} (held-out tracks)")
     shortest, widest = config["track_length_m"][0], config["track_width_m"][1]
     if shortest < MIN_LENGTH_WIDTHS * widest:
-        raise ValueError(f"{ENV_ID} argument track_length_m={kwargs['track_length_m']!r} is not allowed: its low "
+        raise ValueError(f"{env_id} argument track_length_m={kwargs['track_length_m']!r} is not allowed: its low "
                          f"must be at least {MIN_LENGTH_WIDTHS:g} x the widest track_width_m ({widest:g} m), "
                          f"so {MIN_LENGTH_WIDTHS * widest:g} m; lengthen it or narrow the widths")
     return config
@@ -94,7 +100,8 @@ class GeneratedTrackEnv(RaceEnv):
 
     ## Arguments
 
-    Every `RaceEnv` argument but ``track`` and ``reference_line`` (a line on one track), and:
+    Every `RaceEnv` argument but ``track`` and ``reference_line`` (a line on one track), ``env_id``
+    (the id named in errors), and:
 
     | name | type | unit | default | meaning |
     | --- | --- | --- | --- | --- |
@@ -110,12 +117,12 @@ class GeneratedTrackEnv(RaceEnv):
     """
 
     def __init__(self, track_seeds=TRAINING_SEEDS, track_length_m=TRACK_LENGTH_M, track_width_m=TRACK_WIDTH_M,
-                 **kwargs):
+                 env_id: str = ENV_ID, **kwargs):
         self.generator = validate_generator_kwargs(dict(track_seeds=track_seeds, track_length_m=track_length_m,
-                                                        track_width_m=track_width_m))
+                                                        track_width_m=track_width_m), env_id)
         for name in ("track", "reference_line"):
             if kwargs.get(name) is not None:
-                raise ValueError(f"{ENV_ID} argument {name} is not allowed with track={GENERATED!r}: the track "
+                raise ValueError(f"{env_id} argument {name} is not allowed with track={GENERATED!r}: the track "
                                  f"changes every episode (give track=NAME to drive one track)")
         self.track_seed = self.generator["track_seeds"][0]
         super().__init__(track=self._generated(self.track_seed), **kwargs)

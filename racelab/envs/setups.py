@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numbers
 
+import numpy as np
+
 from gymnasium.wrappers import FrameStackObservation
 
 from racelab.envs.env import RaceEnv
@@ -54,6 +56,12 @@ TILES = dict(track="carracing", car="f1tenth", sensors=("camera",), obs_format="
              camera_view_m=6.0, camera_car_row=0.75, reward="tiles", physics_dt=0.01,
              action_repeat=2, boundary="lines", runoff_m=2.0, terminate_on=("laps",), max_time_s=20.0)
 TILE_LENGTH_M = 0.5
+# track="generated": a new track every episode, as CarRacing draws one (`GeneratedTrackEnv`), of the
+# carracing track's size (it is `random_track(3, 150 m, 1.7 m)`, generated track 3 at these sizes), so
+# every track has 300 tiles and the same 20 s for a 900. Training draws from (1000, 10^6), held-out
+# evaluation from (0, 1000) (`racelab.envs.generated_tracks.TRAINING_SEEDS` and `HELD_OUT_SEEDS`).
+TILES_TRACK_LENGTH_M = (150.0, 150.0)
+TILES_TRACK_WIDTH_M = (1.7, 1.7)
 
 
 def make_race(**kwargs) -> RaceEnv:
@@ -106,7 +114,7 @@ def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **k
 
 
 def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip: int = 1, max_negative_steps: int = 0,
-               **kwargs):
+               track_seeds=None, track_length_m=TILES_TRACK_LENGTH_M, track_width_m=TILES_TRACK_WIDTH_M, **kwargs):
     """``racelab/TileRace-v0`` (paper 003): `TILES` -- the carracing track, the f1tenth car, a
     96x96 top-down grayscale camera 6 m wide, one reward tile per `TILE_LENGTH_M` of the lap
     (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond; one lap ends
@@ -118,14 +126,33 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip:
     the stack then holds every n-th frame. `max_negative_steps`: truncate the episode after that
     many steps (after the skip) in a row with a negative reward (`NegativeRewardStop`, paper 003's
     early termination; 0 = off). Other keywords override `TILES` (any `RaceEnv` argument).
+
+    ``track="generated"``: a new generated track every episode, as CarRacing draws one
+    (`racelab.envs.generated_tracks.GeneratedTrackEnv`): a track seed drawn from ``track_seeds``
+    (default ``TRAINING_SEEDS``, (1000, 10^6); held-out evaluation: ``HELD_OUT_SEEDS``, (0, 1000)),
+    ``track_length_m`` and ``track_width_m`` long and wide (default `TILES_TRACK_LENGTH_M` and
+    `TILES_TRACK_WIDTH_M`: carracing's 150 m and 1.7 m, so carracing is held-out track 3); the tiles
+    are counted for the middle of the length range (300 by default). With a named track the
+    generator's arguments are checked, then unused.
     """
+    from racelab.envs.generated_tracks import GENERATED, TILES_ID, TRAINING_SEEDS, GeneratedTrackEnv, validate_generator_kwargs
+
     check_flag("discrete_actions", discrete_actions)
     check_count("frame_skip", frame_skip, 1)
     check_count("max_negative_steps", max_negative_steps, 0)
+    generator = dict(track_seeds=TRAINING_SEEDS if track_seeds is None else track_seeds,
+                     track_length_m=track_length_m, track_width_m=track_width_m)
     config = {**TILES, **kwargs}
-    track = load_track(config["track"])
-    config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
-    env = RaceEnv(**config)
+    if isinstance(config["track"], str) and config["track"] == GENERATED:
+        length = float(np.mean(validate_generator_kwargs(generator, TILES_ID)["track_length_m"]))
+        config.pop("track")
+        config["n_tiles"] = config.get("n_tiles") or max(10, round(length / TILE_LENGTH_M))
+        env = GeneratedTrackEnv(**generator, env_id=TILES_ID, **config)
+    else:
+        validate_generator_kwargs(generator, TILES_ID)
+        track = load_track(config["track"])
+        config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
+        env = RaceEnv(**config)
     if discrete_actions:
         env = DiscreteActions(env, CARRACING_ACTIONS)
     if frame_skip > 1:

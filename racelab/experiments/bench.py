@@ -183,6 +183,54 @@ def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int 
             "load_average_1min": [load, load_average()]}
 
 
+# chapter 04's agents on TileRace-v0's frames (paper 003's set-up: 3 frames of 96x96, frame skip 3)
+PIXEL_CASES = {"pixels_dqn": "dqn", "pixels_sac": "sac"}
+PIXEL_ENV = {"frame_skip": 3, "max_negative_steps": 50}
+
+
+def pixel_agent_cost(algorithm: str, steps: int, updates: int, seed: int = 0) -> dict:
+    """Where a pixel agent's env step goes (chapter 04's budget): the wall time of one TileRace-v0
+    step (frame skip 3: three physics steps and three renders of the 96x96 frame), of one greedy or
+    sampled action (the CNN's forward pass on one stack of 3 frames), and of one gradient step on a
+    batch of 64 (`DQNConfig`'s and the chapter's SAC batch), in torch's current threads. The replay
+    holds ``steps`` steps of random driving; the cost does not depend on what it holds."""
+    import torch
+
+    from racelab.agents.dqn import DQN, DQNConfig
+    from racelab.agents.sac import SAC, SACConfig
+
+    torch.manual_seed(seed)
+    env = gym.make("racelab/TileRace-v0", discrete_actions=algorithm == "dqn", **PIXEL_ENV)
+    agent = (DQN(env.observation_space, env.action_space, DQNConfig(buffer_size=steps + 100), seed=seed)
+             if algorithm == "dqn" else
+             SAC(env.observation_space, env.action_space, SACConfig(batch_size=64, buffer_size=steps + 100), seed=seed))
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    load, start = load_average(), time.perf_counter()
+    for _ in range(steps):
+        action = env.action_space.sample()
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        agent.buffer.add(obs, agent.normalize_action(np.ravel(action)), reward, next_obs, terminated)
+        obs = env.reset()[0] if terminated or truncated else next_obs
+    per_env = (time.perf_counter() - start) / steps
+    start = time.perf_counter()
+    for _ in range(50):
+        agent.act(obs)  # DQN's greedy action, SAC's sampled one: one forward pass each
+    per_act = (time.perf_counter() - start) / 50
+    agent.update(*agent.sample_batches())  # warm-up
+    start, cpu = time.perf_counter(), time.process_time()
+    for _ in range(updates):
+        agent.update(*agent.sample_batches())
+    per_update, cpu_update = (time.perf_counter() - start) / updates, (time.process_time() - cpu) / updates
+    env.close()
+    # what a training run's env step costs when it updates every k steps: env step, action, 1/k update
+    rates = {f"env_steps_per_s_update_every_{k}": round(1 / (per_env + per_act + per_update / k), 1) for k in (1, 2, 4, 8)}
+    return {"ms_per_env_step": round(1e3 * per_env, 2), "ms_per_act": round(1e3 * per_act, 2),
+            "ms_per_update": round(1e3 * per_update, 1), "cpu_ms_per_update": round(1e3 * cpu_update, 1),
+            **rates, "env_steps": steps, "updates": updates, "torch_threads": torch.get_num_threads(),
+            "load_average_1min": [load, load_average()]}
+
+
 CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursuit": ("pure_pursuit", "race"),
                     "controller_mpc": ("mpc", "race")}
 
@@ -212,7 +260,7 @@ def controller_cost(controller: str, line: str, steps: int) -> dict:
 
 
 def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
-    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset", *VECTOR_CASES, *PPO_CASES, *DREAMER_CASES]
+    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset", *VECTOR_CASES, *PPO_CASES, *DREAMER_CASES, *PIXEL_CASES]
     names = cases or known
     unknown = [n for n in names if n not in known]
     if unknown:
@@ -229,6 +277,8 @@ def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
             results[name] = ppo_steps_per_second(*PPO_CASES[name], steps=min(steps, 2048))
         elif name in DREAMER_CASES:
             results[name] = dreamer_update_cost(*DREAMER_CASES[name], updates=max(3, min(steps // 1000, 20)))
+        elif name in PIXEL_CASES:
+            results[name] = pixel_agent_cost(PIXEL_CASES[name], steps=min(steps, 1000), updates=max(3, min(steps // 100, 40)))
         elif name == "generated_reset":
             results[name] = generated_track_resets(resets=max(1, min(steps // 500, 40)))
         else:

@@ -309,8 +309,8 @@ def resume_run(out: str | Path, progress: bool = True, resume_every: int = RESUM
 # ----------------------------------------------------------------------------------------------
 def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", env_id: str | None = None) -> None:
     """The env keyword arguments a checkpoint records, within `RaceEnv`'s own bounds
-    (`racelab.envs.env.validate_env_kwargs`) and, for `generated_tracks.ENV_ID` (``env_id``),
-    the track generator's (`generated_tracks.validate_generator_kwargs`); a reference line of at
+    (`racelab.envs.env.validate_env_kwargs`) and, for the ids of `generated_tracks.GENERATOR_IDS`
+    (``env_id``), the track generator's (`generated_tracks.validate_generator_kwargs`); a reference line of at
     most `MAX_LINE_POINTS` points, before it is turned into an array (a stranger's file could
     hold millions)."""
     from racelab.envs.env import validate_env_kwargs
@@ -320,9 +320,9 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
         raise ValueError(f"{source}: {field}.reference_line must be a list of at most {MAX_LINE_POINTS} [x, y] "
                          "points")
     generator = sorted(set(kwargs) & set(generated_tracks.ARGUMENTS))
-    if generator and env_id != generated_tracks.ENV_ID:
-        raise ValueError(f"{source}: {field} {', '.join(generator)} are arguments of {generated_tracks.ENV_ID} only"
-                         + (f", not of {env_id}" if env_id else ""))
+    if generator and env_id not in generated_tracks.GENERATOR_IDS:
+        raise ValueError(f"{source}: {field} {', '.join(generator)} are arguments of "
+                         f"{' and '.join(generated_tracks.GENERATOR_IDS)} only" + (f", not of {env_id}" if env_id else ""))
     try:
         for name, check in SETUP_ARGUMENTS.items():
             if name in kwargs:
@@ -339,7 +339,7 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
 
     The id must be a registered ``racelab/`` id (``gym.make("module:Env-v0")`` would import
     ``module``); the keyword arguments only `ENV_KWARGS`, within the env's bounds; the
-    track a shipped name (or, for `generated_tracks.ENV_ID`, "generated"), unless the user
+    track a shipped name (or, for `generated_tracks.GENERATOR_IDS`, "generated"), unless the user
     passes ``track`` (a name or a path they trust)."""
     if not isinstance(meta, dict):
         raise ValueError(f"{source}: its metadata is not a dict")
@@ -351,7 +351,7 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):
         raise ValueError(f"{source}: env_kwargs must be a dict with keys among {ENV_KWARGS} (what racelab train "
                          f"records), got {sorted(kwargs) if isinstance(kwargs, dict) else kwargs!r}")
-    shipped = track_names() + ([generated_tracks.GENERATED] if env_id == generated_tracks.ENV_ID else [])
+    shipped = track_names() + ([generated_tracks.GENERATED] if env_id in generated_tracks.GENERATOR_IDS else [])
     if track is not None:
         kwargs = {**kwargs, "track": str(track)}
     elif kwargs.get("track") not in shipped:
