@@ -12,6 +12,7 @@ ENV_IDS = {
     "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
     "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",
     "racelab/TileRace-v0": "racelab.envs.setups:make_tiles",
+    "racelab/CarRacingFrames-v0": "racelab.envs.carracing:make_carracing",  # needs requirements-box2d.txt
 }
 
 for _id, _entry_point in ENV_IDS.items():

@@ -311,11 +311,13 @@ def cmd_train(args) -> int:
                                       replace=args.replace, env_kwargs=args.env_kwargs, **every, **config_from(args))
         print(json.dumps(record, indent=2))
         return 0
-    from racelab.envs.generated_tracks import ENV_ID, GENERATED, GENERATOR_IDS
+    from racelab.envs import carracing
+    from racelab.envs.generated_tracks import ENV_ID, GENERATED
+    from racelab.experiments.training import NEW_TRACK_IDS
     from racelab.sim.track import load_track
 
-    track = args.track or (GENERATED if args.env == ENV_ID else "silverstone1967")
-    if not (args.env in GENERATOR_IDS and track == GENERATED):
+    track = args.track or (GENERATED if args.env in (ENV_ID, carracing.ENV_ID) else "silverstone1967")
+    if not (args.env in NEW_TRACK_IDS and track == GENERATED):
         load_track(track)  # an unknown track fails here, before the run directory is made
     config = config_from(args)
     record = train_run(args.algorithm, args.env, track, args.steps, args.seed, args.out, demos=args.demos,
@@ -449,7 +451,7 @@ def build_parser() -> Parser:
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
                    "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode (racelab/TileRace-v0 "
-                   "takes it too)")
+                   "takes it too; racelab/CarRacingFrames-v0 only it)")
     p.add_argument("--steps", type=positive_int, default=100_000)
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--out", type=output_dir, help="run directory (model.pt, model.json, log.csv); an interrupted run "

@@ -35,7 +35,7 @@ import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
 from racelab.atomic import remove_temporaries, write_json
-from racelab.envs import generated_tracks
+from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
@@ -62,6 +62,8 @@ SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000
+# The ids whose track may be "generated", a new track every episode: the generator's, and CarRacing-v3's own.
+NEW_TRACK_IDS = (*generated_tracks.GENERATOR_IDS, carracing.ENV_ID)
 
 
 def env_arguments(algorithm: str, track: str, extra: dict | None = None) -> dict:
@@ -339,7 +341,7 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
 
     The id must be a registered ``racelab/`` id (``gym.make("module:Env-v0")`` would import
     ``module``); the keyword arguments only `ENV_KWARGS`, within the env's bounds; the
-    track a shipped name (or, for `generated_tracks.GENERATOR_IDS`, "generated"), unless the user
+    track a shipped name (or, for `NEW_TRACK_IDS`, "generated"), unless the user
     passes ``track`` (a name or a path they trust)."""
     if not isinstance(meta, dict):
         raise ValueError(f"{source}: its metadata is not a dict")
@@ -351,7 +353,7 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):
         raise ValueError(f"{source}: env_kwargs must be a dict with keys among {ENV_KWARGS} (what racelab train "
                          f"records), got {sorted(kwargs) if isinstance(kwargs, dict) else kwargs!r}")
-    shipped = track_names() + ([generated_tracks.GENERATED] if env_id in generated_tracks.GENERATOR_IDS else [])
+    shipped = track_names() + ([generated_tracks.GENERATED] if env_id in NEW_TRACK_IDS else [])
     if track is not None:
         kwargs = {**kwargs, "track": str(track)}
     elif kwargs.get("track") not in shipped:
@@ -417,7 +419,7 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     generated = kwargs["track"] == generated_tracks.GENERATED
     result = summarise(kwargs["track"] if generated else load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
     if generated:  # each episode's own track
-        result["track_seeds"] = [r.info["track_seed"] for r in runs]
+        result["track_seeds"] = [r.info.get("track_seed") for r in runs]  # None: CarRacing's own tracks
     result["checkpoint"] = repo_relative(checkpoint)
     result["seed"] = seed  # episode k is reset with seed + k
     if env_kwargs:
