@@ -40,6 +40,32 @@ def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3
     assert differ(recorded) == [] and differ({**recorded, "curriculum": "none"}) == ["curriculum 'none' != 'paper'"]
 
 
+def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(capsys):
+    from racelab import cli
+    from racelab.experiments.sweep import CHAPTER04_STEPS, chapter04, train_command
+
+    runs = chapter04()
+    names = {r.name for r in runs}
+    assert {f"{a}_generated_s{s}" for a in ("dqn", "ppo", "sac") for s in (0, 1, 2)} <= names
+    assert {f"dqn_{t}_generated_s{s}" for t in ("stack1", "notarget", "noearlystop", "carracingv3") for s in (0, 1)} <= names
+    assert len(runs) == 17 and {r.steps for r in runs} == {CHAPTER04_STEPS}
+    by_name = {r.name: r for r in runs}
+    dqn, sac = train_command("chapter04", by_name["dqn_generated_s0"]), train_command("chapter04", by_name["sac_generated_s0"])
+    assert dqn[dqn.index("--update-every") + 1] == "4" and sac[sac.index("--update-every") + 1] == "4"
+    assert json.loads(dqn[dqn.index("--env-kwargs") + 1]) == {"frame_skip": 3, "max_negative_steps": 50,
+                                                              "discrete_actions": True}
+    assert "discrete_actions" not in json.loads(sac[sac.index("--env-kwargs") + 1])
+    held_out = dict(by_name["ppo_generated_s1"].other_settings)["heldout"]
+    assert json.loads(held_out) == {"track_seeds": [0, 1000]}
+    assert json.loads(by_name["dqn_stack1_generated_s0"].env_kwargs)["frame_stack"] == 1
+    assert json.loads(by_name["dqn_noearlystop_generated_s1"].env_kwargs)["max_negative_steps"] == 0
+    assert "--target-update-every" in train_command("chapter04", by_name["dqn_notarget_generated_s0"])
+    carracing = by_name["dqn_carracingv3_generated_s0"]
+    assert carracing.env_id == "racelab/CarRacingFrames-v0" and carracing.eval_episodes == 50
+    assert cli.main(["sweep", "chapter04", "--dry-run"]) == 0
+    assert "chapter04: 17 runs" in capsys.readouterr().out
+
+
 @pytest.mark.timeout(300)
 def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)

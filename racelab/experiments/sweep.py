@@ -205,7 +205,55 @@ def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
             for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
 
 
-EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05}
+# Chapter 04 (paper 003): DQN, PPO and SAC from TileRace-v0's frames, on a new generated track every
+# episode (as CarRacing draws one), greedy evaluation on held-out track seeds.
+CHAPTER04_STEPS = 200_000  # env steps (decisions of 3 frames) per run: 600,000 frames, about 800-1,500 episodes
+TILES_ID = "racelab/TileRace-v0"
+CARRACING_ID = "racelab/CarRacingFrames-v0"
+GENERATED_TRACK = "generated"
+# Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
+# run of 50 negative rewards (its value is not given; 50 decisions = 3 s of standing or driving off the road).
+PAPER003_ENV = {"frame_skip": 3, "max_negative_steps": 50}
+DISCRETE_ENV = {**PAPER003_ENV, "discrete_actions": True}
+# One gradient step every 4 env steps (CleanRL's and SB3's DQN train_freq 4, Mnih et al. 2015's update
+# frequency): a paper-003 update on a batch of 64 costs about 7x an env step on one core (`racelab bench
+# pixels_dqn pixels_sac`), so one per decision would cut the budget's env steps to a fifth.
+UPDATE_EVERY = ("--update-every", "4")
+CHAPTER04_OPTIONS = {"dqn": UPDATE_EVERY, "ppo": (),
+                     "sac": ("--batch-size", "64", "--buffer-size", "150000", *UPDATE_EVERY)}
+CHAPTER04_ENVS = {"dqn": DISCRETE_ENV, "ppo": DISCRETE_ENV, "sac": PAPER003_ENV}
+CHAPTER04_HELD_OUT = json.dumps({"track_seeds": [0, 1000]})  # generated tracks no training episode drives
+CHAPTER04_EVAL_EPISODES = 20
+CARRACING_EVAL_EPISODES = 50  # reset seeds 10,000-10,049: CarRacing tracks training never drew
+# The DQN ablations (paper 003's choices undone one at a time): one frame instead of 3, no target network
+# (θ⁻ copied every gradient step), no early termination.
+CHAPTER04_ABLATIONS = {"stack1": ({"frame_stack": 1}, ()), "notarget": ({}, ("--target-update-every", "1")),
+                       "noearlystop": ({"max_negative_steps": 0}, ())}
+
+
+def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
+    """Paper 003's Table III on a CPU: DQN, PPO (discrete) and SAC (continuous) on TileRace-v0's frames x
+    three seeds, each final model evaluated greedily on 20 held-out generated tracks (eval_heldout.json),
+    on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
+    (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1); the same DQN on Gymnasium's
+    CarRacing-v3 (seeds 0 and 1, 50 evaluation episodes; needs requirements-box2d.txt). Every run the
+    same budget."""
+    def tiles(algorithm, seed, tag="", change=None, options=()):
+        return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
+                   env_kwargs=json.dumps({**CHAPTER04_ENVS[algorithm], **(change or {})}),
+                   options=(*CHAPTER04_OPTIONS[algorithm], *options), eval_episodes=CHAPTER04_EVAL_EPISODES,
+                   cross_tracks=("carracing",), other_settings=(("heldout", CHAPTER04_HELD_OUT),))
+    main = [tiles(a, s) for s in (0, 1, 2) for a in ("dqn", "ppo", "sac")]
+    ablations = [tiles("dqn", s, tag, change, options) for s in (0, 1)
+                 for tag, (change, options) in CHAPTER04_ABLATIONS.items()]
+    carracing = [Run("dqn", GENERATED_TRACK, s, steps, env_id=CARRACING_ID, default_steps=CHAPTER04_STEPS,
+                     tag="carracingv3", env_kwargs=json.dumps({"max_negative_steps": 50}), options=UPDATE_EVERY,
+                     eval_episodes=CARRACING_EVAL_EPISODES) for s in (0, 1)]
+    # Seed by seed, so a sweep cut short still has every agent of Table III.
+    return main[:3] + ablations[:3] + carracing[:1] + main[3:6] + ablations[3:] + carracing[1:] + main[6:]
+
+
+EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04}
 
 
 def run_directory(experiment: str, run: Run) -> Path:
