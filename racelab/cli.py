@@ -348,12 +348,13 @@ def cmd_report(args) -> int:
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    if args.experiment == "chapter06":
-        from racelab.experiments import chapter06
+    if args.experiment in ("chapter04", "chapter06"):  # a chapter with its own report module
+        import importlib
 
-        print(chapter06.report())
+        chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")
+        print(chapter.report())
         if args.figures:
-            for path in chapter06.figures(args.figures).values():
+            for path in chapter.figures(args.figures).values():
                 print(f"wrote {path}")
         return 0
     print(report(args.experiment, figures=args.figures))
@@ -492,7 +493,8 @@ def build_parser() -> Parser:
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--figures", type=output_dir, metavar="DIR",
                    help="also draw the figures (chapter08: Fig. 4, 5b and 6 analogs; chapter06: curves, cross-track, "
-                   "TD3 against FTG, the [1, 1] collapse, the ablations) into DIR")
+                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter04: Table III, curves, ablations) "
+                   "into DIR")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("grade", help="grade a chapter's exercises")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
+from racelab.experiments.reports import read_optional as _read, save_figure as _save, smoothed_returns as _smoothed, within
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, recorded_runs, unrecorded_runs)
 
@@ -61,10 +62,6 @@ def runs() -> list[dict]:
         run["cross"] = {t: _read(directory / f"eval_on_{t}.json") for t in PAPER001_TRACKS}
         found.append(run)
     return found
-
-
-def _read(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.exists() else None
 
 
 def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
@@ -272,11 +269,6 @@ def _collapse(all_runs: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def within(run: dict, steps: int) -> list[dict]:
-    """The run's training episodes that ended within its first ``steps`` env steps."""
-    return [row for row in run["log"] if int(row["env_step"]) <= steps]
-
-
 def _ablations(all_runs: list[dict]) -> list[str]:
     """Chapter 06's set-up against each one-choice ablation, over the first `ABLATION_STEPS` steps."""
     groups = {"chapter 06": [r for r in all_runs if r["tag"] == "" and r["track"] == ABLATION_TRACK]}
@@ -320,21 +312,6 @@ def figures(out: str | Path) -> dict[str, Path]:
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
     _plot_td3_vs_ftg(main, paths["trajectories"])
     return {k: v for k, v in paths.items() if v.exists()}
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-
-
-def _smoothed(run: dict, window: int = 20) -> tuple[np.ndarray, np.ndarray]:
-    steps = np.array([int(row["env_step"]) for row in run["log"]])
-    returns = np.array([float(row["return"]) for row in run["log"]])
-    kernel = np.ones(min(window, len(returns))) / min(window, len(returns))
-    return steps[len(kernel) - 1:], np.convolve(returns, kernel, mode="valid")
 
 
 def _plot_curves(main: list[dict], path: Path) -> None:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.atomic import remove_temporaries, write_text
+from racelab.experiments.reports import save_figure as _save
 from racelab.experiments.demos import ENV_ID
 from racelab.paths import DATA_DIR, REPO_DIR
 from racelab.rollout import rollout
@@ -655,14 +656,6 @@ def _curves(ax_return, ax_laps, run: dict, label: str, color=None, show_return: 
         for ax in (ax_return, ax_laps) if show_return else (ax_laps,):
             ax.axvline(first, color=line.get_color(), ls=":", lw=1.0)
     return line.get_color()
-
-
-def _save(fig, out: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100, bbox_inches="tight")
-    plt.close(fig)
 
 
 def _plot_learning_curves(runs: list[dict], tracks: list[str], out: Path) -> None:

@@ -1,0 +1,263 @@
+"""`python -m racelab report chapter04`: paper 003's Table III analog (DQN, PPO and SAC from pixels),
+its ablations and the DQN on Gymnasium's CarRacing-v3, rebuilt from the recorded runs of `python -m
+racelab sweep chapter04` (``data/runs/chapter04/``).
+
+Every number comes from a run directory: ``model.json`` (provenance, budget, wall time), ``log.csv``
+(one row per training episode: its return is the paper's score), ``eval_heldout.json`` (the final
+model's greedy policy on 20 generated tracks no training episode drove), ``eval_on_carracing.json``
+(on the carracing track) and ``eval.json`` (on 20 tracks of the training range; for CarRacing-v3 its
+50 evaluation seeds). The scores are TileRace-v0's (and CarRacing's): +1000/N per new tile, −0.1 per
+frame, so a score of at least 900 means the whole lap within the 1,000 frames (20 s).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from racelab.experiments.reports import read_optional, save_figure, smoothed_returns
+from racelab.experiments.sweep import CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
+
+EXPERIMENT = "chapter04"
+ALGORITHMS = ("dqn", "ppo", "sac")
+CARRACING_TAG = "carracingv3"
+TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG)
+# Paper 003's Table III: average score (the mean of the last 100 training episodes, §VII-B) and the
+# episodes to convergence; its DQN trained on 1.6 M timesteps (§IV-C-3).
+PAPER_TABLE3 = {"dqn": (905, 4000, "Stable"), "ppo": (870, 6500, "High Variance"), "sac": (850, 7000, "Moderate")}
+SOLVED = 900  # paper 003's (and Gym's) bar: the mean score of 100 episodes above 900
+TRAINING_WINDOW = 100  # paper 003 reports the mean of the last 100 episodes
+REACH_SCORE = 500  # "episodes to reach": the 100-episode training mean first at or above this
+# Public CarRacing results (cited with their step counts): rl-baselines3-zoo's benchmark.md (commit
+# 22e3ff2), one run each, the mean reward of the trained agent's deterministic policy.
+PUBLIC_CARRACING = (
+    ("rl-baselines3-zoo benchmark.md: PPO", "CarRacing-v0", "153.9 ± 74.5", "4M timesteps", "179 episodes"),
+    ("rl-baselines3-zoo benchmark.md: PPO-LSTM", "CarRacing-v0", "862.5 ± 97.3", "4M timesteps", "156 episodes"),
+    ("paper 003: DQN (last 100 training episodes)", "CarRacing-v0/v2", "905", "1.6M timesteps, ~4,000 episodes", "-"),
+)
+FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curves.png",
+           "ablations": "chapter04_ablations.png"}
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading the runs
+# ----------------------------------------------------------------------------------------------
+def runs() -> list[dict]:
+    """The recorded runs, each with its tag ("" for Table III's runs) and its evaluations: ``heldout``
+    (eval_heldout.json), ``carracing`` (eval_on_carracing.json), None where missing."""
+    found = []
+    for run in recorded_runs(EXPERIMENT):
+        run["tag"] = next((t for t in TAGS if run["name"].startswith(f"{run['algorithm']}_{t}_")), "")
+        run["heldout"] = read_optional(run["directory"] / "eval_heldout.json")
+        run["carracing"] = read_optional(run["directory"] / "eval_on_carracing.json")
+        found.append(run)
+    return found
+
+
+def greedy_score(evaluation: dict | None) -> float | None:
+    """Mean return of an evaluation's greedy episodes (None: not evaluated)."""
+    return float(np.mean(evaluation["returns"])) if evaluation else None
+
+
+def training_average(run: dict, window: int = TRAINING_WINDOW) -> float:
+    """Mean return of the run's last ``window`` training episodes (paper 003's score)."""
+    returns = [float(row["return"]) for row in run["log"][-window:]]
+    return float(np.mean(returns)) if returns else float("nan")
+
+
+def episodes_to_reach(run: dict, score: float = REACH_SCORE, window: int = TRAINING_WINDOW) -> int | None:
+    """The number of training episodes after which the mean of the last ``window`` first reaches
+    ``score`` (None: never within the budget)."""
+    returns = np.array([float(row["return"]) for row in run["log"]])
+    if len(returns) < window:
+        return None
+    means = np.convolve(returns, np.ones(window) / window, mode="valid")
+    hits = np.flatnonzero(means >= score)
+    return int(hits[0] + window) if hits.size else None
+
+
+def spread(values: list[float]) -> str:
+    """'mean ± std (n)' over seeds, '-' for none."""
+    values = [v for v in values if v is not None and v == v]
+    if not values:
+        return "-"
+    return f"{np.mean(values):.1f} ± {np.std(values):.1f} ({len(values)})"
+
+
+def _reach_text(members: list[dict]) -> str:
+    reached = [episodes_to_reach(r) for r in members]
+    return ", ".join("never" if e is None else str(e) for e in reached) or "-"
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+# ----------------------------------------------------------------------------------------------
+def report() -> str:
+    all_runs = runs()
+    lines = [f"# Chapter 04: DQN, PPO and SAC from pixels ({len(all_runs)} recorded runs)", ""]
+    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    if missing:
+        lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
+    return "\n".join(lines + _budget(all_runs) + _table3(all_runs) + _solved(all_runs) + _ablations(all_runs)
+                     + _carracing(all_runs))
+
+
+def _budget(all_runs: list[dict]) -> list[str]:
+    lines = ["## Budget", "", "| run | env steps | episodes | wall (min) | env steps/s | commit |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for r in all_runs:
+        rec = r["record"]
+        lines.append(f"| {r['name']} | {rec['steps']} | {len(r['log'])} | {rec['wall_s'] / 60:.1f} | "
+                     f"{rec['env_steps_per_s']} | {rec.get('commit', '?')[:8]} |")
+    return lines + [""]
+
+
+def _table3(all_runs: list[dict]) -> list[str]:
+    lines = ["## Table III analog (TileRace-v0, a new generated track every episode)", "",
+             "Greedy scores: each seed's mean over its evaluation episodes, then mean ± std over the seeds "
+             "(number of seeds). Training average: the mean of each seed's last "
+             f"{TRAINING_WINDOW} training episodes (ε-greedy or sampled), as paper 003 reports. Episodes to reach: "
+             f"training episodes until the {TRAINING_WINDOW}-episode mean first reached {REACH_SCORE}, per seed.", "",
+             "| agent | env steps per run | greedy, held-out tracks | greedy, carracing | greedy, training-range tracks "
+             f"| training average (last {TRAINING_WINDOW}) | episodes to reach {REACH_SCORE} | paper 003: score, episodes, "
+             "stability |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for algorithm in ALGORITHMS:
+        members = sorted((r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""),
+                         key=lambda r: r["record"]["seed"])
+        score, episodes, stability = PAPER_TABLE3[algorithm]
+        paper = f"{score}, {episodes}, {stability}"
+        if not members:
+            lines.append(f"| {algorithm} | - | - | - | - | - | - | {paper} |")
+            continue
+        steps = ", ".join(sorted({str(r["steps"]) for r in members}))
+        lines.append(f"| {algorithm} | {steps} | {spread([greedy_score(r['heldout']) for r in members])} | "
+                     f"{spread([greedy_score(r['carracing']) for r in members])} | "
+                     f"{spread([greedy_score(r['eval']) for r in members])} | "
+                     f"{spread([training_average(r) for r in members])} | {_reach_text(members)} | {paper} |")
+    return lines + [""]
+
+
+def _solved(all_runs: list[dict]) -> list[str]:
+    """Paper 003's 900 bar on TileRace: how many seeds' greedy held-out mean reach it."""
+    lines = [f"## The {SOLVED} bar", "",
+             f"A score of {SOLVED} needs the whole lap (1000 points of tiles) within 1,000 frames (20 s, the "
+             "time penalty then 100). Seeds whose greedy held-out mean reaches it, and their best:", ""]
+    for algorithm in ALGORITHMS:
+        scores = [greedy_score(r["heldout"]) for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""]
+        scores = [s for s in scores if s is not None]
+        if scores:
+            lines.append(f"- {algorithm}: {sum(s >= SOLVED for s in scores)} of {len(scores)} seeds (best "
+                         f"{max(scores):.1f}, shortfall {max(0.0, SOLVED - max(scores)):.1f})")
+    return lines + [""]
+
+
+def _ablations(all_runs: list[dict]) -> list[str]:
+    """The DQN against each one-choice ablation, on the seeds both have."""
+    ablated = [r for r in all_runs if r["tag"] in CHAPTER04_ABLATIONS]
+    if not ablated:
+        return []
+    seeds = sorted({r["record"]["seed"] for r in ablated})
+    groups = {"dqn (paper 003's set-up)": [r for r in all_runs if r["algorithm"] == "dqn" and r["tag"] == ""
+                                           and r["record"]["seed"] in seeds]}
+    groups |= {tag: [r for r in ablated if r["tag"] == tag] for tag in CHAPTER04_ABLATIONS}
+    lines = [f"## DQN ablations (seeds {', '.join(map(str, seeds))})", "",
+             "| set-up | changed | greedy, held-out tracks | training average (last 100) | episodes |",
+             "| --- | --- | --- | --- | --- |"]
+    for tag, members in groups.items():
+        if members:
+            change, options = CHAPTER04_ABLATIONS.get(tag, ({}, ()))
+            changed = ", ".join([f"{k}={v}" for k, v in change.items()] + [" ".join(options)]).strip(", ") or "-"
+            lines.append(f"| {tag} | {changed} | {spread([greedy_score(r['heldout']) for r in members])} | "
+                         f"{spread([training_average(r) for r in members])} | "
+                         f"{', '.join(str(len(r['log'])) for r in members)} |")
+    return lines + [""]
+
+
+def _carracing(all_runs: list[dict]) -> list[str]:
+    members = [r for r in all_runs if r["tag"] == CARRACING_TAG]
+    if not members:
+        return []
+    frames = {r["record"]["env_kwargs"].get("frame_skip", 3) for r in members}
+    lines = ["## The same DQN on Gymnasium's CarRacing-v3", "",
+             "Greedy over the 50 evaluation seeds (CarRacing tracks training never drew), beside public results "
+             "with their budgets (a timestep is one env step of that set-up's wrappers; ours are decisions of "
+             f"{', '.join(map(str, sorted(frames)))} frames).", "",
+             "| agent | env | score | budget | evaluation |", "| --- | --- | --- | --- | --- |"]
+    for r in sorted(members, key=lambda r: r["record"]["seed"]):
+        episodes = len(r["eval"]["returns"])
+        lines.append(f"| racelab DQN seed {r['record']['seed']} (greedy) | CarRacing-v3 | "
+                     f"{greedy_score(r['eval']):.1f} ± {np.std(r['eval']['returns']):.1f} | {r['steps']} env steps, "
+                     f"{len(r['log'])} episodes | {episodes} episodes |")
+        lines.append(f"| racelab DQN seed {r['record']['seed']} (last {TRAINING_WINDOW} training episodes) | "
+                     f"CarRacing-v3 | {training_average(r):.1f} | {r['steps']} env steps | - |")
+    lines += [f"| {who} | {env} | {score} | {budget} | {evaluation} |" for who, env, score, budget, evaluation in
+              PUBLIC_CARRACING]
+    return lines + [""]
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures
+# ----------------------------------------------------------------------------------------------
+def figures(out: str | Path) -> dict[str, Path]:
+    """Draw the chapter's figures into ``out``; returns {name: path} of those drawn."""
+    out = Path(out)
+    all_runs = runs()
+    paths = {name: out / file for name, file in FIGURES.items()}
+    main = [r for r in all_runs if r["tag"] == ""]
+    plot_table3(main, paths["table3"])
+    _plot_curves(main, paths["curves"], "Table III's agents on TileRace-v0")
+    ablated = [r for r in all_runs if r["tag"] in CHAPTER04_ABLATIONS]
+    if ablated:
+        seeds = {r["record"]["seed"] for r in ablated}
+        _plot_curves(ablated + [r for r in main if r["algorithm"] == "dqn" and r["record"]["seed"] in seeds],
+                     paths["ablations"], "DQN and its ablations", by="tag")
+    return {k: v for k, v in paths.items() if v.exists()}
+
+
+def plot_table3(main: list[dict], path: Path | None = None):
+    """Table III as a figure: per agent, each seed's greedy held-out score (dots) and training average
+    (crosses), their means (bars), the paper's score (a dash) and the 900 bar. Returns the figure
+    when ``path`` is None (the notebook shows it)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, algorithm in enumerate(ALGORITHMS):
+        members = [r for r in main if r["algorithm"] == algorithm]
+        greedy = [s for s in (greedy_score(r["heldout"]) for r in members) if s is not None]
+        training = [training_average(r) for r in members]
+        if greedy:
+            ax.bar(i - 0.18, np.mean(greedy), 0.34, color="C0", alpha=0.5, label="greedy, held-out tracks" if i == 0 else None)
+            ax.plot([i - 0.18] * len(greedy), greedy, "o", color="C0")
+        if training:
+            ax.bar(i + 0.18, np.mean(training), 0.34, color="C1", alpha=0.5,
+                   label=f"training, last {TRAINING_WINDOW} episodes" if i == 0 else None)
+            ax.plot([i + 0.18] * len(training), training, "x", color="C1")
+        ax.hlines(PAPER_TABLE3[algorithm][0], i - 0.4, i + 0.4, colors="k", label="paper 003" if i == 0 else None)
+    ax.axhline(SOLVED, color="k", ls=":", lw=1, label=f"{SOLVED}: a lap within 20 s")
+    ax.set_xticks(range(len(ALGORITHMS)), [a.upper() for a in ALGORITHMS])
+    ax.set_ylabel("score (TileRace's tiles − 0.1 per frame)")
+    ax.set_title("Table III analog: one point per seed")
+    ax.legend(fontsize=7, loc="lower right")
+    if path is None:
+        return fig
+    save_figure(fig, path)
+
+
+def _plot_curves(chosen: list[dict], path: Path, title: str, by: str = "algorithm") -> None:
+    """Each run's training score, the mean of the last 100 episodes, against env steps; a colour per
+    ``by`` (algorithm or tag)."""
+    import matplotlib.pyplot as plt
+
+    if not chosen:
+        return
+    fig, ax = plt.subplots(figsize=(8, 4))
+    groups = sorted({r[by] for r in chosen})
+    for r in sorted(chosen, key=lambda r: r["name"]):
+        first = r is min((q for q in chosen if q[by] == r[by]), key=lambda q: q["name"])
+        ax.plot(*smoothed_returns(r, TRAINING_WINDOW), lw=1.0, color=f"C{groups.index(r[by])}",
+                label=(r[by] or "dqn") if first else None)
+    ax.axhline(SOLVED, color="k", ls=":", lw=1)
+    ax.set_title(f"{title}: training score, mean of the last {TRAINING_WINDOW} episodes")
+    ax.set_xlabel("env steps")
+    ax.legend(fontsize=8)
+    save_figure(fig, path)

@@ -1,0 +1,76 @@
+"""Chapter 04's report, built from small synthetic run directories (what `sweep chapter04` writes)."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import racelab.experiments.sweep as sweep_module
+from racelab import cli
+from racelab.experiments import chapter04
+
+
+def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None, final=None, env_id="racelab/TileRace-v0",
+              env_kwargs=None):
+    directory = root / "chapter04" / name
+    directory.mkdir(parents=True)
+    record = {"command": f"python -m racelab train {algorithm} ...", "commit": "abcdef123456", "wall_s": 600.0,
+              "algorithm": algorithm, "env_id": env_id, "env_kwargs": {"track": "generated", **(env_kwargs or {})},
+              "seed": seed, "steps": 10 * len(returns), "env_steps_per_s": 20.0, "first_lap_step": None,
+              "fastest_training_lap": None}
+    (directory / "model.json").write_text(json.dumps(record))
+    with open(directory / "log.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["env_step", "episode", "return", "length", "lap_completed", "lap_time_s", "wall_s"])
+        for k, value in enumerate(returns):
+            writer.writerow([10 * (k + 1), k, value, 10, "", "", k])
+    for file, values in (("eval_heldout.json", heldout), ("eval_on_carracing.json", carracing),
+                         ("eval.json", final or [0.0])):
+        if values is not None:
+            (directory / file).write_text(json.dumps({"returns": values, "episodes": [], "seed": 10_000}))
+
+
+@pytest.fixture
+def runs_dir(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    # dqn seeds reach 500 in training after 150 and 120 episodes, seed 2 never
+    write_run(tmp_path, "dqn_generated_s0", "dqn", 0, [0.0] * 100 + [1000.0] * 100, heldout=[910.0, 890.0],
+              carracing=[905.0])
+    write_run(tmp_path, "dqn_generated_s1", "dqn", 1, [0.0] * 70 + [1000.0] * 130, heldout=[700.0, 700.0])
+    write_run(tmp_path, "dqn_generated_s2", "dqn", 2, [100.0] * 200, heldout=[300.0])
+    write_run(tmp_path, "ppo_generated_s0", "ppo", 0, [50.0] * 50, heldout=[60.0])
+    write_run(tmp_path, "dqn_stack1_generated_s0", "dqn", 0, [20.0] * 120, heldout=[40.0, 60.0],
+              env_kwargs={"frame_stack": 1})
+    write_run(tmp_path, "dqn_carracingv3_generated_s0", "dqn", 0, [10.0] * 30, final=[100.0, 300.0],
+              env_id="racelab/CarRacingFrames-v0")
+    return tmp_path
+
+
+def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them(runs_dir):
+    runs = {r["name"]: r for r in chapter04.runs()}
+    assert runs["dqn_stack1_generated_s0"]["tag"] == "stack1" and runs["dqn_generated_s0"]["tag"] == ""
+    assert runs["dqn_carracingv3_generated_s0"]["tag"] == "carracingv3"
+    assert chapter04.greedy_score(runs["dqn_generated_s0"]["heldout"]) == 900.0
+    assert chapter04.training_average(runs["dqn_generated_s0"]) == 1000.0  # the last 100 episodes
+    assert chapter04.episodes_to_reach(runs["dqn_generated_s0"]) == 150  # mean of episodes 51-150 is 500
+    assert chapter04.episodes_to_reach(runs["dqn_generated_s2"]) is None
+    assert chapter04.episodes_to_reach(runs["ppo_generated_s0"]) is None  # fewer than 100 episodes
+    text = chapter04.report()
+    mean, std = np.mean([900.0, 700.0, 300.0]), np.std([900.0, 700.0, 300.0])
+    dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
+    assert f"{mean:.1f} ± {std:.1f} (3)" in dqn_row and "905, 4000, Stable" in dqn_row
+    assert "150, 120, never" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
+    assert "| sac | - |" in text and "850, 7000, Moderate" in text  # no sac run yet, the paper's row still there
+    assert "- dqn: 1 of 3 seeds (best 900.0, shortfall 0.0)" in text
+    assert "| stack1 | frame_stack=1 | 50.0 ± 0.0 (1) |" in text
+    assert "| racelab DQN seed 0 (greedy) | CarRacing-v3 | 200.0 ± 100.0 |" in text
+    assert "862.5 ± 97.3" in text and "4M timesteps" in text  # rl-baselines3-zoo's, with its budget
+    assert "Not recorded yet:" in text and "sac_generated_s0 (not run)" in text
+
+
+def test_report_command_prints_it_and_draws_the_figures(runs_dir, tmp_path, capsys):
+    assert cli.main(["report", "chapter04", "--figures", str(tmp_path / "figures")]) == 0
+    out = capsys.readouterr().out
+    assert "Table III analog" in out
+    for name in chapter04.FIGURES.values():
+        assert f"wrote {tmp_path / 'figures' / name}" in out and (tmp_path / "figures" / name).stat().st_size > 0
