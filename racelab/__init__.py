@@ -1,7 +1,8 @@
 """racelab: a 2D racing simulator with a Gymnasium API, for a course on RL in autonomous racing.
 
-Importing racelab registers the environment ids (`racelab.envs.setups.ENV_IDS`); the simulator itself
-is imported on the first `gymnasium.make`.
+Importing racelab registers the environment ids: `ENV_IDS`, racelab's simulator, and `EXTERNAL_IDS`,
+Gymnasium's CarRacing-v3 wrapped for chapter 04; the simulator itself is imported on the first
+`gymnasium.make`.
 """
 import gymnasium
 
@@ -12,9 +13,11 @@ ENV_IDS = {
     "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
     "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",
     "racelab/TileRace-v0": "racelab.envs.setups:make_tiles",
-    "racelab/CarRacingFrames-v0": "racelab.envs.carracing:make_carracing",  # needs requirements-box2d.txt
 }
+# Gymnasium's own CarRacing-v3 with paper 003's preprocessing: not racelab's simulator (no RaceEnv info),
+# and its Box2D is optional (requirements-box2d.txt).
+EXTERNAL_IDS = {"racelab/CarRacingFrames-v0": "racelab.envs.carracing:make_carracing"}
 
-for _id, _entry_point in ENV_IDS.items():
+for _id, _entry_point in {**ENV_IDS, **EXTERNAL_IDS}.items():
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry_point)

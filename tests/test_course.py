@@ -200,6 +200,13 @@ PLANTED_BUGS = {
                       "    edges = np.flatnonzero(free[1:] != free[:-1])\n    if edges.size == 0:\n        return 0, 0\n"
                       "    lengths = edges[1::2] - edges[::2]\n    k = len(lengths) - 1 - int(np.argmax(lengths[::-1]))\n"
                       "    return int(edges[::2][k]), int(edges[1::2][k])"},
+    4: {"td_target": "import torch\ndef td_target(reward, terminated, next_q_target, gamma):  # no (1 - d)\n"
+                     "    return reward + gamma * next_q_target.max(-1).values",
+        "epsilon_at": "def epsilon_at(n, start, end, decay):  # no floor\n    return start * decay ** n",
+        "stack_frames": "import numpy as np\ndef stack_frames(frames, k):  # zeros before the start, not the first frame\n"
+                        "    frames = np.asarray(frames)\n"
+                        "    padded = np.concatenate([np.zeros((k - 1, *frames.shape[1:]), frames.dtype), frames])\n"
+                        "    return np.stack([padded[t:t + k] for t in range(len(frames))])"},
     6: {"clipped_double_q_target": "import torch\ndef clipped_double_q_target(reward, terminated, q1_next, q2_next, gamma):"
                                    "  # no (1 - d)\n    return reward + gamma * torch.min(q1_next, q2_next)",
         "smoothed_target_action": "def smoothed_target_action(target_action, noise, noise_clip):  # the two clips swapped\n"
@@ -229,7 +236,7 @@ def _assert_planted_bugs_fail(rows, chapter):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("chapter", [0, 1, 2, 3, 6])
+@pytest.mark.parametrize("chapter", [0, 1, 2, 3, 4, 6])
 def test_planted_bugs_fail(tmp_path, chapter):
     rows = {r["name"]: r for r in grade(chapter, _notebook_with(tmp_path, list(PLANTED_BUGS[chapter].values())))}
     _assert_planted_bugs_fail(rows, chapter)

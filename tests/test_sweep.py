@@ -48,7 +48,10 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     names = {r.name for r in runs}
     assert {f"{a}_generated_s{s}" for a in ("dqn", "ppo", "sac") for s in (0, 1, 2)} <= names
     assert {f"dqn_{t}_generated_s{s}" for t in ("stack1", "notarget", "noearlystop", "carracingv3") for s in (0, 1)} <= names
-    assert len(runs) == 17 and {r.steps for r in runs} == {CHAPTER04_STEPS}
+    assert len(runs) == 17 and {r.steps for r in runs if r.tag != "carracingv3"} == {CHAPTER04_STEPS}
+    assert {r.steps for r in runs if r.tag == "carracingv3"} == {CHAPTER04_STEPS // 2}
+    assert {r.name for r in chapter04(1000)} == {f"{n}_1000steps" for n in names} - {
+        f"dqn_carracingv3_generated_s{s}_1000steps" for s in (0, 1)} | {f"dqn_carracingv3_generated_s{s}_500steps" for s in (0, 1)}
     by_name = {r.name: r for r in runs}
     dqn, sac = train_command("chapter04", by_name["dqn_generated_s0"]), train_command("chapter04", by_name["sac_generated_s0"])
     assert dqn[dqn.index("--update-every") + 1] == "4" and sac[sac.index("--update-every") + 1] == "4"

@@ -5,6 +5,7 @@ image Box) and SAC (the critics' encoder). An image observation is a uint8 Box o
 (k, H, W), the last k frames stacked (`gymnasium.wrappers.FrameStackObservation`).
 
 - `is_image`, `stack_shape` ........ which spaces are images, and their (k, H, W)
+- `stack_frames` .................... an episode's frames as the stacked observations an agent sees
 - `FrameReplayBuffer` ............... transitions of stacked frames, each frame stored once (uint8);
   a discrete action index (DQN) or a continuous action vector (SAC)
 - `PaperCNN` ........................ paper 003 §V-A's network: conv 8@7x7/4, pool, conv 16@3x3, pool,
@@ -31,6 +32,16 @@ def is_image(space: gym.Space) -> bool:
 def stack_shape(shape) -> tuple[int, int, int]:
     """(k, H, W) of an image observation; a single frame (H, W) is k = 1."""
     return (1, *shape) if len(shape) == 2 else tuple(shape)
+
+
+def stack_frames(frames: np.ndarray, k: int) -> np.ndarray:
+    """The observations of an episode whose frames are ``frames`` (T+1, H, W), the reset's first:
+    o_t = (f_{t−k+1}, ..., f_t), shape (T+1, k, H, W), oldest first, the first frame repeated where
+    t − k + 1 < 0. That is what `gymnasium.wrappers.FrameStackObservation` (``padding_type="reset"``,
+    its default) returns step by step, and what `FrameReplayBuffer` rebuilds from frames stored once."""
+    frames = np.asarray(frames)
+    index = np.clip(np.arange(len(frames))[:, None] + np.arange(1 - k, 1), 0, None)
+    return frames[index]
 
 
 class FrameReplayBuffer:

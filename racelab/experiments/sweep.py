@@ -208,7 +208,12 @@ def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
 
 # Chapter 04 (paper 003): DQN, PPO and SAC from TileRace-v0's frames, on a new generated track every
 # episode (as CarRacing draws one), greedy evaluation on held-out track seeds.
-CHAPTER04_STEPS = 200_000  # env steps (decisions of 3 frames) per run: 600,000 frames, about 800-1,500 episodes
+# The budget (README, "DQN from pixels"): env steps (decisions of 3 frames) per run, 900,000 frames. On one core
+# about 1.8 CPU-hours for DQN and 3.3 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
+# `--update-every 4`, resets of the generated tracks included). CarRacing-v3 costs about 3x TileRace's CPU per
+# frame (Box2D and pygame), so its DQN gets half the env steps: about 3.7 CPU-hours.
+CHAPTER04_STEPS = 300_000
+CARRACING_STEPS = CHAPTER04_STEPS // 2
 TILES_ID = "racelab/TileRace-v0"
 CARRACING_ID = "racelab/CarRacingFrames-v0"
 GENERATED_TRACK = "generated"
@@ -236,9 +241,9 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     """Paper 003's Table III on a CPU: DQN, PPO (discrete) and SAC (continuous) on TileRace-v0's frames x
     three seeds, each final model evaluated greedily on 20 held-out generated tracks (eval_heldout.json),
     on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
-    (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1); the same DQN on Gymnasium's
-    CarRacing-v3 (seeds 0 and 1, 50 evaluation episodes; needs requirements-box2d.txt). Every run the
-    same budget."""
+    (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
+    the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
+    episodes; needs requirements-box2d.txt)."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
                    env_kwargs=json.dumps({**CHAPTER04_ENVS[algorithm], **(change or {})}),
@@ -247,7 +252,7 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     main = [tiles(a, s) for s in (0, 1, 2) for a in ("dqn", "ppo", "sac")]
     ablations = [tiles("dqn", s, tag, change, options) for s in (0, 1)
                  for tag, (change, options) in CHAPTER04_ABLATIONS.items()]
-    carracing = [Run("dqn", GENERATED_TRACK, s, steps, env_id=CARRACING_ID, default_steps=CHAPTER04_STEPS,
+    carracing = [Run("dqn", GENERATED_TRACK, s, steps // 2, env_id=CARRACING_ID, default_steps=CARRACING_STEPS,
                      tag="carracingv3", env_kwargs=json.dumps({"max_negative_steps": 50}), options=UPDATE_EVERY,
                      eval_episodes=CARRACING_EVAL_EPISODES) for s in (0, 1)]
     # Seed by seed, so a sweep cut short still has every agent of Table III.

@@ -346,8 +346,9 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
     if not isinstance(meta, dict):
         raise ValueError(f"{source}: its metadata is not a dict")
     env_id, kwargs = meta.get("env_id"), meta.get("env_kwargs")
-    if not isinstance(env_id, str) or env_id not in racelab.ENV_IDS:
-        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(racelab.ENV_IDS)})")
+    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
+    if not isinstance(env_id, str) or env_id not in known:
+        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(known)})")
     if meta.get("algorithm") not in ALGORITHMS:
         raise ValueError(f"{source}: algorithm {meta.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):

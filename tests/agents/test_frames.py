@@ -179,3 +179,22 @@ def test_ppo_on_frames_is_the_same_run_for_a_seed_and_resumes_bit_for_bit(tmp_pa
     back = PPO.load(whole.save(tmp_path / "ppo.pt"))
     obs, _ = make_env().reset(seed=5)
     assert same(tensors(back.net), tensors(whole.net)) and back.act(obs, True) == whole.act(obs, True)
+
+
+def test_stack_frames_is_what_frame_stack_observation_returns_step_by_step():
+    import gymnasium as gym
+    from gymnasium.wrappers import FrameStackObservation
+
+    from racelab.agents.frames import stack_frames
+
+    env = FrameStackObservation(gym.make("racelab/TileRace-v0", frame_stack=1, discrete_actions=True, frame_skip=3), 3)
+    base = env.env  # the unstacked env underneath
+    obs, _ = env.reset(seed=0)
+    observations, frames = [obs], [obs[-1]]
+    for action in (3, 3, 1, 3, 2):
+        obs, *_ = env.step(action)
+        observations.append(obs)
+        frames.append(obs[-1])
+    assert base.observation_space.shape == (96, 96)
+    assert np.array_equal(stack_frames(np.array(frames), 3), np.array(observations))
+    assert np.array_equal(stack_frames(np.array(frames), 1)[:, 0], np.array(frames))
