@@ -171,12 +171,17 @@ def test_dqn_learns_cartpole():
     assert agent.n_episodes == len(history) and agent.n_updates == (3000 - 300) // 2
 
 
-def test_a_short_tile_race_run_is_the_same_run_for_the_same_seed_and_resumes_bit_for_bit(tmp_path):
-    config = DQNConfig(batch_size=8, buffer_size=500, learning_starts=60, target_update_every=25)
+@pytest.mark.parametrize("track, update_every", [("carracing", 1), ("generated", 4)])  # chapter 04's: both
+def test_a_short_tile_race_run_is_the_same_run_for_the_same_seed_and_resumes_bit_for_bit(tmp_path, track, update_every):
+    config = DQNConfig(batch_size=8, buffer_size=500, learning_starts=60, target_update_every=25,
+                       update_every=update_every)
     common = dict(config=config, total_steps=240, seed=3, progress=False, resume_every=50)
+
+    def tile_env():
+        return gym.make("racelab/TileRace-v0", **{**TILES, "track": track})
     whole, history = train(tile_env(), log_csv=tmp_path / "whole" / "log.csv", **common)
     again, _ = train(tile_env(), **common)
-    assert same(weights(whole), weights(again)) and whole.n_updates == 180
+    assert same(weights(whole), weights(again)) and whole.n_updates == 180 // update_every
     assert len(history) >= 3 and whole.buffer.n_main == 240
 
     class Crash(Exception):
