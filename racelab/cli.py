@@ -312,11 +312,13 @@ def cmd_train(args) -> int:
                                       replace=args.replace, env_kwargs=args.env_kwargs, **every, **config_from(args))
         print(json.dumps(record, indent=2))
         return 0
+    from racelab.envs import carracing
     from racelab.envs.generated_tracks import ENV_ID, GENERATED
+    from racelab.experiments.training import NEW_TRACK_IDS
     from racelab.sim.track import load_track
 
-    track = args.track or (GENERATED if args.env == ENV_ID else "silverstone1967")
-    if (args.env, track) != (ENV_ID, GENERATED):
+    track = args.track or (GENERATED if args.env in (ENV_ID, carracing.ENV_ID) else "silverstone1967")
+    if not (args.env in NEW_TRACK_IDS and track == GENERATED):
         load_track(track)  # an unknown track fails here, before the run directory is made
     config = config_from(args)
     record = train_run(args.algorithm, args.env, track, args.steps, args.seed, args.out, demos=args.demos,
@@ -392,7 +394,7 @@ def cmd_report(args) -> int:
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    if args.experiment in ("chapter05", "chapter06", "chapter07"):
+    if args.experiment in ("chapter04", "chapter05", "chapter06", "chapter07"):  # chapters with their own report module
         chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")
         print(chapter.report())
         if args.figures:
@@ -493,7 +495,8 @@ def build_parser() -> Parser:
     p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3, ppo, dqn or dreamer")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
-                   "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode")
+                   "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode (racelab/TileRace-v0 "
+                   "takes it too; racelab/CarRacingFrames-v0 only it)")
     p.add_argument("--steps", type=positive_int, default=100_000)
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--out", type=output_dir, help="run directory (model.pt, model.json, log.csv); an interrupted run "
@@ -555,7 +558,7 @@ def build_parser() -> Parser:
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--figures", type=output_dir, metavar="DIR",
                    help="also draw the figures (chapter08: Fig. 4, 5b and 6 analogs; chapter06: curves, cross-track, "
-                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter05: the 3x3 grids, curves, "
+                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter04: Table III, curves, ablations; chapter05: the 3x3 grids, curves, "
                    "trajectories, the reward hack; chapter07: curves against steps and minutes, cross-track, "
                    "sim-to-real, degradation, imagined lidar) into DIR")
     p.add_argument("--reward-hack", action="store_true",

@@ -19,7 +19,7 @@ from racelab.paths import DATA_DIR
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
 from racelab.experiments.reporting import ftg_rows as baseline_ftg_rows
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
-from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary
+from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
 
@@ -202,11 +202,6 @@ def _collapse(all_runs: list[dict]) -> list[str]:
         lines.append(f"| {r['name']} | {COLLAPSE_SETUPS[r['tag']]} | {'-' if saturation is None else _pct(saturation)} | "
                      f"{_pct(cell([evaluation])['completion'])} | {last:.1f} |")
     return lines + [""]
-
-
-def within(run: dict, steps: int) -> list[dict]:
-    """The run's training episodes that ended within its first ``steps`` env steps."""
-    return [row for row in run["log"] if int(row["env_step"]) <= steps]
 
 
 def _ablations(all_runs: list[dict]) -> list[str]:

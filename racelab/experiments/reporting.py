@@ -1,5 +1,5 @@
-"""What the chapters' reports share (`racelab.experiments.chapter05`, `chapter06`, `chapter07` and the
-chapter 08 report in `racelab.experiments.sweep`): reading a sweep's run directories and their
+"""What the chapters' reports share (`racelab.experiments.chapter04`, `chapter05`, `chapter06`, `chapter07`
+and the chapter 08 report in `racelab.experiments.sweep`): reading a sweep's run directories and their
 evaluations, the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
 baseline table, percentages and lap times as text, learning curves and saving figures."""
 from __future__ import annotations
@@ -104,10 +104,16 @@ def ftg_cell(row: dict | None, progress: bool = False) -> str:
     return f"{percent(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
+def within(run: dict, steps: int) -> list[dict]:
+    """The run's training episodes that ended within its first ``steps`` env steps."""
+    return [row for row in run["log"] if int(row["env_step"]) <= steps]
+
+
 def save_figure(fig, path: Path) -> None:
     """Write ``fig`` to ``path`` (its folder made if needed) and close it."""
     import matplotlib.pyplot as plt
 
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)

@@ -35,7 +35,7 @@ import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
 from racelab.atomic import remove_temporaries, write_json
-from racelab.envs import generated_tracks
+from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
@@ -62,6 +62,8 @@ SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000
+# The ids whose track may be "generated", a new track every episode: the generator's, and CarRacing-v3's own.
+NEW_TRACK_IDS = (*generated_tracks.GENERATOR_IDS, carracing.ENV_ID)
 
 
 def env_arguments(algorithm: str, track: str, extra: dict | None = None) -> dict:
@@ -309,8 +311,8 @@ def resume_run(out: str | Path, progress: bool = True, resume_every: int = RESUM
 # ----------------------------------------------------------------------------------------------
 def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", env_id: str | None = None) -> None:
     """The env keyword arguments a checkpoint records, within `RaceEnv`'s own bounds
-    (`racelab.envs.env.validate_env_kwargs`) and, for `generated_tracks.ENV_ID` (``env_id``),
-    the track generator's (`generated_tracks.validate_generator_kwargs`); a reference line of at
+    (`racelab.envs.env.validate_env_kwargs`) and, for the ids of `generated_tracks.GENERATOR_IDS`
+    (``env_id``), the track generator's (`generated_tracks.validate_generator_kwargs`); a reference line of at
     most `MAX_LINE_POINTS` points, before it is turned into an array (a stranger's file could
     hold millions)."""
     from racelab.envs.env import validate_env_kwargs
@@ -320,9 +322,9 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
         raise ValueError(f"{source}: {field}.reference_line must be a list of at most {MAX_LINE_POINTS} [x, y] "
                          "points")
     generator = sorted(set(kwargs) & set(generated_tracks.ARGUMENTS))
-    if generator and env_id != generated_tracks.ENV_ID:
-        raise ValueError(f"{source}: {field} {', '.join(generator)} are arguments of {generated_tracks.ENV_ID} only"
-                         + (f", not of {env_id}" if env_id else ""))
+    if generator and env_id not in generated_tracks.GENERATOR_IDS:
+        raise ValueError(f"{source}: {field} {', '.join(generator)} are arguments of "
+                         f"{' and '.join(generated_tracks.GENERATOR_IDS)} only" + (f", not of {env_id}" if env_id else ""))
     try:
         for name, check in SETUP_ARGUMENTS.items():
             if name in kwargs:
@@ -339,19 +341,20 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
 
     The id must be a registered ``racelab/`` id (``gym.make("module:Env-v0")`` would import
     ``module``); the keyword arguments only `ENV_KWARGS`, within the env's bounds; the
-    track a shipped name (or, for `generated_tracks.ENV_ID`, "generated"), unless the user
+    track a shipped name (or, for `NEW_TRACK_IDS`, "generated"), unless the user
     passes ``track`` (a name or a path they trust)."""
     if not isinstance(meta, dict):
         raise ValueError(f"{source}: its metadata is not a dict")
     env_id, kwargs = meta.get("env_id"), meta.get("env_kwargs")
-    if not isinstance(env_id, str) or env_id not in racelab.ENV_IDS:
-        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(racelab.ENV_IDS)})")
+    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
+    if not isinstance(env_id, str) or env_id not in known:
+        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(known)})")
     if meta.get("algorithm") not in ALGORITHMS:
         raise ValueError(f"{source}: algorithm {meta.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):
         raise ValueError(f"{source}: env_kwargs must be a dict with keys among {ENV_KWARGS} (what racelab train "
                          f"records), got {sorted(kwargs) if isinstance(kwargs, dict) else kwargs!r}")
-    shipped = track_names() + ([generated_tracks.GENERATED] if env_id == generated_tracks.ENV_ID else [])
+    shipped = track_names() + ([generated_tracks.GENERATED] if env_id in NEW_TRACK_IDS else [])
     if track is not None:
         kwargs = {**kwargs, "track": str(track)}
     elif kwargs.get("track") not in shipped:
@@ -417,7 +420,7 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     generated = kwargs["track"] == generated_tracks.GENERATED
     result = summarise(kwargs["track"] if generated else load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
     if generated:  # each episode's own track
-        result["track_seeds"] = [r.info["track_seed"] for r in runs]
+        result["track_seeds"] = [r.info.get("track_seed") for r in runs]  # None: CarRacing's own tracks
     result["checkpoint"] = repo_relative(checkpoint)
     result["seed"] = seed  # episode k is reset with seed + k
     if env_kwargs:
