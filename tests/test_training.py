@@ -233,3 +233,33 @@ def test_ppo_and_sac_train_on_tile_race_frames_from_the_command_line_and_evaluat
         assert not (out / "in_progress").exists()
         first, again = (evaluate_checkpoint(out / "model.pt", episodes=1)["returns"][0] for _ in range(2))
         assert np.isfinite(first) and first == again  # deterministic policy, seeded episodes
+
+
+def test_a_run_records_the_commit_it_started_from_not_one_checked_out_later(tmp_path, monkeypatch):
+    import racelab.agents.sac as sac
+    from racelab.experiments import provenance
+
+    head = {"now": "started"}
+    monkeypatch.setattr(provenance.subprocess, "run", lambda cmd, **kw: subprocess_result(
+        head["now"] if cmd[:2] == ["git", "rev-parse"] else ""))
+    fake_training(monkeypatch, laps=[None])
+    train = sac.train
+
+    def check_out_another_commit_while_training(*args, **kwargs):
+        head["now"] = "checked out later"
+        return train(*args, **kwargs)
+
+    monkeypatch.setattr(sac, "train", check_out_another_commit_while_training)
+    provenance.git_commit.cache_clear()
+    try:
+        record = train_run("sac", "racelab/SparseRace-v0", "silverstone1967", steps=100, seed=0, out=tmp_path / "run",
+                           progress=False)
+    finally:
+        provenance.git_commit.cache_clear()
+    assert record["commit"] == "started"
+
+
+def subprocess_result(stdout: str):
+    import subprocess
+
+    return subprocess.CompletedProcess([], 0, stdout=stdout, stderr="")

@@ -71,7 +71,7 @@ import gymnasium as gym
 import numpy as np
 
 from racelab.atomic import remove_temporaries, write_json, write_text
-from racelab.experiments.provenance import provenance
+from racelab.experiments.provenance import git_commit, provenance
 from racelab.experiments.training import (IN_PROGRESS, RESUME_EVERY, RESUME_FILE, RUN_FILE, agent_config,
                                           check_recorded_env_kwargs, check_run_directory, commit, in_progress_config,
                                           run_config)
@@ -183,6 +183,7 @@ def train_curriculum_run(curriculum: str, steps: int, seed: int, out: str | Path
                          resume_every: int = RESUME_EVERY, env_kwargs: dict | None = None, **config) -> dict:
     """Train ``curriculum`` for ``steps`` env steps into ``out`` (see the module docstring); returns
     the model.json record. ``config``: `PPOConfig` fields. Running it again continues a run cut short."""
+    git_commit()  # the code this process runs (`provenance.git_commit`)
     stages = curriculum_stages(curriculum)
     check_setup(algorithm, env_id, env_kwargs)
     ppo_config = agent_config(algorithm, config)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import platform
 import subprocess
 import sys
@@ -10,7 +11,10 @@ from pathlib import Path
 from racelab.paths import REPO_DIR
 
 
+@functools.cache
 def git_commit() -> str:
+    """The checked-out commit when first asked in this process (a training command asks as it starts: a
+    run records the code it imported, not a commit checked out while it trained)."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_DIR, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):

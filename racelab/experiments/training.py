@@ -40,7 +40,7 @@ from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR, repo_relative
-from racelab.experiments.provenance import provenance
+from racelab.experiments.provenance import git_commit, provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
@@ -228,6 +228,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     """Train one run into ``out`` (see the module docstring); returns its model.json record.
     ``env_kwargs``: env arguments beyond the track (validated before anything is written). With
     `generated_tracks.ENV_ID` the track must be "generated" (a new track every episode)."""
+    git_commit()  # the code this process runs, before a long run gives anyone time to check out another
     agent_settings = agent_config(algorithm, config)
     if env_id == generated_tracks.ENV_ID and track != generated_tracks.GENERATED:
         raise ValueError(f"{env_id} trains on a new generated track every episode: give --track "
