@@ -98,6 +98,8 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     monkeypatch.setattr(chapter06, "FTG_LABELS", {**baselines, tmp_path / "FTG slow.json": "FTG slow"})
     monkeypatch.setattr(chapter06, "MAIN_FTGS", tuple(baselines))
     monkeypatch.setattr(chapter06, "SLOW_FTGS", (tmp_path / "FTG tuned.json", tmp_path / "FTG slow.json"))
+    monkeypatch.setattr(chapter06, "LIMITED_BASELINE", tmp_path / "FTG limited.json")
+    monkeypatch.setattr(chapter06, "SLOW_BASELINE", tmp_path / "FTG slow.json")
     (tmp_path / "FTG slow.json").write_text(json.dumps({"rows": [
         {"track": t, "controller": "ftg", "completion_rate": 1.0, "mean_lap_time_s": 30.0, "mean_progress": 1.0}
         for t in PAPER001_TRACKS]}))
@@ -135,4 +137,6 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     monkeypatch.setattr(chapter06, "_plot_td3_vs_ftg", lambda main, path: None)  # it drives real checkpoints
     paths = chapter06.figures(tmp_path / "figures")
     assert {"curves", "cross_track", "collapse", "ablations"} <= set(paths) and all(p.stat().st_size > 1000 for p in paths.values())
+    assert {f"curves_{SLOW_TAG}", f"cross_track_{SLOW_TAG}"} <= set(paths)  # the 3 m/s grid's own figures
+    assert paths[f"cross_track_{SLOW_TAG}"].name == f"chapter06_cross_track_{SLOW_TAG}.png"
     assert np.isclose(chapter06.standstill_share(chapter06.runs()[0]), 1 / 3)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments.reporting import read_json, save_figure, smoothed
+from racelab.experiments.reporting import budget_lines, read_json, save_figure, smoothed
 from racelab.experiments.sweep import CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
 
 EXPERIMENT = "chapter04"
@@ -98,18 +98,8 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    return "\n".join(lines + _budget(all_runs) + _table3(all_runs) + _solved(all_runs) + _ablations(all_runs)
+    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _solved(all_runs) + _ablations(all_runs)
                      + _carracing(all_runs))
-
-
-def _budget(all_runs: list[dict]) -> list[str]:
-    lines = ["## Budget", "", "| run | env steps | episodes | wall (min) | env steps/s | commit |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for r in all_runs:
-        rec = r["record"]
-        lines.append(f"| {r['name']} | {rec['steps']} | {len(r['log'])} | {rec['wall_s'] / 60:.1f} | "
-                     f"{rec['env_steps_per_s']} | {rec.get('commit', '?')[:8]} |")
-    return lines + [""]
 
 
 def _table3(all_runs: list[dict]) -> list[str]:

@@ -29,7 +29,7 @@ import numpy as np
 
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
-from racelab.experiments.reporting import cell, percent, read_json, save_figure, smoothed
+from racelab.experiments.reporting import budget_lines, cell, percent, read_json, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, DEEPRACER_ID, PAPER002_MODES, PAPER002_TRACKS, recorded_runs,
                                        unrecorded_runs)
 from racelab.paths import DATA_DIR
@@ -135,23 +135,12 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    lines += _budget(all_runs) + _switches(all_runs)
+    lines += budget_lines(all_runs, {"curriculum": lambda r: r["curriculum"], "seed": lambda r: r["record"]["seed"]})
+    lines += _switches(all_runs)
     for name in curricula(all_runs):
         lines += _grid(name, [r for r in all_runs if r["curriculum"] == name])
     lines += _differences(all_runs) + _hazards(all_runs) + reward_hack_table(read_json(REWARD_HACK), all_runs)
     return "\n".join(lines)
-
-
-def _budget(all_runs: list[dict]) -> list[str]:
-    lines = ["## Budget", "", "| run | curriculum | seed | env steps | wall (min) | env steps/s | training episodes "
-             "| first training lap (step) | commit |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for r in all_runs:
-        rec = r["record"]
-        first = rec.get("first_lap_step")
-        lines.append(f"| {r['name']} | {r['curriculum']} | {rec['seed']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | "
-                     f"{rec['env_steps_per_s']} | {rec.get('episodes', len(r['log']))} | "
-                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
-    return lines + [""]
 
 
 def _switches(all_runs: list[dict]) -> list[str]:

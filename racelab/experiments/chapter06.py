@@ -31,9 +31,12 @@ FTG_LABELS = {BASELINE: "FTG (chapter 03, 4 m/s)", LIMITED_BASELINE: f"FTG at {S
               SLOW_BASELINE: f"FTG at {SLOW_LIMIT_MPS:g} m/s"}
 MAIN_FTGS = (BASELINE, LIMITED_BASELINE)  # the Follow the Gaps beside each grid: chapter 03's and the same limit's
 SLOW_FTGS = (BASELINE, SLOW_BASELINE)
-FIGURES = {"curves": "chapter06_learning_curves.png", "cross_track": "chapter06_cross_track.png",
-           "trajectories": "chapter06_td3_vs_ftg.png", "collapse": "chapter06_collapse.png",
-           "ablations": "chapter06_ablations.png"}
+# The figures of each speed limit's grid (the 3 m/s one's names and files end in _3mps), then the studies'.
+GRID_FIGURES = {"curves": "chapter06_learning_curves", "cross_track": "chapter06_cross_track",
+                "trajectories": "chapter06_td3_vs_ftg"}
+GRID_SUFFIXES = ("", f"_{SLOW_TAG}")
+FIGURES = {**{name + suffix: f"{stem}{suffix}.png" for suffix in GRID_SUFFIXES for name, stem in GRID_FIGURES.items()},
+           "collapse": "chapter06_collapse.png", "ablations": "chapter06_ablations.png"}
 # What paper 001 reports (Sec. 7 and 8.2), beside our numbers.
 PAPER_FINDINGS = (
     "TD3 beat Follow the Gap only on Columbia; FTG failed Austria.",
@@ -59,6 +62,12 @@ def runs() -> list[dict]:
     """The recorded runs, each with its variant tag ("" for the main grid) and its cross-track
     evaluations ``cross[track]`` (None where missing)."""
     return read_runs(EXPERIMENT, VARIANT_TAGS, PAPER001_TRACKS)
+
+
+def grid_of(all_runs: list[dict], tag: str) -> list[dict]:
+    """The runs of one speed limit's grid, chapter 06's own (tag "") or the 3 m/s one (`SLOW_TAG`),
+    without the many-track agent."""
+    return [r for r in all_runs if r["tag"] == tag and r["track"] != GENERATED]
 
 
 def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
@@ -93,9 +102,8 @@ def standstill_share(run: dict) -> float:
 # ----------------------------------------------------------------------------------------------
 def report() -> str:
     all_runs = runs()
-    main = [r for r in all_runs if r["tag"] == "" and r["track"] != GENERATED]
+    main, slow = grid_of(all_runs, ""), grid_of(all_runs, SLOW_TAG)
     unlimited = [r for r in all_runs if r["tag"] == UNLIMITED]
-    slow = [r for r in all_runs if r["tag"] == SLOW_TAG]
     lines = [f"# Chapter 06: TD3 on lidar against Follow the Gap ({len(all_runs)} recorded runs)", "",
              f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
              f"tagged {SLOW_TAG} are limited to {SLOW_LIMIT_MPS:g} m/s, those tagged {UNLIMITED} drive paper 001's "
@@ -235,21 +243,26 @@ def _ablations(all_runs: list[dict]) -> list[str]:
 # Figures
 # ----------------------------------------------------------------------------------------------
 def figures(out: str | Path) -> dict[str, Path]:
-    """Draw the chapter's figures into ``out``; returns {name: path}."""
+    """Draw the chapter's figures into ``out``; returns {name: path}. The learning curves, the
+    cross-track heat map and the TD3-against-FTG laps are drawn for each speed limit's grid
+    (`GRID_SUFFIXES`), beside Follow the Gap under the same limit."""
     out = Path(out)
     all_runs = runs()
-    main = [r for r in all_runs if r["tag"] == "" and r["track"] != GENERATED]
     paths = {name: out / file for name, file in FIGURES.items()}
-    _plot_curves(main, paths["curves"])
-    _plot_cross_track(main, paths["cross_track"])
+    main, slow = grid_of(all_runs, ""), grid_of(all_runs, SLOW_TAG)
+    for suffix, grid, limit, baseline in zip(GRID_SUFFIXES, (main, slow), (SPEED_LIMIT_MPS, SLOW_LIMIT_MPS),
+                                             (LIMITED_BASELINE, SLOW_BASELINE)):
+        if grid:
+            _plot_curves(grid, paths["curves" + suffix], f"TD3 on its training track ({limit:g} m/s)")
+            _plot_cross_track(grid, paths["cross_track" + suffix], baseline)
+            _plot_td3_vs_ftg(grid, paths["trajectories" + suffix])
     _plot_collapse([r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS], paths["collapse"])
     _plot_ablations([r for r in all_runs if r["tag"] in CHAPTER06_ABLATIONS
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
-    _plot_td3_vs_ftg(main, paths["trajectories"])
     return {k: v for k, v in paths.items() if v.exists()}
 
 
-def _plot_curves(main: list[dict], path: Path) -> None:
+def _plot_curves(main: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
@@ -262,26 +275,28 @@ def _plot_curves(main: list[dict], path: Path) -> None:
         ax.set_ylabel("episode return (20-episode mean)")
         if runs_on:
             ax.legend(fontsize=8)
-    fig.suptitle("TD3 on its training track")
+    fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
 
 
-def _plot_cross_track(main: list[dict], path: Path) -> None:
+def _plot_cross_track(main: list[dict], path: Path, baseline: Path) -> None:
+    """The cross-track table as a heat map, Follow the Gap's row from the baseline table at ``baseline``."""
     import matplotlib.pyplot as plt
 
-    table, ftg = cross_track(main, PAPER001_TRACKS), ftg_rows()
+    table, ftg = cross_track(main, PAPER001_TRACKS), ftg_rows(baseline)
     rows = [t for t in PAPER001_TRACKS if any((t, e) in table for e in PAPER001_TRACKS)]
     grid = np.array([[table[(a, b)]["progress"] if (a, b) in table else np.nan for b in PAPER001_TRACKS] for a in rows]
                     + [[min(ftg[b]["mean_progress"], 1.0) if b in ftg else np.nan for b in PAPER001_TRACKS]])
-    labels = [f"TD3 {t}" for t in rows] + ["FTG"]
+    labels = [f"TD3 {t}" for t in rows] + [FTG_LABELS[baseline]]
     fig, ax = plt.subplots(figsize=(7, 1.0 + 0.8 * len(labels)))
     image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
     for i, a in enumerate(rows + ["ftg"]):
         for j, b in enumerate(PAPER001_TRACKS):
             if a == "ftg":
                 c = ftg.get(b)
-                text = "" if c is None else f"{_pct(c['completion_rate'])}\n{c['mean_lap_time_s']:.1f} s"
+                lap = None if c is None else c["mean_lap_time_s"]
+                text = "" if c is None else _pct(c["completion_rate"]) + ("" if lap is None else f"\n{lap:.1f} s")
             else:
                 c = table.get((a, b))
                 text = "" if c is None else _pct(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else "")

@@ -33,15 +33,19 @@ def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:
     return found
 
 
-def budget_lines(all_runs: list[dict]) -> list[str]:
-    """A Markdown table of each run's budget: env steps, wall time, speed, first training lap, commit."""
-    lines = ["## Budget", "", "| run | env steps | wall (min) | env steps/s | first training lap (step) | commit |",
-             "| --- | --- | --- | --- | --- | --- |"]
+def budget_lines(all_runs: list[dict], extra: dict | None = None) -> list[str]:
+    """A Markdown table of each run's budget: env steps, wall time, speed, training episodes, first
+    training lap, commit; ``extra`` {header: function of the run} adds columns after the run's name."""
+    extra = extra or {}
+    lines = ["## Budget", "", "| run | " + "".join(f"{h} | " for h in extra) + "env steps | wall (min) | env steps/s | "
+             "training episodes | first training lap (step) | commit |", "| --- |" + " --- |" * (6 + len(extra))]
     for r in all_runs:
         rec = r["record"]
         first = rec.get("first_lap_step")
-        lines.append(f"| {r['name']} | {rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
-                     f"{'never' if first is None else first} | {rec.get('commit', '?')[:8]} |")
+        lines.append(f"| {r['name']} | " + "".join(f"{column(r)} | " for column in extra.values())
+                     + f"{rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
+                     f"{rec.get('episodes', len(r['log']))} | {'never' if first is None else first} | "
+                     f"{rec.get('commit', '?')[:8]} |")
     return lines + [""]
 
 
