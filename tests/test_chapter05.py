@@ -14,13 +14,14 @@ from racelab.experiments.curriculum import stage_converged
 from racelab.experiments.sweep import PAPER002_MODES, PAPER002_TRACKS
 
 
-def fake_run(root, name, curriculum, seed, laps, progress=0.5, switches=((5000, "budget"), (9000, "converged"))):
+def fake_run(root, name, curriculum, seed, laps, progress=0.5, switches=((5000, "budget"), (9000, "converged")),
+             steps=20000):
     """A recorded chapter05 run: model.json, log.csv, curriculum.json and 5 evaluation episodes per
     cell of the grid; ``laps[(mode, track)]`` = (episodes lapped of 5, lap time) where it laps."""
     directory = root / name
     directory.mkdir(parents=True)
     record = {"algorithm": "ppo", "env_id": "racelab/DeepRacer-v0", "curriculum": curriculum, "seed": seed,
-              "env_kwargs": {"discrete_actions": True, "track": "new_york", "mode": "time_trial"}, "steps": 20000,
+              "env_kwargs": {"discrete_actions": True, "track": "new_york", "mode": "time_trial"}, "steps": steps,
               "wall_s": 1200.0, "env_steps_per_s": 16.7, "commit": "abcdef123456", "command": "x", "episodes": 30,
               "first_lap_step": 4000}
     (directory / "model.json").write_text(json.dumps(record))
@@ -88,6 +89,28 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
     assert "Not measured yet: python -m racelab report chapter05 --reward-hack" in text
     paths = chapter05.figures(tmp_path / "figures")  # no model.pt: no trajectories, no hack file: no hack figure
     assert set(paths) == {"grid", "curves"} and all(p.stat().st_size > 1000 for p in paths.values())
+
+
+def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(chapter05, "REWARD_HACK", tmp_path / "missing.json")
+    root, ny = tmp_path / "chapter05", ("time_trial", "new_york")
+    fake_run(root, "ppo_paper_s0", "paper", 0, {})
+    fake_run(root, "ppo_hazards_s0", "hazards", 0, {})
+    fake_run(root, "ppo_paper_s0_60000steps", "paper", 0, {ny: (5, 36.0)}, steps=60000)
+    fake_run(root, "ppo_hazards_s0_60000steps", "hazards", 0, {ny: (2, 40.0)}, steps=60000)
+    assert chapter05.groups(chapter05.runs()) == ["paper", "hazards", "paper, 60k steps", "hazards, 60k steps"]
+    text = chapter05.report()
+    long = text.split("curriculum `paper, 60k steps`")[1].split("## ")[0]
+    assert _row(long, "| time_trial | new_york |").startswith("| time_trial | new_york | 1 | 100 % | 100 % | 36.00 |")
+    short = text.split("curriculum `paper` ")[1].split("## ")[0]
+    assert _row(short, "| time_trial | new_york |").startswith("| time_trial | new_york | 1 | 0 % |")  # not mixed
+    # hazards against paper once per budget: 0 - 0 at 20k; at 60k 2/5 - 5/5, progress (2 + 3 * 0.5) / 5 - 1
+    at_60k = text.split("future work), 60000 steps")[1].split("## ")[0]
+    assert "| time_trial | new_york | -60 points | -30 points |" in at_60k
+    assert "future work), 20000 steps" in text
+    assert chapter05._panels(chapter05.runs()).shape == (2, 2)
+    assert set(chapter05.figures(tmp_path / "figures")) == {"grid", "curves"}
 
 
 def test_the_reward_hack_section_reads_the_measurement(tmp_path, monkeypatch):

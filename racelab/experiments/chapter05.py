@@ -30,8 +30,8 @@ import numpy as np
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
 from racelab.experiments.reporting import budget_lines, cell, percent, read_json, save_figure, smoothed
-from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, DEEPRACER_ID, PAPER002_MODES, PAPER002_TRACKS, recorded_runs,
-                                       unrecorded_runs)
+from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
+                                       PAPER002_MODES, PAPER002_TRACKS, recorded_runs, unrecorded_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
@@ -70,6 +70,7 @@ def runs() -> list[dict]:
     for run in recorded_runs(EXPERIMENT):
         directory = run["directory"]
         run["curriculum"] = run["record"].get("curriculum")
+        run["group"] = group_name(run["curriculum"], run["record"]["steps"])
         run["stages"] = (read_json(directory / CURRICULUM_FILE) or {"stages": []})["stages"]
         run["grid"] = {(m, t): read_json(directory / f"eval_{m}_on_{t}.json") for m in PAPER002_MODES
                        for t in PAPER002_TRACKS}
@@ -77,10 +78,22 @@ def runs() -> list[dict]:
     return found
 
 
-def curricula(all_runs: list[dict]) -> list[str]:
-    """The curricula recorded, in the sweep's order."""
-    known = [c for c in CHAPTER05_CURRICULA if any(r["curriculum"] == c for r in all_runs)]
-    return known + sorted({r["curriculum"] for r in all_runs} - set(known))
+def group_name(curriculum: str, steps: int) -> str:
+    """The name a curriculum's runs at one budget share: the curriculum at paper 002's 20k steps, else
+    with the budget, e.g. "paper, 60k steps"."""
+    return curriculum if steps == CHAPTER05_STEPS else f"{curriculum}, {steps // 1000}k steps"
+
+
+def groups(all_runs: list[dict]) -> list[str]:
+    """The groups recorded (a curriculum at a budget), by budget, then in the sweep's order of curricula."""
+    order = {c: k for k, c in enumerate(CHAPTER05_CURRICULA)}
+    keys = {(r["record"]["steps"], order.get(r["curriculum"], len(order)), r["curriculum"]) for r in all_runs}
+    return [group_name(c, steps) for steps, _, c in sorted(keys)]
+
+
+def members(all_runs: list[dict], group: str) -> list[dict]:
+    """The runs of one group, by seed."""
+    return sorted((r for r in all_runs if r["group"] == group), key=lambda r: r["record"]["seed"])
 
 
 def seed_cells(members: list[dict], mode: str, track: str) -> list[dict]:
@@ -137,8 +150,8 @@ def report() -> str:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += budget_lines(all_runs, {"curriculum": lambda r: r["curriculum"], "seed": lambda r: r["record"]["seed"]})
     lines += _switches(all_runs)
-    for name in curricula(all_runs):
-        lines += _grid(name, [r for r in all_runs if r["curriculum"] == name])
+    for name in groups(all_runs):
+        lines += _grid(name, members(all_runs, name))
     lines += _differences(all_runs) + _hazards(all_runs) + reward_hack_table(read_json(REWARD_HACK), all_runs)
     return "\n".join(lines)
 
@@ -156,9 +169,9 @@ def _switches(all_runs: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def _grid(name: str, members: list[dict]) -> list[str]:
-    table = grid_table(members)
-    seeds = ", ".join(str(r["record"]["seed"]) for r in sorted(members, key=lambda r: r["record"]["seed"]))
+def _grid(name: str, chosen: list[dict]) -> list[str]:
+    table = grid_table(chosen)
+    seeds = ", ".join(str(r["record"]["seed"]) for r in chosen)
     lines = [f"## The 3x3 grid: curriculum `{name}` (seeds {seeds})", "",
              "| mode | track | seeds | completion | progress | lap time (s) | paper 002 (§5, Fig. 4): completion / "
              "progress / lap (s) |", "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -179,8 +192,8 @@ def _order(times: dict[str, float]) -> str:
 def _differences(all_runs: list[dict]) -> list[str]:
     """Where ours differ from paper 002, in words computed from the tables."""
     lines = ["## Against paper 002", ""]
-    for name in curricula(all_runs):
-        table = grid_table([r for r in all_runs if r["curriculum"] == name])
+    for name in groups(all_runs):
+        table = grid_table(members(all_runs, name))
         laps = {t: table[("time_trial", t)]["lap_time_s"] for t in PAPER002_TRACKS
                 if ("time_trial", t) in table and table[("time_trial", t)]["lap_time_s"] is not None}
         trial = [(t, table[("time_trial", t)]["completion"]) for t in PAPER002_TRACKS if ("time_trial", t) in table]
@@ -212,19 +225,24 @@ def _differences(all_runs: list[dict]) -> list[str]:
 
 
 def _hazards(all_runs: list[dict]) -> list[str]:
-    """The hazards curriculum (paper 002's future work) against the paper curriculum, in the obstacle and bot rows."""
-    tables = {c: grid_table([r for r in all_runs if r["curriculum"] == c]) for c in ("paper", "hazards")}
-    if not all(tables.values()):
-        return []
-    lines = ["## Obstacles and bots in the curriculum (paper 002's future work)", "",
-             "Difference of the means, `hazards` minus `paper` (completion, progress), against the seeds' spread "
-             "(the larger of the two std).", "", "| mode | track | completion | progress |", "| --- | --- | --- | --- |"]
-    for mode in PAPER002_MODES:
-        for track in PAPER002_TRACKS:
-            a, b = tables["hazards"].get((mode, track)), tables["paper"].get((mode, track))
-            if a and b:
-                lines.append(f"| {mode} | {track} | {_change(a, b, 'completion')} | {_change(a, b, 'progress')} |")
-    return lines + [""]
+    """The hazards curriculum (paper 002's future work) against the paper curriculum at each budget
+    both have, in every row of the grid."""
+    lines = []
+    for steps in sorted({r["record"]["steps"] for r in all_runs}):
+        tables = {c: grid_table(members(all_runs, group_name(c, steps))) for c in ("paper", "hazards")}
+        if not all(tables.values()):
+            continue
+        lines += [f"## Obstacles and bots in the curriculum (paper 002's future work), {steps} steps", "",
+                  "Difference of the means, `hazards` minus `paper` (completion, progress), against the seeds' "
+                  "spread (the larger of the two std).", "", "| mode | track | completion | progress |",
+                  "| --- | --- | --- | --- |"]
+        for mode in PAPER002_MODES:
+            for track in PAPER002_TRACKS:
+                a, b = tables["hazards"].get((mode, track)), tables["paper"].get((mode, track))
+                if a and b:
+                    lines.append(f"| {mode} | {track} | {_change(a, b, 'completion')} | {_change(a, b, 'progress')} |")
+        lines.append("")
+    return lines
 
 
 def _change(a: dict, b: dict, key: str) -> str:
@@ -343,16 +361,31 @@ def figures(out: str | Path, trajectories: bool = True) -> dict[str, Path]:
     return {k: v for k, v in paths.items() if v.exists()}
 
 
+def _panels(all_runs: list[dict]) -> np.ndarray | None:
+    """The figures' layout: a row per budget, a column per curriculum, each the group's name ("" for
+    none recorded); None without runs."""
+    names = groups(all_runs)
+    if not names:
+        return None
+    budgets = sorted({r["record"]["steps"] for r in all_runs})
+    chosen = list(dict.fromkeys(r["curriculum"] for r in sorted(all_runs, key=lambda r: names.index(r["group"]))))
+    return np.array([[group_name(c, b) if group_name(c, b) in names else "" for c in chosen] for b in budgets],
+                    dtype=object)
+
+
 def _plot_grid(all_runs: list[dict], path: Path) -> None:
     """Per curriculum, the 3x3 table as a heat map: colour the mean progress, text the completion and lap."""
     import matplotlib.pyplot as plt
 
-    names = curricula(all_runs)
-    if not names:
+    panels = _panels(all_runs)
+    if panels is None:
         return
-    fig, axes = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4.2), squeeze=False)
-    for ax, name in zip(axes[0], names):
-        table = grid_table([r for r in all_runs if r["curriculum"] == name])
+    fig, axes = plt.subplots(*panels.shape, figsize=(5.2 * panels.shape[1], 4.2 * panels.shape[0]), squeeze=False)
+    for ax, name in zip(axes.flat, panels.flat):
+        if not name:
+            ax.axis("off")
+            continue
+        table = grid_table(members(all_runs, name))
         grid = np.array([[table[(m, t)]["progress"] if (m, t) in table else np.nan for t in PAPER002_TRACKS]
                          for m in PAPER002_MODES])
         image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
@@ -366,7 +399,7 @@ def _plot_grid(all_runs: list[dict], path: Path) -> None:
         seeds = max((s["seeds"] for s in table.values()), default=0)
         ax.set_title(f"{name} ({seeds} seed{'s' if seeds != 1 else ''})")
         ax.set_xticks(range(len(PAPER002_TRACKS)), [t.replace("reinvent2019_", "") for t in PAPER002_TRACKS])
-        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES if ax is axes[0, 0] else [])
+        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES if ax in axes[:, 0] else [])
     fig.colorbar(image, ax=axes.ravel().tolist(), label="mean progress (share of a lap)", shrink=0.8)
     fig.suptitle("completion and lap time per cell (mean over seeds); colour: progress")
     save_figure(fig, path)
@@ -376,19 +409,25 @@ def _plot_curves(all_runs: list[dict], path: Path) -> None:
     """Per curriculum, each seed's episode return (10-episode mean); dotted: its stage switches."""
     import matplotlib.pyplot as plt
 
-    names = curricula(all_runs)
-    if not names:
+    panels = _panels(all_runs)
+    if panels is None:
         return
-    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4), squeeze=False, sharey=True)
-    for ax, name in zip(axes[0], names):
-        for r in sorted((r for r in all_runs if r["curriculum"] == name), key=lambda r: r["record"]["seed"]):
+    fig, axes = plt.subplots(*panels.shape, figsize=(6 * panels.shape[1], 4 * panels.shape[0]), squeeze=False,
+                             sharey=True)
+    for ax, name in zip(axes.flat, panels.flat):
+        if not name:
+            ax.axis("off")
+            continue
+        chosen = members(all_runs, name)
+        for r in chosen:
             line, = ax.plot(*smoothed(r, window=10), lw=1.0, label=f"seed {r['record']['seed']}")
             for stage in r["stages"][:-1]:
                 ax.axvline(stage["end_step"], color=line.get_color(), ls=":", lw=1.0)
                 ax.text(stage["end_step"], 1.0, f" {stage['stage']}→{stage['stage'] + 1} ({stage['ended']})",
                         transform=ax.get_xaxis_transform(), rotation=90, va="top", fontsize=6, color=line.get_color())
-        ax.set_title(f"{name}: {' → '.join(s.name for s in CURRICULA[name])}" if name in CURRICULA else name,
-                     fontsize=8)
+        curriculum = chosen[0]["curriculum"]
+        ax.set_title(f"{name}: {' → '.join(s.name for s in CURRICULA[curriculum])}" if curriculum in CURRICULA
+                     else name, fontsize=8)
         ax.set_xlabel("env steps")
         ax.set_ylabel("episode return (10-episode mean)")
         ax.legend(fontsize=8)
@@ -396,8 +435,9 @@ def _plot_curves(all_runs: list[dict], path: Path) -> None:
 
 
 def _plot_trajectories(all_runs: list[dict], path: Path) -> None:
-    """On each track, one time-trial episode of the first seed of the paper curriculum (or of the
-    first run recorded), from its evaluation's first random start; only where model.pt is present."""
+    """On each track, one time-trial episode of the paper curriculum's first seed at its largest
+    budget (or of another shipped run), from its evaluation's first random start; only where model.pt
+    is present."""
     import gymnasium as gym
 
     from racelab.experiments.plots import plot_trajectories
@@ -407,7 +447,7 @@ def _plot_trajectories(all_runs: list[dict], path: Path) -> None:
     shipped = [r for r in all_runs if (r["directory"] / "model.pt").exists()]
     if not shipped:
         return
-    run = min(shipped, key=lambda r: (r["curriculum"] != "paper", r["record"]["seed"], r["name"]))
+    run = min(shipped, key=lambda r: (r["curriculum"] != "paper", -r["record"]["steps"], r["record"]["seed"]))
     agent = load_agent(run["directory"] / "model.pt")
     panels = []
     for track in PAPER002_TRACKS:

@@ -186,6 +186,9 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
 
 
 CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
+# 20k steps leave PPO's policy near-uniform (entropy about 0.8 of ln 3 = 1.1 nats) and its greedy
+# policy lapping on some seeds only: the issue's larger budget, three times the paper's.
+CHAPTER05_LONG_STEPS = 60_000
 DEEPRACER_ID = "racelab/DeepRacer-v0"
 PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
 PAPER002_MODES = ("time_trial", "obstacles", "head_to_bot")
@@ -197,14 +200,19 @@ CHAPTER05_EVAL_EPISODES = 5  # per cell: a lapping episode costs about 20 s of C
 PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
 
 
-def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
+def chapter05(steps: int = CHAPTER05_STEPS, long_steps: int = CHAPTER05_LONG_STEPS) -> list[Run]:
     """Paper 002's PPO study on a CPU: its curriculum, the no-curriculum baseline and the curriculum
     with obstacles and bots (its future work; `racelab.experiments.curriculum`) x three seeds, PPO
     with paper 002's Table 3 (PPOConfig's defaults), each final model evaluated on the 3x3 grid of
-    tracks and modes (`CHAPTER05_EVAL_EPISODES` each)."""
-    return [Run("ppo", "new_york", s, steps, default_steps=CHAPTER05_STEPS, env_id=DEEPRACER_ID, options=(), tag=c,
-                curriculum=c, eval_episodes=CHAPTER05_EVAL_EPISODES, cross_settings=PAPER002_GRID)
-            for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
+    tracks and modes (`CHAPTER05_EVAL_EPISODES` each); then the same at ``long_steps`` (named
+    ``..._60000steps``), the paper curriculum's three seeds first."""
+    def run(curriculum, seed, budget):
+        return Run("ppo", "new_york", seed, budget, default_steps=CHAPTER05_STEPS, env_id=DEEPRACER_ID, options=(),
+                   tag=curriculum, curriculum=curriculum, eval_episodes=CHAPTER05_EVAL_EPISODES,
+                   cross_settings=PAPER002_GRID)
+    paper, *others = CHAPTER05_CURRICULA
+    return ([run(c, s, steps) for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
+            + [run(paper, s, long_steps) for s in (0, 1, 2)] + [run(c, s, long_steps) for s in (0, 1, 2) for c in others])
 
 
 CHAPTER07_STEPS = 100_000
