@@ -29,7 +29,7 @@ import numpy as np
 
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
-from racelab.experiments.reporting import budget_lines, cell, percent, read_json, save_figure, smoothed
+from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, read_json, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
                                        PAPER002_MODES, PAPER002_TRACKS, recorded_runs, unrecorded_runs)
 from racelab.paths import DATA_DIR
@@ -386,20 +386,11 @@ def _plot_grid(all_runs: list[dict], path: Path) -> None:
             ax.axis("off")
             continue
         table = grid_table(members(all_runs, name))
-        grid = np.array([[table[(m, t)]["progress"] if (m, t) in table else np.nan for t in PAPER002_TRACKS]
-                         for m in PAPER002_MODES])
-        image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
-        for i, mode in enumerate(PAPER002_MODES):
-            for j, track in enumerate(PAPER002_TRACKS):
-                stats = table.get((mode, track))
-                if stats:
-                    lap = "" if stats["lap_time_s"] is None else f"\n{stats['lap_time_s']:.1f} s"
-                    ax.text(j, i, percent(stats["completion"]) + lap, ha="center", va="center", fontsize=8,
-                            color="w" if grid[i, j] < 0.6 else "k")
+        image = heat_map(ax, [[table.get((m, t)) for t in PAPER002_TRACKS] for m in PAPER002_MODES],
+                         [t.replace("reinvent2019_", "") for t in PAPER002_TRACKS],
+                         PAPER002_MODES if ax in axes[:, 0] else [""] * len(PAPER002_MODES))
         seeds = max((s["seeds"] for s in table.values()), default=0)
         ax.set_title(f"{name} ({seeds} seed{'s' if seeds != 1 else ''})")
-        ax.set_xticks(range(len(PAPER002_TRACKS)), [t.replace("reinvent2019_", "") for t in PAPER002_TRACKS])
-        ax.set_yticks(range(len(PAPER002_MODES)), PAPER002_MODES if ax in axes[:, 0] else [])
     fig.colorbar(image, ax=axes.ravel().tolist(), label="mean progress (share of a lap)", shrink=0.8)
     fig.suptitle("completion and lap time per cell (mean over seeds); colour: progress")
     save_figure(fig, path)

@@ -17,6 +17,7 @@ import numpy as np
 
 from racelab.paths import DATA_DIR
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
+from racelab.experiments.reporting import ftg_as_cell, heat_map
 from racelab.experiments.reporting import ftg_rows as baseline_ftg_rows
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
@@ -286,23 +287,10 @@ def _plot_cross_track(main: list[dict], path: Path, baseline: Path) -> None:
 
     table, ftg = cross_track(main, PAPER001_TRACKS), ftg_rows(baseline)
     rows = [t for t in PAPER001_TRACKS if any((t, e) in table for e in PAPER001_TRACKS)]
-    grid = np.array([[table[(a, b)]["progress"] if (a, b) in table else np.nan for b in PAPER001_TRACKS] for a in rows]
-                    + [[min(ftg[b]["mean_progress"], 1.0) if b in ftg else np.nan for b in PAPER001_TRACKS]])
-    labels = [f"TD3 {t}" for t in rows] + [FTG_LABELS[baseline]]
-    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.8 * len(labels)))
-    image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
-    for i, a in enumerate(rows + ["ftg"]):
-        for j, b in enumerate(PAPER001_TRACKS):
-            if a == "ftg":
-                c = ftg.get(b)
-                lap = None if c is None else c["mean_lap_time_s"]
-                text = "" if c is None else _pct(c["completion_rate"]) + ("" if lap is None else f"\n{lap:.1f} s")
-            else:
-                c = table.get((a, b))
-                text = "" if c is None else _pct(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else "")
-            ax.text(j, i, text, ha="center", va="center", fontsize=8, color="w" if grid[i, j] < 0.6 else "k")
-    ax.set_xticks(range(len(PAPER001_TRACKS)), PAPER001_TRACKS)
-    ax.set_yticks(range(len(labels)), labels)
+    cells = [[table.get((a, b)) for b in PAPER001_TRACKS] for a in rows] + [[ftg_as_cell(ftg.get(b))
+                                                                              for b in PAPER001_TRACKS]]
+    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.8 * len(cells)))
+    image = heat_map(ax, cells, PAPER001_TRACKS, [f"TD3 {t}" for t in rows] + [FTG_LABELS[baseline]])
     ax.set_xlabel("evaluated on")
     fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
     ax.set_title("completion and lap time; colour: progress")

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import chapter06
-from racelab.experiments.reporting import (budget_lines, cell, cross_track, ftg_cell, ftg_rows, percent, read_json,
-                                           read_runs, save_figure, smoothed, summary)
+from racelab.experiments.reporting import (budget_lines, cell, cross_track, ftg_as_cell, ftg_cell, ftg_rows, heat_map,
+                                           percent, read_json, read_runs, save_figure, smoothed, summary)
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
 from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
                                        SLOW_TAG, unrecorded_runs)
@@ -209,7 +209,8 @@ def plot_curves(chosen: list[dict], path: Path) -> None:
 
 
 def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
-    """Mean progress (colour) and completion (text) of every (algorithm, training track) on every track."""
+    """Mean progress (colour) and completion (text) of every (algorithm, training track) on every track,
+    and of Follow the Gap at 3 m/s."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -223,16 +224,12 @@ def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
                 labels.append(f"{label} {trained}")
     if not rows:
         return
-    grid = np.array([[np.nan if c is None else c["progress"] for c in row] for row in rows])
+    ftg = ftg_rows(FTG_BASELINE)
+    if ftg:
+        rows.append([ftg_as_cell(ftg.get(t)) for t in PAPER001_TRACKS])
+        labels.append(f"FTG at {SLOW_LIMIT_MPS:g} m/s")
     fig, ax = plt.subplots(figsize=(7, 1.0 + 0.7 * len(rows)))
-    image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
-    for i, row in enumerate(rows):
-        for j, c in enumerate(row):
-            if c is not None:
-                ax.text(j, i, percent(c["completion"]) + (f"\n{c['lap_time_s']:.1f} s" if c["lap_time_s"] else ""),
-                        ha="center", va="center", fontsize=8, color="w" if grid[i, j] < 0.6 else "k")
-    ax.set_xticks(range(len(PAPER001_TRACKS)), PAPER001_TRACKS)
-    ax.set_yticks(range(len(labels)), labels)
+    image = heat_map(ax, rows, PAPER001_TRACKS, labels)
     ax.set_xlabel("evaluated on")
     fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
     ax.set_title(f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; colour: progress")

@@ -1,7 +1,7 @@
 """What the chapters' reports share (`racelab.experiments.chapter04`, `chapter05`, `chapter06`, `chapter07`
 and the chapter 08 report in `racelab.experiments.sweep`): reading a sweep's run directories and their
 evaluations, the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
-baseline table, percentages and lap times as text, learning curves and saving figures."""
+baseline table, percentages and lap times as text, learning curves, heat maps and saving figures."""
 from __future__ import annotations
 
 import json
@@ -106,6 +106,31 @@ def ftg_cell(row: dict | None, progress: bool = False) -> str:
     lap = row["mean_lap_time_s"]
     middle = f" / {percent(min(row['mean_progress'], 1.0))}" if progress else ""
     return f"{percent(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
+
+
+def ftg_as_cell(row: dict | None) -> dict | None:
+    """A Follow the Gap row as a `cell`'s completion, progress (forwards, at most a lap) and lap time."""
+    if row is None:
+        return None
+    return {"completion": row["completion_rate"], "progress": min(row["mean_progress"], 1.0),
+            "lap_time_s": row["mean_lap_time_s"]}
+
+
+def heat_map(ax, cells: list[list[dict | None]], columns: list[str], rows: list[str]):
+    """Draw a table on ``ax``: each cell coloured by its mean progress (0 to 1), its completion and
+    mean lap time written in it; ``cells[i][j]`` has a `cell`'s completion, progress and lap_time_s
+    (None: left blank). Returns the image, for a colour bar."""
+    grid = np.array([[np.nan if c is None else c["progress"] for c in row] for row in cells], dtype=float)
+    image = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
+    for i, row in enumerate(cells):
+        for j, c in enumerate(row):
+            if c is not None:
+                lap = "" if c["lap_time_s"] is None else f"\n{c['lap_time_s']:.1f} s"
+                ax.text(j, i, percent(c["completion"]) + lap, ha="center", va="center", fontsize=8,
+                        color="w" if grid[i, j] < 0.6 else "k")
+    ax.set_xticks(range(len(columns)), columns)
+    ax.set_yticks(range(len(rows)), rows)
+    return image
 
 
 def within(run: dict, steps: int) -> list[dict]:
