@@ -256,7 +256,7 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
 # about 1.8 CPU-hours for DQN and 3.3 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
 # `--update-every 4`, resets of the generated tracks included). CarRacing-v3 costs about 3x TileRace's CPU per
 # frame (Box2D and pygame), so its DQN gets half the env steps: about 3.7 CPU-hours.
-CHAPTER04_STEPS = 300_000
+CHAPTER04_STEPS = 200_000  # 600,000 frames a run; Table III (9 runs) is then about 12 CPU-hours
 CARRACING_STEPS = CHAPTER04_STEPS // 2
 TILES_ID = "racelab/TileRace-v0"
 CARRACING_ID = "racelab/CarRacingFrames-v0"
@@ -287,7 +287,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
     (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
-    episodes; needs requirements-box2d.txt)."""
+    episodes; needs requirements-box2d.txt). Seed 0 of everything first, then Table III's seeds 1
+    and 2, then the ablations' and CarRacing's seed 1: a sweep cut short has Table III whole."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
                    env_kwargs=json.dumps({**CHAPTER04_ENVS[algorithm], **(change or {})}),
@@ -299,8 +300,7 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     carracing = [Run("dqn", GENERATED_TRACK, s, steps // 2, env_id=CARRACING_ID, default_steps=CARRACING_STEPS,
                      tag="carracingv3", env_kwargs=json.dumps({"max_negative_steps": 50}), options=UPDATE_EVERY,
                      eval_episodes=CARRACING_EVAL_EPISODES) for s in (0, 1)]
-    # Seed by seed, so a sweep cut short still has every agent of Table III.
-    return main[:3] + ablations[:3] + carracing[:1] + main[3:6] + ablations[3:] + carracing[1:] + main[6:]
+    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:]
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,
