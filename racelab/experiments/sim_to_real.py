@@ -8,8 +8,8 @@ evaluated the same way (`racelab.experiments.training.evaluate_checkpoint` for t
 their recorded env and the setting's arguments over it; `racelab.experiments.drive` for Follow the
 Gap, from random places at rest), in `SETTINGS`: the nominal simulator at 3 m/s and the real car.
 
-``python -m racelab sim2real --checkpoint td3=data/runs/chapter06/td3_3mps_columbia_s0/model.pt
---tracks ciirc columbia --sweep-track columbia --out data/results/sim_to_real.json`` writes both
+``python -m racelab sim2real --checkpoint td3=data/runs/chapter06/td3_3mps_ciirc_s0/model.pt
+--tracks ciirc columbia --sweep-track ciirc --out data/results/sim_to_real.json`` writes both
 tables; ``--figure`` draws the degradation.
 """
 from __future__ import annotations
