@@ -252,11 +252,11 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
 
 # Chapter 04 (paper 003): DQN, PPO and SAC from TileRace-v0's frames, on a new generated track every
 # episode (as CarRacing draws one), greedy evaluation on held-out track seeds.
-# The budget (README, "DQN from pixels"): env steps (decisions of 3 frames) per run, 900,000 frames. On one core
-# about 1.8 CPU-hours for DQN and 3.3 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
-# `--update-every 4`, resets of the generated tracks included). CarRacing-v3 costs about 3x TileRace's CPU per
-# frame (Box2D and pygame), so its DQN gets half the env steps: about 3.7 CPU-hours.
-CHAPTER04_STEPS = 200_000  # 600,000 frames a run; Table III (9 runs) is then about 12 CPU-hours
+# The budget (README, "DQN from pixels"): env steps (decisions of 3 frames) per run, 600,000 frames. On one core
+# about 1.2 CPU-hours for DQN and 2.2 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
+# `--update-every 4`, resets of the generated tracks included); Table III's 9 runs about 12. CarRacing-v3 costs
+# about 3x TileRace's CPU per frame (Box2D and pygame), so its DQN gets half the env steps: about 2.5 CPU-hours.
+CHAPTER04_STEPS = 200_000
 CARRACING_STEPS = CHAPTER04_STEPS // 2
 TILES_ID = "racelab/TileRace-v0"
 CARRACING_ID = "racelab/CarRacingFrames-v0"
