@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments.reporting import budget_lines, read_json, save_figure, smoothed
+from racelab.experiments.reporting import budget_lines, plot_groups, read_json, save_figure
 from racelab.experiments.sweep import CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
 
 EXPERIMENT = "chapter04"
@@ -241,13 +241,8 @@ def _plot_curves(chosen: list[dict], path: Path, title: str, by: str = "algorith
     if not chosen:
         return
     fig, ax = plt.subplots(figsize=(8, 4))
-    groups = sorted({r[by] for r in chosen})
-    for r in sorted(chosen, key=lambda r: r["name"]):
-        first = r is min((q for q in chosen if q[by] == r[by]), key=lambda q: q["name"])
-        ax.plot(*smoothed(r, TRAINING_WINDOW), lw=1.0, color=f"C{groups.index(r[by])}",
-                label=(r[by] or "dqn") if first else None)
+    plot_groups(ax, chosen, by, "dqn", TRAINING_WINDOW)
     ax.axhline(SOLVED, color="k", ls=":", lw=1)
     ax.set_title(f"{title}: training score, mean of the last {TRAINING_WINDOW} episodes")
-    ax.set_xlabel("env steps")
     ax.legend(fontsize=8)
     save_figure(fig, path)

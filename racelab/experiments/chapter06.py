@@ -17,7 +17,7 @@ import numpy as np
 
 from racelab.paths import DATA_DIR
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
-from racelab.experiments.reporting import ftg_as_cell, heat_map
+from racelab.experiments.reporting import ftg_as_cell, heat_map, plot_groups
 from racelab.experiments.reporting import ftg_rows as baseline_ftg_rows
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
@@ -313,16 +313,9 @@ def _plot_runs(chosen: list[dict], path: Path, title: str, steps: int | None = N
 
     if not chosen:
         return
-    tags = sorted({r["tag"] for r in chosen})
-    colours = {tag: plt.cm.tab10(i) for i, tag in enumerate(tags)}
     fig, ax = plt.subplots(figsize=(8, 4))
-    for r in sorted(chosen, key=lambda r: r["name"]):
-        x, y = _smoothed(r)
-        keep = x <= (steps or x.max(initial=0))
-        first = r is min((q for q in chosen if q["tag"] == r["tag"]), key=lambda q: q["name"])
-        ax.plot(x[keep], y[keep], lw=1.0, color=colours[r["tag"]], label=(r["tag"] or "chapter 06") if first else None)
+    plot_groups(ax, chosen, "tag", "chapter 06", steps=steps)
     ax.set_title(title)
-    ax.set_xlabel("env steps")
     ax.legend(fontsize=7)
     _save(fig, path)
 

@@ -148,6 +148,19 @@ def save_figure(fig, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_groups(ax, chosen: list[dict], by: str, unnamed: str, window: int = 20, steps: int | None = None) -> None:
+    """Each run's `smoothed` learning curve on ``ax`` (up to ``steps`` env steps), one colour and one
+    legend entry per value of ``run[by]`` (the tag or the algorithm; ``unnamed`` labels "")."""
+    groups = sorted({r[by] for r in chosen})
+    for r in sorted(chosen, key=lambda r: r["name"]):
+        x, y = smoothed(r, window)
+        keep = x <= (steps or x.max(initial=0))
+        first = r is min((q for q in chosen if q[by] == r[by]), key=lambda q: q["name"])
+        ax.plot(x[keep], y[keep], lw=1.0, color=f"C{groups.index(r[by]) % 10}",
+                label=(r[by] or unnamed) if first else None)
+    ax.set_xlabel("env steps")
+
+
 def smoothed(run: dict, window: int = 20, x: str = "env_step") -> tuple[np.ndarray, np.ndarray]:
     """The run's training-episode returns, a `window`-episode running mean, against the log's column
     `x` (``env_step``, or ``wall_s`` for wall-clock seconds)."""
