@@ -330,7 +330,8 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from racelab.experiments.training import evaluate_checkpoint
 
-    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, track=args.track, env_kwargs=args.env_kwargs)
+    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, track=args.track, env_kwargs=args.env_kwargs,
+                                 sampled=args.sampled)
     print_summary(result, result["checkpoint"], args.json)
     return 0
 
@@ -520,6 +521,8 @@ def build_parser() -> Parser:
     p.add_argument("--track", help="evaluate on this track name or CSV file (default: the checkpoint's, if shipped)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
                    help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')
+    p.add_argument("--sampled", action="store_true", help="draw each action from the policy's distribution (PPO, "
+                   "SAC) instead of taking its mode; seeded per episode")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -23,6 +23,10 @@ def test_train_writes_a_checkpoint_log_and_provenance_then_evaluate_reads_them(t
     assert {"track", "controller", "completion_rate", "mean_lap_time_s", "episodes"} <= set(result)
     assert result["track"] == "silverstone1967" and len(result["episodes"]) == 2
     assert all(np.isfinite(result["returns"]))
+    # The sampled policy (what SAC trains) replays from its seed and is not the deterministic one.
+    sampled = evaluate_checkpoint(tmp_path / "model.pt", episodes=2, sampled=True)
+    assert sampled == evaluate_checkpoint(tmp_path / "model.pt", episodes=2, sampled=True) and sampled["sampled"]
+    assert sampled["returns"] != result["returns"] and "sampled" not in result
 
 
 @pytest.mark.timeout(240)

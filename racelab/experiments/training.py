@@ -393,10 +393,15 @@ def load_agent(checkpoint):
 
 
 def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000,
-                        track: str | None = None, env_kwargs: dict | None = None) -> dict:
+                        track: str | None = None, env_kwargs: dict | None = None, sampled: bool = False) -> dict:
     """Deterministic-policy episodes from the checkpoint's own env (on ``track`` when given, with the
     user's ``env_kwargs`` over the recorded ones); the same JSON shape as `drive`. On generated tracks
-    (``track="generated"``) the result also lists each episode's ``track_seeds``."""
+    (``track="generated"``) the result also lists each episode's ``track_seeds``. ``sampled``: the
+    actions are drawn from the policy's distribution instead (the policy PPO and SAC train; DQN and
+    TD3 act the same either way), torch's generator seeded with each episode's reset seed so that an
+    evaluation replays."""
+    import torch
+
     from racelab.experiments.drive import summarise
 
     agent = load_agent(checkpoint)
@@ -410,12 +415,14 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     actions = []
 
     def policy(obs, info):
-        actions.append(agent.act(obs, deterministic=True))
+        actions.append(agent.act(obs, deterministic=not sampled))
         return actions[-1]
     runs = []
     for k in range(episodes):
         if hasattr(agent, "reset"):  # an agent with a memory (Dreamer's latent state) starts each episode afresh
             agent.reset()
+        if sampled:
+            torch.manual_seed(seed + k)
         runs.append(rollout(env, policy, seed=seed + k))
     env.close()
     generated = kwargs["track"] == generated_tracks.GENERATED
@@ -426,6 +433,8 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     result["seed"] = seed  # episode k is reset with seed + k
     if env_kwargs:
         result["env_kwargs"] = dict(env_kwargs)
+    if sampled:
+        result["sampled"] = True
     result["returns"] = [float(np.round(r.total_reward, 3)) for r in runs]
     result["action_saturation"] = action_saturation(agent, np.array(actions))
     return result
