@@ -36,6 +36,7 @@ def test_the_grid_trains_dreamer_at_3mps_on_two_tracks_and_evaluates_everywhere_
     as_json = json.loads(json.dumps(DOMAIN_RANDOMIZED))  # the recorded form: ranges as lists
     assert all(r.identity["env_kwargs"] == {**(DREAMER_ENV if r.algorithm == "dreamer" else SLOW_ENV), **as_json}
                for r in randomized)
+    assert {r.steps for r in dreamer} == {50_000} and next(r for r in randomized if r.algorithm == "td3").steps == 100_000
     command = train_command("chapter07", dreamer[0])
     assert command[command.index("--imagine-starts") + 1] == "128" and len({r.name for r in runs}) == len(runs)
 

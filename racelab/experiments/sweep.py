@@ -215,12 +215,14 @@ def chapter05(steps: int = CHAPTER05_STEPS, long_steps: int = CHAPTER05_LONG_STE
             + [run(paper, s, long_steps) for s in (0, 1, 2)] + [run(c, s, long_steps) for s in (0, 1, 2) for c in others])
 
 
-CHAPTER07_STEPS = 100_000
+# Dreamer's budget: the first Dreamer (Treitlstrasse, seed 0) lapped its track from 14,000 env steps, in
+# 16.8 s by 17,000; at half of TD3's 100k steps, two seeds of both tracks fit the CPU time.
+CHAPTER07_STEPS = 50_000
 # Dreamer on chapter 06's 3 m/s set-up (`SLOW_ENV`, so the tables compare with its TD3), but one scan:
 # Dreamer's recurrent state sees the motion, and its Follow the Gap prefill reads the lidar alone.
 DREAMER_ENV = {k: v for k, v in SLOW_ENV.items() if k != "frame_stack"}
 # The compact CPU configuration (DreamerConfig's defaults), imagining from 128 of the batch's 512
-# posterior states, and one update per 4 env steps (250 every 1,000): 25,000 updates in 100k steps.
+# posterior states, and one update per 4 env steps (250 every 1,000): 12,500 updates in 50k steps.
 DREAMER_OPTIONS = ("--imagine-starts", "128", "--gradient-steps", "250")
 # Paper 001's Dreamers that did most: Treitlstrasse's lapped Columbia (its 7.4.2), CIIRC's drove the real car.
 CHAPTER07_TRACKS = ("treitlstrasse", "ciirc")
@@ -229,9 +231,10 @@ DOMAIN_RANDOMIZED_TAG = f"{SLOW_TAG}dr"
 
 def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
     """Paper 001's Dreamer study on a CPU: Dreamer on two of the four tracks x two seeds at 3 m/s,
-    each evaluated on all four tracks in the nominal sim and in the real-car variant
-    (`racelab.envs.setups.REAL_CAR`, 5 episodes each); then Dreamer and TD3 trained with domain
-    randomisation (`racelab.envs.setups.DOMAIN_RANDOMIZED`) on CIIRC, evaluated the same way."""
+    ``steps`` env steps each, evaluated on all four tracks in the nominal sim and in the real-car
+    variant (`racelab.envs.setups.REAL_CAR`, 5 episodes each); then Dreamer and TD3 trained with domain
+    randomisation (`racelab.envs.setups.DOMAIN_RANDOMIZED`) on CIIRC, evaluated the same way, TD3 with
+    chapter 06's 3 m/s budget (`SLOW_STEPS`) so that it compares with td3_3mps_ciirc_s0."""
     from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
 
     real = tuple((t, "real", json.dumps(REAL_CAR)) for t in PAPER001_TRACKS)
@@ -241,10 +244,10 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
                    **common) for s in (0, 1) for t in CHAPTER07_TRACKS]
     randomized = [Run("dreamer", "ciirc", 0, steps, env_kwargs=json.dumps({**DREAMER_ENV, **DOMAIN_RANDOMIZED}),
                       options=DREAMER_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **common),
-                  Run("td3", "ciirc", 0, steps, env_kwargs=json.dumps({**SLOW_ENV, **DOMAIN_RANDOMIZED}),
-                      options=TD3_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **common)]
+                  Run("td3", "ciirc", 0, SLOW_STEPS, env_kwargs=json.dumps({**SLOW_ENV, **DOMAIN_RANDOMIZED}),
+                      options=TD3_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **{**common, "default_steps": SLOW_STEPS})]
     # Seed 0 of both tracks first, so a sweep cut short has both; then the randomised runs (TD3's, an
-    # hour of CPU, before Dreamer's, four to five), then seed 1.
+    # hour of CPU, before Dreamer's, about two), then seed 1.
     return dreamer[:2] + randomized[::-1] + dreamer[2:]
 
 
