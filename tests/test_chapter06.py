@@ -140,3 +140,10 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert {f"curves_{SLOW_TAG}", f"cross_track_{SLOW_TAG}"} <= set(paths)  # the 3 m/s grid's own figures
     assert paths[f"cross_track_{SLOW_TAG}"].name == f"chapter06_cross_track_{SLOW_TAG}.png"
     assert np.isclose(chapter06.standstill_share(chapter06.runs()[0]), 1 / 3)
+
+
+def test_faster_is_claimed_only_beyond_the_spread_of_td3s_laps():
+    assert chapter06._faster({"lap_time_s": 27.90, "lap_time_sd": 2.12}, [27.87, 30.0]).startswith("neither (+0.03 s")
+    assert chapter06._faster({"lap_time_s": 17.02, "lap_time_sd": 0.13}, [27.58]) == "TD3"
+    assert chapter06._faster({"lap_time_s": 20.59, "lap_time_sd": None}, [18.95]) == "FTG"  # one lap: no spread
+    assert chapter06._faster({"lap_time_s": None, "lap_time_sd": None}, [18.95]) == "-"

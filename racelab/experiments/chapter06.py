@@ -125,7 +125,8 @@ def _own_track(main: list[dict], title: str = "On the training track", ftgs=None
     baselines = ftg_baselines(ftgs)
     lines = [f"## {title} (5 episodes per seed from random spawns)", "",
              "Final model; best model: the checkpoint of the fastest training lap (runs with one). "
-             "Faster: the final model's mean lap against every Follow the Gap that laps there.", "",
+             "Faster: the final model's mean lap against every Follow the Gap that laps there, neither where "
+             "the gap is within the spread of TD3's laps.", "",
              "| track | seeds lapping | completion | progress | TD3 lap (s) | best model: completion / progress / lap | "
              + " | ".join(f"{label}: completion / lap" for label in baselines) + " | faster |",
              "| --- |" + " --- |" * (6 + len(baselines))]
@@ -137,11 +138,22 @@ def _own_track(main: list[dict], title: str = "On the training track", ftgs=None
         best = [r["eval_best"] for r in main if r["track"] == track and r["eval_best"]]
         ftg = [rows.get(track) for rows in baselines.values()]
         ftg_laps = [f["mean_lap_time_s"] for f in ftg if f and f["mean_lap_time_s"] is not None]
-        faster = "-" if c["lap_time_s"] is None or not ftg_laps else ("TD3" if c["lap_time_s"] < min(ftg_laps) else "FTG")
+        faster = _faster(c, ftg_laps)
         lines.append(f"| {track} | {c['seeds_lapping']}/{c['seeds']} | {_pct(c['completion'])} | {_pct(c['progress'])} | "
                      f"{_lap(c)} | {_summary(cell(best)) + f' (seeds: {len(best)})' if best else '-'} | "
                      + " | ".join(_ftg_cell(f) for f in ftg) + f" | {faster} |")
     return lines + [""]
+
+
+def _faster(c: dict, ftg_laps: list[float]) -> str:
+    """Which is faster, TD3's mean lap (``c``) or the fastest Follow the Gap's, "neither" where the gap
+    is within the spread of TD3's laps (over its seeds' episodes)."""
+    if c["lap_time_s"] is None or not ftg_laps:
+        return "-"
+    gap = c["lap_time_s"] - min(ftg_laps)
+    if abs(gap) <= (c["lap_time_sd"] or 0.0):
+        return f"neither ({gap:+.2f} s, within TD3's ± {c['lap_time_sd']:.2f})"
+    return "TD3" if gap < 0 else "FTG"
 
 
 def _cross_table(main: list[dict], ftgs=None, title: str = "Cross-track") -> list[str]:
