@@ -80,7 +80,7 @@ import racelab  # noqa: F401  (registers the racelab/... ids)
 from racelab.agents import dqn, frames, ppo, sac, td3
 from racelab.agents.common import evaluate
 from racelab.atomic import write_text
-from racelab.experiments.provenance import provenance
+from racelab.experiments.provenance import git_commit, provenance
 
 EVAL_SEED = 10_000
 
@@ -327,6 +327,7 @@ def main(argv=None) -> dict:
                "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
                "runs": [], **({"differences": PPO_DIFFERENCES} if args.algorithm == "ppo" else {})}
+    git_commit()  # the code this process runs, before an hour of training gives anyone time to check out another
     load_before = os.getloadavg()
     warm_up(make_env)
     start = time.perf_counter()

@@ -18,7 +18,7 @@ import time
 
 from racelab.envs.setups import REAL_CAR
 from racelab.experiments.drive import drive, summarise
-from racelab.experiments.provenance import provenance
+from racelab.experiments.provenance import git_commit, provenance
 from racelab.sim.track import load_track
 
 FTG = "ftg"  # the driver name of Follow the Gap, which needs no checkpoint
@@ -70,6 +70,7 @@ def sim_to_real(drivers: dict[str, str | None], tracks=TRACKS, episodes: int = 5
                 sweep_track: str | None = None) -> dict:
     """Both tables and where they came from (JSON-ready): Table 7.1's analog on `tracks`, the
     degradation on `sweep_track` (a track every driver laps in the nominal sim; None: no sweep)."""
+    git_commit()  # the code this process runs (`provenance.git_commit`)
     start = time.perf_counter()
     result = {"settings": SETTINGS, "drivers": dict(drivers),
               "paper001_table71_s": PAPER001_TABLE71, "table71": table71(drivers, tracks, episodes)}
