@@ -43,9 +43,9 @@ hyper-parameters are mapped one to one (`sb3_model`):
   gets SB3's MLP of ``hidden`` (no dropout). SB3's learning rate and ε read its own counters
   through our `dqn.decayed_lr` and `dqn.epsilon_at` (`dqn_schedules`; ε per episode lags ours by one
   episode, SB3 counting an episode after the step that sets ε). Hard target copies
-  (``tau`` = 1) every ``target_update_every`` steps, which SB3 counts in env steps and ours in
-  gradient steps (the same with ``update_every`` = 1, shifted by the warm-up); the Huber loss in
-  both; no gradient clipping (SB3's default clips at norm 10). Ours stores each frame once, SB3's
+  (``tau`` = 1) every ``target_update_every`` gradient steps: SB3 counts its interval in env steps,
+  so it gets ``target_update_every * update_every / gradient_steps`` (shifted by the warm-up); the
+  Huber loss in both; no gradient clipping (SB3's default clips at norm 10). Ours stores each frame once, SB3's
   replay (o, o') pairs: 6x the memory.
 
 For PPO ``--hidden``, ``--batch-size`` and ``--lr`` set ``hidden``, ``minibatch_size`` and ``lr``;
@@ -186,7 +186,9 @@ def dqn_extras(config: dqn.DQNConfig, env: gym.Env) -> dict:
                   "features_extractor_kwargs": {"hidden": config.hidden, "dropout": config.dropout}}}
     else:
         policy = {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": list(config.hidden)}}
-    return {**off_policy_extras(config), **policy, "tau": 1.0, "target_update_interval": config.target_update_every,
+    # SB3 counts its target interval in env steps, ours in gradient steps: the same copies per update.
+    interval = max(round(config.target_update_every * config.update_every / config.gradient_steps), 1)
+    return {**off_policy_extras(config), **policy, "tau": 1.0, "target_update_interval": interval,
             "max_grad_norm": math.inf}
 
 

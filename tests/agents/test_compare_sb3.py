@@ -116,6 +116,9 @@ def test_dqn_maps_to_sb3_with_paper_003s_network_and_our_schedules():
     model._n_updates, model._episode_num = 100, 3
     assert model.lr_schedule(0.5) == pytest.approx(5e-4 * 0.5)
     assert model.exploration_schedule(0.5) == epsilon_at(3, 1.0, 0.05, 0.995) == pytest.approx(ours.epsilon * 0.995 ** 3)
+    # SB3 counts its target interval in env steps: one copy per 7 gradient steps at one update per 4 env steps
+    slower = sb3_model(ALGORITHMS["dqn"], DQNConfig(buffer_size=1000, target_update_every=7, update_every=4), env, seed=0)
+    assert (slower.target_update_interval, slower.train_freq.frequency) == (28, 4)
 
 
 @pytest.mark.timeout(300)
