@@ -9,8 +9,8 @@ import pytest
 import racelab.experiments.sweep as sweep_module
 from racelab.experiments import chapter06
 from racelab.experiments.sweep import (CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
-                                       PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, UNLIMITED_ENV, chapter06 as grid,
-                                       train_command)
+                                       PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, UNLIMITED_ENV,
+                                       chapter06 as grid, train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 
@@ -88,21 +88,14 @@ def fake_run(root, name, track, laps_on, seed=0, steps=1000, length=(40, 40, 600
 
 def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
-    baselines = {}
-    for label, lap in (("FTG tuned", 15.0), ("FTG limited", None)):  # the limited one crashes on columbia
-        rows = [{"track": t, "controller": "ftg", "completion_rate": 0.0 if lap is None and t == "columbia" else 1.0,
-                 "mean_lap_time_s": None if t == "columbia" and lap is None else 15.0 + i, "mean_progress": 0.5}
-                for i, t in enumerate(PAPER001_TRACKS)]
-        baselines[tmp_path / f"{label}.json"] = label
-        (tmp_path / f"{label}.json").write_text(json.dumps({"rows": rows}))
-    monkeypatch.setattr(chapter06, "FTG_LABELS", {**baselines, tmp_path / "FTG slow.json": "FTG slow"})
-    monkeypatch.setattr(chapter06, "MAIN_FTGS", tuple(baselines))
-    monkeypatch.setattr(chapter06, "SLOW_FTGS", (tmp_path / "FTG tuned.json", tmp_path / "FTG slow.json"))
-    monkeypatch.setattr(chapter06, "LIMITED_BASELINE", tmp_path / "FTG limited.json")
-    monkeypatch.setattr(chapter06, "SLOW_BASELINE", tmp_path / "FTG slow.json")
-    (tmp_path / "FTG slow.json").write_text(json.dumps({"rows": [
-        {"track": t, "controller": "ftg", "completion_rate": 1.0, "mean_lap_time_s": 30.0, "mean_progress": 1.0}
-        for t in PAPER001_TRACKS]}))
+    monkeypatch.setattr(chapter06, "RESULTS_DIR", tmp_path)
+    def write_ftg(limit, lap_on, progress=0.5):  # a baseline table, Follow the Gap lapping in lap_on(index, track)
+        rows = [{"track": t, "controller": "ftg", "completion_rate": float(lap_on(i, t) is not None),
+                 "mean_lap_time_s": lap_on(i, t), "mean_progress": progress} for i, t in enumerate(PAPER001_TRACKS)]
+        chapter06.baseline_file(limit).write_text(json.dumps({"rows": rows}))
+    write_ftg(None, lambda i, t: 15.0 + i)  # as tuned in chapter 03
+    write_ftg(SPEED_LIMIT_MPS, lambda i, t: None if t == "columbia" else 15.0 + i)  # crashes on columbia
+    write_ftg(SLOW_LIMIT_MPS, lambda i, t: 30.0, progress=1.0)
     root = tmp_path / "chapter06"
     fake_run(root, "td3_columbia_s0", "columbia", {"columbia", "ciirc"})
     fake_run(root, "td3_columbia_s1", "columbia", set(), seed=1)
@@ -115,8 +108,8 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     (root / "td3_generated_s0" / "eval_heldout.json").write_text((root / "td3_generated_s0" / "eval_on_ciirc.json").read_text())
     fake_run(root, f"td3_{SLOW_TAG}_austria_s0", "austria", {"austria"})
     text = chapter06.report()
-    slow = text.split(f"## At {SLOW_LIMIT_MPS:g} m/s")[1].split("## Cross-track at")[0]
-    assert "FTG slow: completion / lap" in slow and "FTG limited" not in slow  # beside its own limit's FTG
+    slow = text.split(f"## On the training track at {SLOW_LIMIT_MPS:g} m/s")[1].split("## Cross-track at")[0]
+    assert f"FTG at {SLOW_LIMIT_MPS:g} m/s: completion / lap" in slow and f"{SPEED_LIMIT_MPS:g} m/s" not in slow
     assert next(line for line in slow.splitlines() if line.startswith("| austria |")).startswith("| austria | 1/1 | 100 %")
     own = next(line for line in text.splitlines() if line.startswith("| columbia |"))
     assert own == "| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | 100 % / 15.00 | 0 % / - | TD3 |"

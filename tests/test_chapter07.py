@@ -11,9 +11,9 @@ import racelab.experiments.sweep as sweep_module
 from racelab.agents.dreamer import Dreamer, DreamerConfig
 from racelab.cli import main
 from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
-from racelab.experiments import chapter07, imagination, sim_to_real
-from racelab.experiments.sweep import (CHAPTER07_TRACKS, DREAMER_ENV, PAPER001_TRACKS, SLOW_ENV, SLOW_TAG, chapter07 as
-                                       chapter07_grid, train_command)
+from racelab.experiments import chapter06, chapter07, imagination, sim_to_real
+from racelab.experiments.sweep import (CHAPTER07_TRACKS, DREAMER_ENV, PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_TAG,
+                                       chapter07 as chapter07_grid, train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 TINY = dict(deter=8, stoch=4, units=8, batch_size=2, batch_length=8, horizon=4, learning_starts=40, update_every=20,
@@ -161,10 +161,10 @@ def test_the_report_sets_dreamer_beside_td3_and_ftg_nominal_and_in_the_real_car(
     fake_run(tmp_path / "chapter07", "dreamer_3mps_ciirc_s1", "dreamer", "ciirc", set(), seed=1)
     fake_run(tmp_path / "chapter07", "td3_3mpsdr_ciirc_s0", "td3", "ciirc", {"ciirc"}, {"ciirc"})
     fake_run(tmp_path / "chapter06", "td3_3mps_columbia_s0", "td3", "columbia", {"columbia"})
-    ftg = tmp_path / "ftg.json"
-    ftg.write_text(json.dumps({"rows": [{"track": t, "controller": "ftg", "completion_rate": 1.0,
-                                         "mean_lap_time_s": 20.0, "mean_progress": 1.0} for t in PAPER001_TRACKS]}))
-    monkeypatch.setattr(chapter07, "FTG_BASELINE", ftg)
+    monkeypatch.setattr(chapter06, "RESULTS_DIR", tmp_path)
+    rows = [{"track": t, "controller": "ftg", "completion_rate": 1.0, "mean_lap_time_s": 20.0, "mean_progress": 1.0}
+            for t in PAPER001_TRACKS]
+    chapter06.baseline_file(SLOW_LIMIT_MPS).write_text(json.dumps({"rows": rows}))  # Follow the Gap at 3 m/s
     monkeypatch.setattr(chapter07, "SIM_TO_REAL", tmp_path / "none.json")
     text = chapter07.report(diagnostics=False)
     assert ("| Dreamer ciirc | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "

@@ -16,27 +16,40 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
-from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, ftg_cell as _ftg_cell
-from racelab.experiments.reporting import ftg_as_cell, heat_map, plot_groups
-from racelab.experiments.reporting import ftg_rows as baseline_ftg_rows
+from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, cross_track_lines
+from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cell, ftg_rows, plot_cross_track, plot_groups
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
 
 EXPERIMENT = "chapter06"
-BASELINE = DATA_DIR / "results" / "baseline_paper001.json"
-LIMITED_BASELINE = DATA_DIR / "results" / f"baseline_paper001_{SPEED_LIMIT_MPS:g}mps.json"
-SLOW_BASELINE = DATA_DIR / "results" / f"baseline_paper001_{SLOW_TAG}.json"
-FTG_LABELS = {BASELINE: "FTG (chapter 03, 4 m/s)", LIMITED_BASELINE: f"FTG at {SPEED_LIMIT_MPS:g} m/s",
-              SLOW_BASELINE: f"FTG at {SLOW_LIMIT_MPS:g} m/s"}
-MAIN_FTGS = (BASELINE, LIMITED_BASELINE)  # the Follow the Gaps beside each grid: chapter 03's and the same limit's
-SLOW_FTGS = (BASELINE, SLOW_BASELINE)
-# The figures of each speed limit's grid (the 3 m/s one's names and files end in _3mps), then the studies'.
+RESULTS_DIR = DATA_DIR / "results"  # Follow the Gap's baseline tables (`baseline_file`)
+# Each speed limit's grid of runs: the tag its run names carry ("" for chapter 06's own) -> the limit.
+GRIDS = {"": SPEED_LIMIT_MPS, SLOW_TAG: SLOW_LIMIT_MPS}
+
+
+def suffix(tag: str) -> str:
+    """What a grid's figure names and files end in: "" for chapter 06's own, "_3mps" for the 3 m/s grid."""
+    return f"_{tag}" if tag else ""
+
+
+def baseline_file(limit_mps: float | None) -> Path:
+    """Follow the Gap's baseline table on the four tracks: chapter 03's (None: its own 4 m/s top speed),
+    or under a speed limit (`python -m racelab baseline --env-kwargs '{"speed_limit_mps": ...}'`)."""
+    return RESULTS_DIR / ("baseline_paper001.json" if limit_mps is None else f"baseline_paper001_{limit_mps:g}mps.json")
+
+
+def ftg_baselines(*limits: float | None) -> dict[str, dict[str, dict]]:
+    """{label: Follow the Gap's rows per track} of the baseline tables at each of ``limits`` (`baseline_file`)."""
+    return {("FTG (chapter 03, 4 m/s)" if limit is None else f"FTG at {limit:g} m/s"): ftg_rows(baseline_file(limit))
+            for limit in limits}
+
+
+# The figures of each grid (the 3 m/s one's names and files end in _3mps), then the studies'.
 GRID_FIGURES = {"curves": "chapter06_learning_curves", "cross_track": "chapter06_cross_track",
                 "trajectories": "chapter06_td3_vs_ftg"}
-GRID_SUFFIXES = ("", f"_{SLOW_TAG}")
-FIGURES = {**{name + suffix: f"{stem}{suffix}.png" for suffix in GRID_SUFFIXES for name, stem in GRID_FIGURES.items()},
+FIGURES = {**{name + suffix(tag): f"{stem}{suffix(tag)}.png" for tag in GRIDS for name, stem in GRID_FIGURES.items()},
            "collapse": "chapter06_collapse.png", "ablations": "chapter06_ablations.png"}
 # What paper 001 reports (Sec. 7 and 8.2), beside our numbers.
 PAPER_FINDINGS = (
@@ -66,20 +79,9 @@ def runs() -> list[dict]:
 
 
 def grid_of(all_runs: list[dict], tag: str) -> list[dict]:
-    """The runs of one speed limit's grid, chapter 06's own (tag "") or the 3 m/s one (`SLOW_TAG`),
-    without the many-track agent."""
+    """The runs of one speed limit's grid (`GRIDS`), chapter 06's own (tag "") or the 3 m/s one
+    (`SLOW_TAG`), without the many-track agent."""
     return [r for r in all_runs if r["tag"] == tag and r["track"] != GENERATED]
-
-
-def ftg_rows(path: Path = BASELINE) -> dict[str, dict]:
-    """Follow the Gap's row of a baseline table (chapter 03's by default), per track; {} if not made yet."""
-    return baseline_ftg_rows(path)
-
-
-def ftg_baselines(paths=None) -> dict[str, dict[str, dict]]:
-    """{label: Follow the Gap's rows} of the baseline tables at ``paths`` (`MAIN_FTGS` if None: as
-    tuned in chapter 03, and under chapter 06's speed limit)."""
-    return {FTG_LABELS[path]: ftg_rows(path) for path in (MAIN_FTGS if paths is None else paths)}
 
 
 def episode_limit(record: dict) -> int:
@@ -103,7 +105,6 @@ def standstill_share(run: dict) -> float:
 # ----------------------------------------------------------------------------------------------
 def report() -> str:
     all_runs = runs()
-    main, slow = grid_of(all_runs, ""), grid_of(all_runs, SLOW_TAG)
     unlimited = [r for r in all_runs if r["tag"] == UNLIMITED]
     lines = [f"# Chapter 06: TD3 on lidar against Follow the Gap ({len(all_runs)} recorded runs)", "",
              f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
@@ -112,17 +113,22 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    lines += (_budget(all_runs) + _own_track(main) + _cross_table(main) + _many_tracks(all_runs)
-              + (_own_track(slow, f"At {SLOW_LIMIT_MPS:g} m/s", SLOW_FTGS)
-                 + _cross_table(slow, SLOW_FTGS, f"Cross-track at {SLOW_LIMIT_MPS:g} m/s") if slow else [])
-              + (_own_track(unlimited, "Without the speed limit (paper 001's car)") if unlimited else [])
+    lines += _budget(all_runs)
+    for tag, limit in GRIDS.items():
+        grid, baselines = grid_of(all_runs, tag), ftg_baselines(None, limit)
+        if grid or not tag:
+            lines += (_own_track(grid, f"On the training track at {limit:g} m/s", baselines)
+                      + _cross_table(grid, f"Cross-track at {limit:g} m/s", baselines))
+    lines += (_many_tracks(all_runs)
+              + (_own_track(unlimited, "Without the speed limit (paper 001's car)", ftg_baselines(None))
+                 if unlimited else [])
               + _standstill(all_runs) + _collapse(all_runs) + _ablations(all_runs))
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
     return "\n".join(lines)
 
 
-def _own_track(main: list[dict], title: str = "On the training track", ftgs=None) -> list[str]:
-    baselines = ftg_baselines(ftgs)
+def _own_track(main: list[dict], title: str, baselines: dict[str, dict]) -> list[str]:
+    """Each track's runs on it against each Follow the Gap of ``baselines`` (`ftg_baselines`)."""
     lines = [f"## {title} (5 episodes per seed from random spawns)", "",
              "Final model; best model: the checkpoint of the fastest training lap (runs with one). "
              "Faster: the final model's mean lap against every Follow the Gap that laps there, neither where "
@@ -156,18 +162,9 @@ def _faster(c: dict, ftg_laps: list[float]) -> str:
     return "TD3" if gap < 0 else "FTG"
 
 
-def _cross_table(main: list[dict], ftgs=None, title: str = "Cross-track") -> list[str]:
+def _cross_table(main: list[dict], title: str, baselines: dict[str, dict]) -> list[str]:
+    lines = cross_track_lines(title, *cross_track_rows({"TD3": main}, PAPER001_TRACKS, baselines), PAPER001_TRACKS)
     table = cross_track(main, PAPER001_TRACKS)
-    head = "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |"
-    lines = [f"## {title}: completion / progress / lap time (s)", "", head,
-             "| --- |" + " --- |" * len(PAPER001_TRACKS)]
-    for trained in PAPER001_TRACKS:
-        cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
-        if any(cells):
-            lines.append(f"| TD3 {trained} | " + " | ".join("-" if c is None else _summary(c) for c in cells) + " |")
-    for label, ftg in ftg_baselines(ftgs).items():
-        if ftg:
-            lines.append(f"| {label} | " + " | ".join(_ftg_cell(ftg.get(t), progress=True) for t in PAPER001_TRACKS) + " |")
     unseen = [c for (a, b), c in table.items() if a != b]
     if unseen:
         lapped = sum(c["completion"] > 0 for c in unseen)
@@ -191,7 +188,7 @@ def _many_tracks(all_runs: list[dict]) -> list[str]:
         cells = [r["cross"][t] for t in PAPER001_TRACKS] + [held_out]
         lines.append(f"| {r['name']} | " + " | ".join(
             "-" if c is None else _summary(cell([c])) for c in cells) + " |")
-    return lines + ["", "Each cell: completion / progress / lap time (s), 5 episodes from random spawns."]
+    return lines + ["", "Each cell: completion / progress / lap time (s), 5 episodes from random spawns.", ""]
 
 
 def _reach(c: dict) -> str:
@@ -258,17 +255,18 @@ def _ablations(all_runs: list[dict]) -> list[str]:
 def figures(out: str | Path) -> dict[str, Path]:
     """Draw the chapter's figures into ``out``; returns {name: path}. The learning curves, the
     cross-track heat map and the TD3-against-FTG laps are drawn for each speed limit's grid
-    (`GRID_SUFFIXES`), beside Follow the Gap under the same limit."""
+    (`GRIDS`), beside Follow the Gap under the same limit."""
     out = Path(out)
     all_runs = runs()
     paths = {name: out / file for name, file in FIGURES.items()}
-    main, slow = grid_of(all_runs, ""), grid_of(all_runs, SLOW_TAG)
-    for suffix, grid, limit, baseline in zip(GRID_SUFFIXES, (main, slow), (SPEED_LIMIT_MPS, SLOW_LIMIT_MPS),
-                                             (LIMITED_BASELINE, SLOW_BASELINE)):
+    for tag, limit in GRIDS.items():
+        grid, end = grid_of(all_runs, tag), suffix(tag)
         if grid:
-            _plot_curves(grid, paths["curves" + suffix], f"TD3 on its training track ({limit:g} m/s)")
-            _plot_cross_track(grid, paths["cross_track" + suffix], baseline)
-            _plot_td3_vs_ftg(grid, paths["trajectories" + suffix])
+            _plot_curves(grid, paths["curves" + end], f"TD3 on its training track ({limit:g} m/s)")
+            plot_cross_track(paths["cross_track" + end], f"cross-track at {limit:g} m/s: completion and lap time; "
+                             "colour: progress", *cross_track_rows({"TD3": grid}, PAPER001_TRACKS,
+                                                                   ftg_baselines(limit)), PAPER001_TRACKS)
+            _plot_td3_vs_ftg(grid, paths["trajectories" + end])
     _plot_collapse([r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS], paths["collapse"])
     _plot_ablations([r for r in all_runs if r["tag"] in CHAPTER06_ABLATIONS
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])
@@ -290,22 +288,6 @@ def _plot_curves(main: list[dict], path: Path, title: str) -> None:
             ax.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path)
-
-
-def _plot_cross_track(main: list[dict], path: Path, baseline: Path) -> None:
-    """The cross-track table as a heat map, Follow the Gap's row from the baseline table at ``baseline``."""
-    import matplotlib.pyplot as plt
-
-    table, ftg = cross_track(main, PAPER001_TRACKS), ftg_rows(baseline)
-    rows = [t for t in PAPER001_TRACKS if any((t, e) in table for e in PAPER001_TRACKS)]
-    cells = [[table.get((a, b)) for b in PAPER001_TRACKS] for a in rows] + [[ftg_as_cell(ftg.get(b))
-                                                                              for b in PAPER001_TRACKS]]
-    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.8 * len(cells)))
-    image = heat_map(ax, cells, PAPER001_TRACKS, [f"TD3 {t}" for t in rows] + [FTG_LABELS[baseline]])
-    ax.set_xlabel("evaluated on")
-    fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
-    ax.set_title("completion and lap time; colour: progress")
     _save(fig, path)
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import chapter06
-from racelab.experiments.reporting import (budget_lines, cell, cross_track, ftg_as_cell, ftg_cell, ftg_rows, heat_map,
+from racelab.experiments.reporting import (budget_lines, cell, cross_track_lines, cross_track_rows, plot_cross_track,
                                            percent, read_json, read_runs, save_figure, smoothed, summary)
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
 from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
@@ -29,7 +29,6 @@ EXPERIMENT = "chapter07"
 REAL = "real"  # the evaluation setting name of the real-car variant (eval_real_on_TRACK.json)
 TAGS = (DOMAIN_RANDOMIZED_TAG, SLOW_TAG)
 SIM_TO_REAL = DATA_DIR / "results" / "sim_to_real.json"
-FTG_BASELINE = chapter06.SLOW_BASELINE  # Follow the Gap at 3 m/s
 FIGURES = {"curves": "chapter07_learning_curves.png", "cross_track": "chapter07_cross_track.png",
            "sim_to_real": "chapter07_sim_to_real.png", "degradation": "chapter07_degradation.png",
            "imagination": "chapter07_imagination.png"}
@@ -84,24 +83,16 @@ def report(diagnostics: bool = True) -> str:
     return "\n".join(lines)
 
 
+def cross_rows(dreamer: list[dict], td3: list[dict]) -> tuple[list[str], list[list]]:
+    """The cross-track table's rows (`reporting.cross_track_rows`): Dreamer's and chapter 06's TD3's in
+    the nominal sim, one per (algorithm, training track), and Follow the Gap's at 3 m/s."""
+    return cross_track_rows({"Dreamer": dreamer, "TD3 (chapter 06)": td3}, PAPER001_TRACKS,
+                            chapter06.ftg_baselines(SLOW_LIMIT_MPS))
+
+
 def cross_table(dreamer: list[dict], td3: list[dict]) -> list[str]:
-    """Dreamer's and TD3's cross-track cells in the nominal sim (completion / progress / lap time,
-    over seeds) and Follow the Gap's at 3 m/s, one row per (algorithm, training track)."""
-    lines = [f"## Cross-track at {SLOW_LIMIT_MPS:g} m/s: completion / progress / lap time (s)", "",
-             "| trained on \\ evaluated on | " + " | ".join(PAPER001_TRACKS) + " |",
-             "| --- |" + " --- |" * len(PAPER001_TRACKS)]
-    for label, chosen in (("Dreamer", dreamer), ("TD3 (chapter 06)", td3)):
-        table = cross_track(chosen, PAPER001_TRACKS)
-        for trained in PAPER001_TRACKS:
-            cells = [table.get((trained, e)) for e in PAPER001_TRACKS]
-            if any(cells):
-                lines.append(f"| {label} {trained} | " + " | ".join("-" if c is None else summary(c) for c in cells)
-                             + " |")
-    ftg = ftg_rows(FTG_BASELINE)
-    if ftg:
-        lines.append(f"| FTG at {SLOW_LIMIT_MPS:g} m/s | "
-                     + " | ".join(ftg_cell(ftg.get(t), progress=True) for t in PAPER001_TRACKS) + " |")
-    return lines + [""]
+    """`cross_rows` as Markdown: completion / progress / lap time over seeds."""
+    return cross_track_lines(f"Cross-track at {SLOW_LIMIT_MPS:g} m/s", *cross_rows(dreamer, td3), PAPER001_TRACKS) + [""]
 
 
 def real_car_table(chosen: list[dict]) -> list[str]:
@@ -168,7 +159,9 @@ def figures(out: str | Path) -> dict[str, Path]:
     dreamer = [r for r in all_runs if r["algorithm"] == "dreamer" and r["tag"] == SLOW_TAG]
     paths = {name: out / file for name, file in FIGURES.items()}
     plot_curves(all_runs + td3_runs(), paths["curves"])
-    plot_cross_track(dreamer, td3_runs(), paths["cross_track"])
+    if dreamer or td3_runs():
+        plot_cross_track(paths["cross_track"], f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; "
+                         "colour: progress", *cross_rows(dreamer, td3_runs()), PAPER001_TRACKS)
     result = sim_to_real_result()
     if result is not None:
         from racelab.experiments.sim_to_real import plot_degradation
@@ -205,34 +198,6 @@ def plot_curves(chosen: list[dict], path: Path) -> None:
     by_step.set_ylabel("episode return (20-episode mean)")
     by_time.legend(fontsize=6)
     fig.suptitle(f"Dreamer (solid) and chapter 06's TD3 (dotted) at {SLOW_LIMIT_MPS:g} m/s")
-    save_figure(fig, path)
-
-
-def plot_cross_track(dreamer: list[dict], td3: list[dict], path: Path) -> None:
-    """Mean progress (colour) and completion (text) of every (algorithm, training track) on every track,
-    and of Follow the Gap at 3 m/s."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows, labels = [], []
-    for label, chosen in (("Dreamer", dreamer), ("TD3", td3)):
-        table = cross_track(chosen, PAPER001_TRACKS)
-        for trained in PAPER001_TRACKS:
-            if any((trained, e) in table for e in PAPER001_TRACKS):
-                rows.append([table.get((trained, e)) for e in PAPER001_TRACKS])
-                labels.append(f"{label} {trained}")
-    if not rows:
-        return
-    ftg = ftg_rows(FTG_BASELINE)
-    if ftg:
-        rows.append([ftg_as_cell(ftg.get(t)) for t in PAPER001_TRACKS])
-        labels.append(f"FTG at {SLOW_LIMIT_MPS:g} m/s")
-    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.7 * len(rows)))
-    image = heat_map(ax, rows, PAPER001_TRACKS, labels)
-    ax.set_xlabel("evaluated on")
-    fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
-    ax.set_title(f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; colour: progress")
     save_figure(fig, path)
 
 

@@ -82,6 +82,48 @@ def cross_track(main: list[dict], tracks) -> dict[tuple[str, str], dict]:
     return table
 
 
+def cross_track_rows(agents: dict[str, list[dict]], tracks, ftgs: dict[str, dict]) -> tuple[list[str], list[list]]:
+    """A cross-track table's rows, for its Markdown (`cross_track_lines`) and its heat map
+    (`plot_cross_track`): each agent's (label: runs) `cross_track` cells, a row per training track
+    with an evaluation ("LABEL TRACK"), then each Follow the Gap (label: `ftg_rows`) as cells
+    (`ftg_as_cell`). Returns (row labels, rows of cells, None where missing)."""
+    labels, rows = [], []
+    for label, chosen in agents.items():
+        table = cross_track(chosen, tracks)
+        for trained in tracks:
+            cells = [table.get((trained, evaluated)) for evaluated in tracks]
+            if any(cells):
+                labels.append(f"{label} {trained}")
+                rows.append(cells)
+    for label, ftg in ftgs.items():
+        if ftg:
+            labels.append(label)
+            rows.append([ftg_as_cell(ftg.get(t)) for t in tracks])
+    return labels, rows
+
+
+def cross_track_lines(title: str, labels: list[str], rows: list[list], tracks) -> list[str]:
+    """`cross_track_rows` as a Markdown table under ``## title``, each cell completion / progress / lap time."""
+    lines = [f"## {title}: completion / progress / lap time (s)", "",
+             "| trained on \\ evaluated on | " + " | ".join(tracks) + " |", "| --- |" + " --- |" * len(tracks)]
+    return lines + [f"| {label} | " + " | ".join("-" if c is None else summary(c) for c in cells) + " |"
+                    for label, cells in zip(labels, rows)]
+
+
+def plot_cross_track(path: Path, title: str, labels: list[str], rows: list[list], tracks) -> None:
+    """`cross_track_rows` as a `heat_map` with a colour bar, written to ``path`` (nothing without rows)."""
+    import matplotlib.pyplot as plt
+
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(7, 1.0 + 0.75 * len(rows)))
+    image = heat_map(ax, rows, list(tracks), labels)
+    ax.set_xlabel("evaluated on")
+    fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
+    ax.set_title(title)
+    save_figure(fig, path)
+
+
 def percent(x: float) -> str:
     """A share as "42 %", "-" for NaN."""
     return "-" if x != x else f"{100 * x:.0f} %"
@@ -113,7 +155,7 @@ def ftg_as_cell(row: dict | None) -> dict | None:
     if row is None:
         return None
     return {"completion": row["completion_rate"], "progress": min(row["mean_progress"], 1.0),
-            "lap_time_s": row["mean_lap_time_s"]}
+            "lap_time_s": row["mean_lap_time_s"], "lap_time_sd": None}
 
 
 def heat_map(ax, cells: list[list[dict | None]], columns: list[str], rows: list[str]):
