@@ -229,7 +229,7 @@ def _ablations(all_runs: list[dict]) -> list[str]:
     if not any(groups[tag] for tag in CHAPTER06_ABLATIONS):
         return []
     last = 10_000
-    lines = [f"## Preprocessing ablations ({ABLATION_TRACK}, the first {ABLATION_STEPS} env steps)", "",
+    lines = [f"## Ablations ({ABLATION_TRACK}, the first {ABLATION_STEPS} env steps)", "",
              f"Training laps and the mean return of the episodes ending in the last {last} steps, per seed; "
              "the ablations' final models evaluated on their track (5 episodes).", "",
              "| set-up | changed | seeds | training laps | return, last 10k steps | env steps/s | completion / progress |",

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.atomic import remove_temporaries, write_text
+from racelab.envs.rewards import PRESETS as REWARD_PRESETS
 from racelab.experiments.demos import ENV_ID
 from racelab.experiments.reporting import save_figure as _save
 from racelab.paths import DATA_DIR, REPO_DIR
@@ -150,9 +151,13 @@ CHAPTER06_VARIANTS = {"fix": (UNLIMITED_ENV, TD3_OPTIONS),
                                       (*TD3_OPTIONS, "--preactivation-penalty", "1", "--preactivation-free", "2")),
                       "paper": (PAPER001_ENV, PAPER001_OPTIONS),
                       "papercrash": ({**PAPER001_ENV, "reward": "progress_crash"}, PAPER001_OPTIONS)}
-# The preprocessing ablations on Columbia: chapter 06's set-up with one choice undone each.
+# The ablations on Columbia: chapter 06's set-up with one choice undone each, the preprocessing's, and
+# the reward's standstill penalty, paper 001's answer to agents that stood still rather than crash
+# (its 7.7.1); without it, standing out the episode costs about what a crash does.
 CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normalize": False},
-                       "onescan": {"frame_stack": 1}, "100hz": {"action_repeat": 1}}
+                       "onescan": {"frame_stack": 1}, "100hz": {"action_repeat": 1},
+                       "nostill": {"reward": {term: weight for term, weight in REWARD_PRESETS["progress_crash"].items()
+                                              if term != "standstill"}}}
 
 
 def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
