@@ -158,10 +158,11 @@ def figures(out: str | Path) -> dict[str, Path]:
     all_runs = runs()
     dreamer = [r for r in all_runs if r["algorithm"] == "dreamer" and r["tag"] == SLOW_TAG]
     paths = {name: out / file for name, file in FIGURES.items()}
-    plot_curves(all_runs + td3_runs(), paths["curves"])
-    if dreamer or td3_runs():
+    td3 = td3_runs()
+    plot_curves(all_runs + td3, paths["curves"])
+    if dreamer or td3:
         plot_cross_track(paths["cross_track"], f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; "
-                         "colour: progress", *cross_rows(dreamer, td3_runs()), PAPER001_TRACKS)
+                         "colour: progress", *cross_rows(dreamer, td3), PAPER001_TRACKS)
     result = sim_to_real_result()
     if result is not None:
         from racelab.experiments.sim_to_real import plot_degradation

@@ -141,13 +141,12 @@ def summary(c: dict) -> str:
     return f"{percent(c['completion'])} / {percent(c['progress'])} / {lap_text(c)}"
 
 
-def ftg_cell(row: dict | None, progress: bool = False) -> str:
-    """A Follow the Gap row as completion / lap time (with ``progress``: completion / progress / lap time)."""
+def ftg_cell(row: dict | None) -> str:
+    """A Follow the Gap row as completion / lap time (with progress too: `summary` of `ftg_as_cell`)."""
     if row is None:
         return "-"
     lap = row["mean_lap_time_s"]
-    middle = f" / {percent(min(row['mean_progress'], 1.0))}" if progress else ""
-    return f"{percent(row['completion_rate'])}{middle} / {'-' if lap is None else f'{lap:.2f}'}"
+    return f"{percent(row['completion_rate'])} / {'-' if lap is None else f'{lap:.2f}'}"
 
 
 def ftg_as_cell(row: dict | None) -> dict | None:
