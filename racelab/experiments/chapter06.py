@@ -263,9 +263,8 @@ def figures(out: str | Path) -> dict[str, Path]:
         grid, end = grid_of(all_runs, tag), suffix(tag)
         if grid:
             _plot_curves(grid, paths["curves" + end], f"TD3 on its training track ({limit:g} m/s)")
-            plot_cross_track(paths["cross_track" + end], f"cross-track at {limit:g} m/s: completion and lap time; "
-                             "colour: progress", *cross_track_rows({"TD3": grid}, PAPER001_TRACKS,
-                                                                   ftg_baselines(limit)), PAPER001_TRACKS)
+            plot_cross_track(paths["cross_track" + end], limit, *cross_track_rows(
+                {"TD3": grid}, PAPER001_TRACKS, ftg_baselines(limit)), PAPER001_TRACKS)
             _plot_td3_vs_ftg(grid, paths["trajectories" + end])
     _plot_collapse([r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS], paths["collapse"])
     _plot_ablations([r for r in all_runs if r["tag"] in CHAPTER06_ABLATIONS

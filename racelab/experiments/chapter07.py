@@ -161,8 +161,7 @@ def figures(out: str | Path) -> dict[str, Path]:
     td3 = td3_runs()
     plot_curves(all_runs + td3, paths["curves"])
     if dreamer or td3:
-        plot_cross_track(paths["cross_track"], f"cross-track at {SLOW_LIMIT_MPS:g} m/s: completion and lap time; "
-                         "colour: progress", *cross_rows(dreamer, td3), PAPER001_TRACKS)
+        plot_cross_track(paths["cross_track"], SLOW_LIMIT_MPS, *cross_rows(dreamer, td3), PAPER001_TRACKS)
     result = sim_to_real_result()
     if result is not None:
         from racelab.experiments.sim_to_real import plot_degradation

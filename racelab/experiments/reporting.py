@@ -110,8 +110,9 @@ def cross_track_lines(title: str, labels: list[str], rows: list[list], tracks) -
                     for label, cells in zip(labels, rows)]
 
 
-def plot_cross_track(path: Path, title: str, labels: list[str], rows: list[list], tracks) -> None:
-    """`cross_track_rows` as a `heat_map` with a colour bar, written to ``path`` (nothing without rows)."""
+def plot_cross_track(path: Path, limit_mps: float, labels: list[str], rows: list[list], tracks) -> None:
+    """`cross_track_rows` of agents limited to ``limit_mps`` as a `heat_map` with a colour bar, written to
+    ``path`` (nothing without rows)."""
     import matplotlib.pyplot as plt
 
     if not rows:
@@ -120,7 +121,7 @@ def plot_cross_track(path: Path, title: str, labels: list[str], rows: list[list]
     image = heat_map(ax, rows, list(tracks), labels)
     ax.set_xlabel("evaluated on")
     fig.colorbar(image, ax=ax, label="mean progress (share of a lap)")
-    ax.set_title(title)
+    ax.set_title(f"cross-track at {limit_mps:g} m/s: completion and lap time; colour: progress")
     save_figure(fig, path)
 
 
