@@ -327,6 +327,23 @@ def test_tile_race_frame_skip_sums_the_skipped_frames_rewards_and_stacks_every_n
     assert skipped.unwrapped.steps == 45
 
 
+def test_tile_race_brake_stops_the_car_and_never_reverses_it():
+    """CarRacing's brake: tiles count in any direction, so a car that reverses can score backwards."""
+    speeds = {}
+    for reverse in (False, True):
+        env = gym.make("racelab/TileRace-v0", discrete_actions=True, frame_skip=3, reverse=reverse)
+        env.reset(seed=0)
+        for _ in range(10):
+            info = env.step(3)[4]  # gas
+        assert info["velocity"][0] > 0.5
+        for _ in range(60):
+            info = env.step(4)[4]  # brake
+        speeds[reverse] = info["velocity"][0]
+    assert abs(speeds[False]) < 0.01 and speeds[True] < -4.0  # stopped, against reversing at ~5 m/s
+    with pytest.raises(ValueError, match="reverse"):
+        gym.make("racelab/TileRace-v0", reverse="no")
+
+
 def test_tile_race_negative_reward_stop_truncates_a_run_of_negative_rewards():
     env = gym.make("racelab/TileRace-v0", discrete_actions=True, frame_stack=1, max_negative_steps=5)
     env.reset(seed=0)

@@ -48,6 +48,15 @@ def test_brake_never_reverses_the_car_and_reverse_starts_once_stopped():
     assert sum(longitudinal_forces(-P.v_reverse - 0.1, -1.0, P, 0.01)) == 0.0  # reverse top speed
 
 
+def test_without_reverse_a_negative_command_only_brakes_against_the_motion():
+    forward_only = replace(P, v_reverse=0.0)
+    assert sum(longitudinal_forces(0.0, -1.0, forward_only, 0.01)) == 0.0  # stopped: no reverse drive
+    assert sum(longitudinal_forces(0.03, -1.0, forward_only, 0.01)) == pytest.approx(-P.mass * 0.03 / 0.01)
+    backwards = sum(longitudinal_forces(-1.0, -1.0, forward_only, 0.01))
+    assert backwards == pytest.approx(P.mass * P.max_brake)  # rolling backwards: braked forwards, capped
+    assert sum(longitudinal_forces(2.0, -1.0, forward_only, 0.01)) == sum(longitudinal_forces(2.0, -1.0, P, 0.01))
+
+
 def test_resistance_opposes_motion_without_reversing_it():
     assert resistance_force(5.0, P, 0.01) < 0 < resistance_force(-5.0, P, 0.01)
     assert abs(resistance_force(1e-4, P, 0.01)) * 0.01 / P.mass <= 1e-4 + 1e-12

@@ -7,7 +7,7 @@ import inspect
 import math
 import numbers
 import os
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import Callable, NamedTuple
 
 import gymnasium as gym
@@ -127,6 +127,7 @@ class RaceEnv(gym.Env):
     | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
     | speed_limit_mps | float or None | m/s | None | cap the car's top speed (no motor force above it); None: the car's own |
     | friction_scale | float | - | 1.0 | multiplies the car's tyre-road friction mu (a real floor's lower grip) |
+    | reverse | bool | - | True | a negative motor command reverses the car once stopped; False: it only brakes (CarRacing's brake) |
     | direction | str | - | "forward" | "forward", "reverse" (drive the track the other way) or "random" (either, drawn at each reset) |
     | sensors | tuple of str | - | ("lidar", "velocity") | the observation's sensors, see above |
     | obs_format | str | - | "dict" | "dict" or "flat" (one vector; not the camera with others) |
@@ -197,7 +198,10 @@ class RaceEnv(gym.Env):
       sim-to-real proxy (`racelab.envs.real_car`, ``racelab/F1TenthReal-v0``): ``friction_scale``
       (default 1), ``action_delay_s`` (default 0) and ``(low, high)`` ranges of it and of
       ``lidar_noise_std``, drawn at every reset after the spawn (fixed values draw nothing, so
-      earlier episodes are unchanged).
+      earlier episodes are unchanged). Added within v0: ``reverse`` (default True, unchanged);
+      changed within v0: ``TileRace-v0`` sets it False, so its brake no longer reverses the car
+      (chapter 04's first DQN, trained where it did, scored by driving backwards at the 5 m/s
+      reverse top speed; `data/runs/chapter04_pilots/`).
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
@@ -207,6 +211,7 @@ class RaceEnv(gym.Env):
         car="f1tenth",
         speed_limit_mps: float | None = None,
         friction_scale: float = 1.0,
+        reverse: bool = True,
         direction: str = "forward",
         sensors=("lidar", "velocity"),
         obs_format: str = "dict",
@@ -571,8 +576,10 @@ def _reset_option(name: str, value) -> float:
 # ---------------------------------------------------------------------- the arguments' bounds
 
 def car_params(c: dict) -> VehicleParams:
-    """The car of the validated arguments `c`: its preset, speed-limited, its friction scaled."""
-    return vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"]).scaled(mu=c["friction_scale"])
+    """The car of the validated arguments `c`: its preset, speed-limited, its friction scaled, and
+    without reverse (``v_reverse`` 0) unless `c` allows it."""
+    params = vehicle_preset(c["car"]).speed_limited(c["speed_limit_mps"]).scaled(mu=c["friction_scale"])
+    return params if c["reverse"] else replace(params, v_reverse=0.0)
 
 
 def top_speed(params: VehicleParams, domain_randomization: dict | None = None) -> float:
@@ -719,6 +726,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "car": _Rule("a car preset name or a VehicleParams", _car),
     "speed_limit_mps": _optional(_real(0.0, low_open=True)),
     "friction_scale": _real(0.0, 10.0, low_open=True),
+    "reverse": _flag(),
     "direction": _choice(*DIRECTIONS),
     "sensors": _names(SENSORS, "sensors", allow_empty=False),
     "obs_format": _choice("dict", "flat"),

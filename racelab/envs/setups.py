@@ -70,7 +70,8 @@ DEEPRACER_MODES = {"time_trial": dict(obstacles=0, bots=0), "obstacles": dict(ob
 # Paper 003: CarRacing-style top-down grayscale 96x96 camera, tile reward, 50 frames/s, 1000 frames.
 TILES = dict(track="carracing", car="f1tenth", sensors=("camera",), obs_format="flat", camera_size=(96, 96),
              camera_view_m=6.0, camera_car_row=0.75, reward="tiles", physics_dt=0.01,
-             action_repeat=2, boundary="lines", runoff_m=2.0, terminate_on=("laps",), max_time_s=20.0)
+             action_repeat=2, boundary="lines", runoff_m=2.0, terminate_on=("laps",), max_time_s=20.0,
+             reverse=False)
 TILE_LENGTH_M = 0.5
 # track="generated": a new track every episode, as CarRacing draws one (`GeneratedTrackEnv`), of the
 # carracing track's size (it is `random_track(3, 150 m, 1.7 m)`, generated track 3 at these sizes), so
@@ -140,8 +141,10 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip:
                track_seeds=None, track_length_m=TILES_TRACK_LENGTH_M, track_width_m=TILES_TRACK_WIDTH_M, **kwargs):
     """``racelab/TileRace-v0`` (paper 003): `TILES` -- the carracing track, the f1tenth car, a
     96x96 top-down grayscale camera 6 m wide, one reward tile per `TILE_LENGTH_M` of the lap
-    (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond; one lap ends
-    the episode, 20 s (1000 frames) truncate it.
+    (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond, a negative motor
+    command that only brakes (``reverse=False``, CarRacing's brake: tiles count in any direction, and
+    a DQN that could reverse learned to collect them backwards); one lap ends the episode, 20 s
+    (1000 frames) truncate it.
 
     `frame_stack`: the last k frames stacked (`FrameStackObservation`, k >= 1; 1 = no stacking).
     `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions.

@@ -29,7 +29,7 @@ derivatives against the published equations).
 Longitudinal. The motor command u in [-1, 1]: u > 0 drives all four wheels (split evenly between the axles) with
 ``F = u m a_max min(1, v_switch / v)`` (constant force, then constant power), none above
 ``v_max``; u < 0 brakes both axles while rolling forward and reverses (to ``v_reverse``) once
-stopped. Aerodynamic drag ``-c_d vx |vx|`` and rolling resistance ``-c_rr m g`` oppose motion;
+stopped (``v_reverse = 0``: it only brakes, against the motion either way, as CarRacing's brake). Aerodynamic drag ``-c_d vx |vx|`` and rolling resistance ``-c_rr m g`` oppose motion;
 brake and rolling resistance never reverse the car within one step (they stop it).
 
 Steering servo: the wheel angle follows the command at most ``max_steer_rate`` rad/s.
@@ -128,7 +128,7 @@ def motor_command(command: float, vx: float, p: VehicleParams) -> float:
 def longitudinal_forces(vx: float, command: float, p: VehicleParams, dt: float) -> tuple[float, float]:
     """(front, rear) longitudinal tire forces in N from the motor command, before friction limits."""
     m = p.mass
-    if command >= 0.0 or vx <= 0.05:
+    if command >= 0.0 or (vx <= 0.05 and p.v_reverse > 0.0):
         # Drive (forward, or backward once stopped): four-wheel drive split evenly, constant force
         # then constant power.
         speed = abs(vx)
@@ -137,8 +137,9 @@ def longitudinal_forces(vx: float, command: float, p: VehicleParams, dt: float) 
             return 0.0, 0.0
         drive = command * m * p.max_accel * min(1.0, p.v_switch / max(speed, 1e-9))
         return 0.5 * drive, 0.5 * drive
-    # Braking while rolling forward: both axles, never enough to reverse within the step.
-    brake = min(-command * m * p.max_brake, m * vx / dt)
+    # Braking (rolling forward, or any way without reverse): both axles against the motion, never
+    # enough to reverse it within the step.
+    brake = math.copysign(min(-command * m * p.max_brake, m * abs(vx) / dt), vx)
     return -0.5 * brake, -0.5 * brake
 
 
