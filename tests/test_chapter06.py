@@ -104,6 +104,7 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     fake_run(root, "td3_paper_austria_s0", "austria", set())
     fake_run(root, "td3_nolimit_ciirc_s0", "ciirc", {"ciirc"})
     fake_run(root, "td3_onescan_columbia_s0", "columbia", set())
+    fake_run(root, "td3_nostill_columbia_s1", "columbia", set(), seed=1, length=(40, 41, 6000))
     fake_run(root, "td3_generated_s0", "generated", {"ciirc"})
     (root / "td3_generated_s0" / "eval_heldout.json").write_text((root / "td3_generated_s0" / "eval_on_ciirc.json").read_text())
     fake_run(root, f"td3_{SLOW_TAG}_austria_s0", "austria", {"austria"})
@@ -122,8 +123,9 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     unlimited = text[text.index("## Without the speed limit"):text.index("## Standing still")]
     assert "| ciirc | 1/1 | 100 % | 100 % | 13.00 ± 0.00 |" in unlimited and "| columbia |" not in unlimited
     # two columbia runs of chapter 06's set-up, one ablation; the log's episodes end at steps 100, 200, 300
-    assert '| chapter 06 | {} | 2 | 0, 0 | 5.0, 5.0 | 2 | - |' in text
-    assert '| onescan | {"frame_stack": 1} | 1 | 0 | 5.0 | 2 | 0 % / 25 % |' in text
+    assert '| chapter 06 | {} | 2 | 0, 0 | 5.0, 5.0 | 2 | - | - |' in text
+    assert '| onescan | {"frame_stack": 1} | 1 | 0 | 5.0 | 2 | 0 % / 25 % | 3 of 3 |' in text  # the same log as seed 0's
+    assert '| 1 | 0 | 5.0 | 2 | 0 % / 25 % | 1 of 3 |' in text.split("| nostill |")[1]  # its second episode differs
     assert ("| td3_generated_s0 | 0 % / 25 % / - | 0 % / 25 % / - | 0 % / 25 % / - | 100 % / 100 % / 13.00 ± 0.00 "
             "| 100 % / 100 % / 13.00 ± 0.00 |") in text
     assert "Not recorded yet:" in text and "td3_ciirc_s1 (not run)" in text

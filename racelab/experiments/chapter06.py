@@ -231,9 +231,13 @@ def _ablations(all_runs: list[dict]) -> list[str]:
     last = 10_000
     lines = [f"## Ablations ({ABLATION_TRACK}, the first {ABLATION_STEPS} env steps)", "",
              f"Training laps and the mean return of the episodes ending in the last {last} steps, per seed; "
-             "the ablations' final models evaluated on their track (5 episodes).", "",
-             "| set-up | changed | seeds | training laps | return, last 10k steps | env steps/s | completion / progress |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "the ablations' final models evaluated on their track (5 episodes); and how many of each seed's "
+             "training episodes, from the first, repeat chapter 06's same seed exactly (a change that never "
+             "takes effect, such as a reward term that never pays, leaves the run the same bit for bit).", "",
+             "| set-up | changed | seeds | training laps | return, last 10k steps | env steps/s | completion / progress "
+             "| episodes as chapter 06's |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    baseline = {r["record"]["seed"]: r for r in groups["chapter 06"]}
     for tag, chosen in groups.items():
         if not chosen:
             continue
@@ -243,10 +247,24 @@ def _ablations(all_runs: list[dict]) -> list[str]:
                    for r, h in zip(chosen, horizons)]
         speed = np.mean([r["record"]["env_steps_per_s"] for r in chosen])
         evaluations = [r["cross"][ABLATION_TRACK] for r in chosen if tag != "chapter 06" and r["cross"][ABLATION_TRACK]]
+        shared = "-" if tag == "chapter 06" else ", ".join(
+            _shared_episodes(r, baseline.get(r["record"]["seed"])) for r in chosen)
         lines.append(f"| {tag} | {json.dumps(CHAPTER06_ABLATIONS.get(tag, {}))} | {len(chosen)} | "
                      f"{', '.join(map(str, laps))} | {', '.join(f'{x:.1f}' for x in returns)} | {speed:.0f} | "
-                     f"{_reach(cell(evaluations)) if evaluations else '-'} |")
+                     f"{_reach(cell(evaluations)) if evaluations else '-'} | {shared} |")
     return lines + [""]
+
+
+def _shared_episodes(run: dict, baseline: dict | None) -> str:
+    """"k of n": the first k of ``run``'s n training episodes within `ABLATION_STEPS` have the length
+    and return of ``baseline``'s (chapter 06's run of the same seed; "-" without one)."""
+    if baseline is None:
+        return "-"
+    mine, theirs = within(run, ABLATION_STEPS), within(baseline, ABLATION_STEPS)
+    key = ("length", "return")
+    same = next((i for i, (a, b) in enumerate(zip(mine, theirs)) if [a[k] for k in key] != [b[k] for k in key]),
+                min(len(mine), len(theirs)))
+    return f"{same} of {len(mine)}"
 
 
 # ----------------------------------------------------------------------------------------------
