@@ -118,7 +118,7 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert row == ("| TD3 columbia | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "
                    "| 50 % / 62 % / 13.00 ± 0.00 |")
     assert "Unseen tracks: 1 of 6 (training, evaluation) pairs had a lap." in text
-    assert "td3_austria_s0 33 %" in text  # one of three training episodes ran into the time limit
+    assert "td3_austria_s0 33 % (0 of 2)" in text  # one of three training episodes ran into the time limit
     assert "| td3_paper_austria_s0 | paper 001's (1080 ranges in m, 100 Hz, start line, its reward, SB3 defaults) | 0 % | 0 % |" in text
     unlimited = text[text.index("## Without the speed limit"):text.index("## Standing still")]
     assert "| ciirc | 1/1 | 100 % | 100 % | 13.00 ± 0.00 |" in unlimited and "| columbia |" not in unlimited
@@ -135,6 +135,16 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert {f"curves_{SLOW_TAG}", f"cross_track_{SLOW_TAG}"} <= set(paths)  # the 3 m/s grid's own figures
     assert paths[f"cross_track_{SLOW_TAG}"].name == f"chapter06_cross_track_{SLOW_TAG}.png"
     assert np.isclose(chapter06.standstill_share(chapter06.runs()[0]), 1 / 3)
+
+
+def test_evaluation_timeouts_count_the_episodes_that_neither_lapped_nor_crashed():
+    episodes = [{"completed": False, "crashed": False}, {"completed": True, "crashed": False},
+                {"completed": False, "crashed": True}]
+    run = {"track": "columbia", "cross": {"columbia": {"episodes": episodes}}, "eval": None}
+    assert chapter06.evaluation_timeouts(run) == (1, 3)
+    generated = {"track": "generated", "cross": {}, "eval": {"episodes": episodes[:1]}}
+    assert chapter06.evaluation_timeouts(generated) == (1, 1)  # its own track is the evaluation's
+    assert chapter06.evaluation_timeouts({"track": "ciirc", "cross": {"ciirc": None}, "eval": None}) is None
 
 
 def test_faster_is_claimed_only_beyond_the_spread_of_td3s_laps():

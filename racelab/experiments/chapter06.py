@@ -100,6 +100,16 @@ def standstill_share(run: dict) -> float:
     return len(timed_out) / len(run["log"])
 
 
+def evaluation_timeouts(run: dict) -> tuple[int, int] | None:
+    """(timed out, episodes) of the run's final model evaluated on its own track: the episodes that
+    ended by the time limit, neither a lap nor a crash (None: not evaluated there)."""
+    evaluation = run["cross"].get(run["track"]) or run["eval"]
+    if not evaluation:
+        return None
+    episodes = evaluation["episodes"]
+    return sum(not e["completed"] and not e["crashed"] for e in episodes), len(episodes)
+
+
 # ----------------------------------------------------------------------------------------------
 # The report
 # ----------------------------------------------------------------------------------------------
@@ -198,12 +208,18 @@ def _reach(c: dict) -> str:
 def _standstill(chosen: list[dict]) -> list[str]:
     if not chosen:
         return []
-    lines = ["## Standing still", "", "Share of training episodes that reached the time limit without a lap, by set-up:",
-             ""]
+    lines = ["## Standing still", "", "Share of training episodes that reached the time limit without a lap, by set-up, "
+             "and in brackets the final model's evaluation episodes on its own track that did (neither a lap nor "
+             "a crash):", ""]
     for tag in sorted({r["tag"] for r in chosen}, key=lambda t: (t != "", t)):
-        shares = ", ".join(f"{r['name']} {_pct(standstill_share(r))}" for r in chosen if r["tag"] == tag)
+        shares = ", ".join(f"{r['name']} {_pct(standstill_share(r))}{_timeouts(r)}" for r in chosen if r["tag"] == tag)
         lines.append(f"- {tag or 'chapter 06'}: {shares}")
     return lines + [""]
+
+
+def _timeouts(run: dict) -> str:
+    counted = evaluation_timeouts(run)
+    return "" if counted is None else f" ({counted[0]} of {counted[1]})"
 
 
 def _collapse(all_runs: list[dict]) -> list[str]:
