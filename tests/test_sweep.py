@@ -22,9 +22,9 @@ def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3
 
     runs = chapter05()
     names = [f"ppo_{c}_s{s}" for c in ("paper", "none", "hazards") for s in (0, 1, 2)]
-    assert sorted(r.name for r in runs) == sorted(names + [f"{n}_60000steps" for n in names])
-    assert [r.name for r in runs[9:12]] == [f"ppo_paper_s{s}_60000steps" for s in (0, 1, 2)]  # the paper's first
-    assert {r.steps for r in runs[9:]} == {60000}
+    assert sorted(r.name for r in runs) == sorted(names + [f"{n}_40000steps" for n in names])
+    assert [r.name for r in runs[9:12]] == [f"ppo_paper_s{s}_40000steps" for s in (0, 1, 2)]  # the paper's first
+    assert {r.steps for r in runs[9:]} == {40000}
     command = train_command("chapter05", runs[0])
     assert command[command.index("--curriculum") + 1] == "paper" and "--track" not in command
     assert command[command.index("--steps") + 1] == "20000"
