@@ -23,7 +23,7 @@ def fake_run(root, name, curriculum, seed, laps, progress=0.5, switches=((5000, 
     record = {"algorithm": "ppo", "env_id": "racelab/DeepRacer-v0", "curriculum": curriculum, "seed": seed,
               "env_kwargs": {"discrete_actions": True, "track": "new_york", "mode": "time_trial"}, "steps": steps,
               "wall_s": 1200.0, "env_steps_per_s": 16.7, "commit": "abcdef123456", "command": "x", "episodes": 30,
-              "first_lap_step": 4000}
+              "first_lap_step": 13200}
     (directory / "model.json").write_text(json.dumps(record))
     with open(directory / "log.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
@@ -75,7 +75,7 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
     none = text.split("curriculum `none`")[1].split("## ")[0]
     assert _row(none, "| time_trial | new_york |") == (
         "| time_trial | new_york | 1 | 100 % | 100 % | 35.00 | 100 % / 100 % / 431 |")
-    assert "| ppo_paper_s1 | paper | 1 | 20000 | 20.0 | 16.7 | 30 | 4000 | abcdef12 |" in text
+    assert "| ppo_paper_s1 | paper | 1 | 20000 | 20.0 | 16.7 | 30 | 13200 | abcdef12 |" in text
     assert "| ppo_paper_s0 | 2 stage_2 | new_york, random, random, time_trial | 5000-9000 | 5000 | 10 | 8 | why 2 | 300 |" in text
     assert "- `paper`, time trial: completion 100 %, 0 %, 80 % on" in text
     assert "below 90 % on reinvent2019_track, new_york." in text

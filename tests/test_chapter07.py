@@ -36,15 +36,16 @@ def test_the_grid_trains_dreamer_at_3mps_on_two_tracks_and_evaluates_everywhere_
     as_json = json.loads(json.dumps(DOMAIN_RANDOMIZED))  # the recorded form: ranges as lists
     assert all(r.identity["env_kwargs"] == {**(DREAMER_ENV if r.algorithm == "dreamer" else SLOW_ENV), **as_json}
                for r in randomized)
-    assert {r.steps for r in dreamer} == {50_000} and next(r for r in randomized if r.algorithm == "td3").steps == 100_000
+    assert {r.steps for r in dreamer} == {20_000} and next(r for r in randomized if r.algorithm == "td3").steps == 100_000
     command = train_command("chapter07", dreamer[0])
     assert command[command.index("--imagine-starts") + 1] == "128" and len({r.name for r in runs}) == len(runs)
 
 
-def test_the_sweep_lists_chapter07(capsys):
+def test_the_sweep_lists_chapter07(capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)  # none recorded
     assert main(["sweep", "chapter07", "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "chapter07: 6 runs" in out and "dreamer_3mps_treitlstrasse_s0" in out
+    assert "chapter07: 6 runs, 0 already recorded" in out and "dreamer_3mps_treitlstrasse_s0" in out
 
 
 # --- the world model's diagnostics -------------------------------------------------------------
@@ -187,3 +188,18 @@ def test_the_report_sets_dreamer_beside_td3_and_ftg_nominal_and_in_the_real_car(
     paths = chapter07.figures(tmp_path / "figures")
     assert {"curves", "cross_track", "sim_to_real", "imagination"} <= set(paths)
     assert all(p.stat().st_size > 1000 for p in paths.values())
+
+
+def test_the_first_training_lap_is_the_agents_not_follow_the_gaps_prefill():
+    from racelab.experiments.reporting import budget_lines
+
+    # Follow the Gap drives the first 400 env steps (learning_starts); the episode ending at 450
+    # began in the prefill, so the agent's first whole lapped episode ends at 700.
+    log = [{"env_step": str(end), "length": str(length), "lap_completed": "1"}
+           for end, length in ((300, 300), (450, 150), (700, 250))]
+    record = {"algorithm": "dreamer", "steps": 1000, "wall_s": 60.0, "env_steps_per_s": 16.7, "commit": "abcdef12",
+              "run": {"config": {"learning_starts": 400}}}
+    row = lambda rec: budget_lines([{"name": "run", "record": rec, "log": log}])[2]
+    assert row(record).endswith("| 3 | 700 | abcdef12 |")
+    assert row({**record, "algorithm": "td3"}).endswith("| 3 | 300 | abcdef12 |")  # no prefill: every lap counts
+    assert row({**record, "run": {"config": {}}}).endswith("| 3 | never | abcdef12 |")  # the default 5,000-step prefill

@@ -87,10 +87,10 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
             path.write_bytes(b"checkpoint")
 
     def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
-        rows = [{"env_step": 100, "lap_completed": 0, "lap_time_s": "", "wall_s": 1.0},
-                {"env_step": 200, "lap_completed": 1, "lap_time_s": 30.0, "wall_s": 2.0},
-                {"env_step": 300, "lap_completed": 1, "lap_time_s": 35.0, "wall_s": 3.0},
-                {"env_step": 400, "lap_completed": 1, "lap_time_s": 25.0, "wall_s": 4.0}]
+        rows = [{"env_step": 100, "length": 100, "lap_completed": 0, "lap_time_s": "", "wall_s": 1.0},
+                {"env_step": 200, "length": 100, "lap_completed": 1, "lap_time_s": 30.0, "wall_s": 2.0},
+                {"env_step": 300, "length": 100, "lap_completed": 1, "lap_time_s": 35.0, "wall_s": 3.0},
+                {"env_step": 400, "length": 100, "lap_completed": 1, "lap_time_s": 25.0, "wall_s": 4.0}]
         agent = FakeAgent()
         for row in rows:
             callback(agent, row)
@@ -104,6 +104,33 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
     assert [m["training_lap_time_s"] for m in best] == [30.0, 25.0]  # saved when a lap beat the best so far
     assert record["fastest_training_lap"] == {"lap_time_s": 25.0, "env_step": 400}
     assert record["first_lap_step"] == 200
+
+
+def test_dreamers_best_pt_and_first_lap_skip_the_follow_the_gap_prefill(tmp_path, monkeypatch):
+    import racelab.agents.dreamer as dreamer
+
+    saved = []
+
+    class FakeAgent:
+        def save(self, path, metadata=None, evaluation_only=False):
+            saved.append((path.name, metadata))
+            path.write_bytes(b"checkpoint")
+
+    def fake_train(env, config, total_steps, seed, log_csv, progress, callback, prefill_policy, **resume):
+        assert config.learning_starts == 200
+        # Follow the Gap's fast lap inside the prefill, one that began in it, then the agent's own.
+        rows = [{"env_step": 150, "length": 150, "lap_completed": 1, "lap_time_s": 20.0, "wall_s": 1.0},
+                {"env_step": 300, "length": 150, "lap_completed": 1, "lap_time_s": 21.0, "wall_s": 2.0},
+                {"env_step": 450, "length": 150, "lap_completed": 1, "lap_time_s": 29.0, "wall_s": 3.0}]
+        for row in rows:
+            callback(FakeAgent(), row)
+        return FakeAgent(), rows
+
+    monkeypatch.setattr(dreamer, "train", fake_train)
+    record = train_run("dreamer", "racelab/F1Tenth-v0", "ciirc", steps=450, seed=0, out=tmp_path, progress=False,
+                       env_kwargs={"lidar_pool": 10, "lidar_normalize": True}, learning_starts=200)
+    assert [meta["training_lap_time_s"] for name, meta in saved if name == "best.pt"] == [29.0]
+    assert record["first_lap_step"] == 450 and record["fastest_training_lap"]["env_step"] == 450
 
 
 def tiny_checkpoint(path, metadata, obs_dim=None):
@@ -168,7 +195,7 @@ def fake_training(monkeypatch, laps, crash=False):
             path.write_bytes(b"checkpoint")
 
     def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
-        rows = [{"env_step": 100 * (i + 1), "lap_completed": int(t is not None), "lap_time_s": t if t else "",
+        rows = [{"env_step": 100 * (i + 1), "length": 100, "lap_completed": int(t is not None), "lap_time_s": t if t else "",
                  "wall_s": 1.0} for i, t in enumerate(laps)]
         log_csv.write_text("env_step\n")
         for row in rows:

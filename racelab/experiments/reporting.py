@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from racelab.experiments.training import first_lap_step, prefill_steps
+
 
 def read_json(path: Path) -> dict | None:
     """The JSON document at `path`, None if there is none (an evaluation not made yet)."""
@@ -35,13 +37,14 @@ def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:
 
 def budget_lines(all_runs: list[dict], extra: dict | None = None) -> list[str]:
     """A Markdown table of each run's budget: env steps, wall time, speed, training episodes, first
-    training lap, commit; ``extra`` {header: function of the run} adds columns after the run's name."""
+    training lap (of an episode the agent drove whole, from log.csv: Dreamer's Follow the Gap prefill
+    laps too), commit; ``extra`` {header: function of the run} adds columns after the run's name."""
     extra = extra or {}
     lines = ["## Budget", "", "| run | " + "".join(f"{h} | " for h in extra) + "env steps | wall (min) | env steps/s | "
              "training episodes | first training lap (step) | commit |", "| --- |" + " --- |" * (6 + len(extra))]
     for r in all_runs:
         rec = r["record"]
-        first = rec.get("first_lap_step")
+        first = first_lap_step(r["log"], prefill_steps(rec["algorithm"], rec.get("run", {}).get("config", {})))
         lines.append(f"| {r['name']} | " + "".join(f"{column(r)} | " for column in extra.values())
                      + f"{rec['steps']} | {rec['wall_s'] / 60:.1f} | {rec['env_steps_per_s']} | "
                      f"{rec.get('episodes', len(r['log']))} | {'never' if first is None else first} | "

@@ -200,6 +200,27 @@ def follow_the_gap_prefill(env: gym.Env):
     return controller_policy("ftg", env)[0]
 
 
+def prefill_steps(algorithm: str, config: dict) -> int:
+    """The env steps a controller drives before the agent does: Dreamer's Follow the Gap prefill (its
+    ``learning_starts``). 0 for the other algorithms, whose warm-up is their own (uniform) actions."""
+    if algorithm != "dreamer":
+        return 0
+    from racelab.agents.dreamer import DreamerConfig
+
+    return int(config.get("learning_starts", DreamerConfig.learning_starts))
+
+
+def driven_by_agent(row: dict, prefill: int) -> bool:
+    """Whether a training episode (a log row: its last env step and its length) began after the prefill."""
+    return int(row["env_step"]) - int(row["length"]) >= prefill
+
+
+def first_lap_step(rows: list[dict], prefill: int = 0) -> int | None:
+    """The last env step of the first training episode that lapped and that the agent drove whole."""
+    return next((int(r["env_step"]) for r in rows if r["lap_completed"] in (1, "1") and driven_by_agent(r, prefill)),
+                None)
+
+
 def train_agent(algorithm: str, make_env, config, **kwargs):
     """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train`,
     `racelab.agents.dqn.train`, `racelab.agents.dreamer.train` with `follow_the_gap_prefill` on one
@@ -259,10 +280,12 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     # The callback's state, saved in and restored from the resume checkpoint with the training state.
     state = {"lap_time_s": math.inf, "env_step": None, "wall_s": 0.0}
     clock = {"start": time.perf_counter(), "last_row": None}
+    prefill = prefill_steps(algorithm, config)  # Follow the Gap's laps are not the agent's
 
     def keep_fastest(agent, row) -> bool:
         state["wall_s"], clock["last_row"] = row["wall_s"], time.perf_counter()
-        if row["lap_completed"] and row["lap_time_s"] is not None and row["lap_time_s"] < state["lap_time_s"]:
+        if (row["lap_completed"] and driven_by_agent(row, prefill) and row["lap_time_s"] is not None
+                and row["lap_time_s"] < state["lap_time_s"]):
             state.update(lap_time_s=row["lap_time_s"], env_step=row["env_step"])
             meta = {**base, "training_lap_time_s": row["lap_time_s"], "env_step": row["env_step"]}
             agent.save(partial / "best.pt", metadata=meta, evaluation_only=True)
@@ -281,7 +304,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     fastest = {"lap_time_s": state["lap_time_s"], "env_step": state["env_step"]} if state["env_step"] else None
     record = provenance(wall, call=call, **base, steps=steps, fastest_training_lap=fastest,
                         env_steps_per_s=round(steps / wall, 1), episodes=len(history),
-                        first_lap_step=next((row["env_step"] for row in history if row["lap_completed"]), None),
+                        first_lap_step=first_lap_step(history, prefill),
                         run=wanted)
     agent.save(partial / "model.pt", metadata=record, evaluation_only=True)
     write_json(partial / "model.json", record)
