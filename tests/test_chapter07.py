@@ -159,6 +159,8 @@ def fake_run(root, name, algorithm, track, laps_on, real_laps_on=(), seed=0):
 def test_the_report_sets_dreamer_beside_td3_and_ftg_nominal_and_in_the_real_car(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
     fake_run(tmp_path / "chapter07", "dreamer_3mps_ciirc_s0", "dreamer", "ciirc", {"ciirc", "columbia"}, {"ciirc"})
+    best = tmp_path / "chapter07" / "dreamer_3mps_ciirc_s0" / "eval_best.json"
+    best.write_text((best.parent / "eval_on_ciirc.json").read_text())  # best.pt laps its own track
     fake_run(tmp_path / "chapter07", "dreamer_3mps_ciirc_s1", "dreamer", "ciirc", set(), seed=1)
     fake_run(tmp_path / "chapter07", "td3_3mpsdr_ciirc_s0", "td3", "ciirc", {"ciirc"}, {"ciirc"})
     fake_run(tmp_path / "chapter06", "td3_3mps_columbia_s0", "td3", "columbia", {"columbia"})
@@ -170,6 +172,8 @@ def test_the_report_sets_dreamer_beside_td3_and_ftg_nominal_and_in_the_real_car(
     text = chapter07.report(diagnostics=False)
     assert ("| Dreamer ciirc | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "
             "| 50 % / 62 % / 13.00 ± 0.00 |") in text
+    assert "| dreamer_3mps_ciirc_s0 | 100 % / 100 % / 13.00 ± 0.00 | 1000 |" in text  # best.pt, then the budget
+    assert "| dreamer_3mps_ciirc_s1 | - | 1000 |" in text
     assert "| TD3 (chapter 06) columbia | 100 % / 100 % / 10.00 ± 0.00 |" in text
     assert "| FTG at 3 m/s | 100 % / 100 % / 20.00 |" in text
     assert "| dreamer_3mps_ciirc_s0 | ciirc | 100 % / 100 % / 13.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 |" in text
@@ -199,7 +203,7 @@ def test_the_first_training_lap_is_the_agents_not_follow_the_gaps_prefill():
            for end, length in ((300, 300), (450, 150), (700, 250))]
     record = {"algorithm": "dreamer", "steps": 1000, "wall_s": 60.0, "env_steps_per_s": 16.7, "commit": "abcdef12",
               "run": {"config": {"learning_starts": 400}}}
-    row = lambda rec: budget_lines([{"name": "run", "record": rec, "log": log}])[2]
+    row = lambda rec: budget_lines([{"name": "run", "record": rec, "log": log}])[-2]
     assert row(record).endswith("| 3 | 700 | abcdef12 |")
     assert row({**record, "algorithm": "td3"}).endswith("| 3 | 300 | abcdef12 |")  # no prefill: every lap counts
     assert row({**record, "run": {"config": {}}}).endswith("| 3 | never | abcdef12 |")  # the default 5,000-step prefill

@@ -75,12 +75,20 @@ def report(diagnostics: bool = True) -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    lines += budget_lines(all_runs) + cross_table(dreamer, td3) + real_car_table(dreamer + randomized)
+    lines += budget_lines(all_runs, {"best.pt on its own track": best_on_own_track})
+    lines += cross_table(dreamer, td3) + real_car_table(dreamer + randomized)
     lines += table71_lines(sim_to_real_result())
     if diagnostics:
         lines += diagnostics_lines(dreamer)
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]
     return "\n".join(lines)
+
+
+def best_on_own_track(run: dict) -> str:
+    """The checkpoint of the run's fastest training lap (best.pt) on its own track, completion /
+    progress / lap (eval_best.json): Dreamer's policy changes with every batch of updates, and the
+    final model can crash where the training episodes just before lapped."""
+    return "-" if run["eval_best"] is None else summary(cell([run["eval_best"]]))
 
 
 def cross_rows(dreamer: list[dict], td3: list[dict]) -> tuple[list[str], list[list]]:

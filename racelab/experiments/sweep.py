@@ -230,7 +230,8 @@ CHAPTER07_STEPS = 20_000
 # Dreamer's recurrent state sees the motion, and its Follow the Gap prefill reads the lidar alone.
 DREAMER_ENV = {k: v for k, v in SLOW_ENV.items() if k != "frame_stack"}
 # The compact CPU configuration (DreamerConfig's defaults), imagining from 128 of the batch's 512
-# posterior states, and one update per 4 env steps (250 every 1,000): 5,000 updates in 20k steps.
+# posterior states, and one update per 4 env steps (250 every 1,000) after the 5,000-step prefill: 3,750
+# updates in 20k steps.
 DREAMER_OPTIONS = ("--imagine-starts", "128", "--gradient-steps", "250")
 # Paper 001's Dreamers that did most: Treitlstrasse's lapped Columbia (its 7.4.2), CIIRC's drove the real car.
 CHAPTER07_TRACKS = ("treitlstrasse", "ciirc")
