@@ -126,7 +126,7 @@ def table71_lines(result: dict | None) -> list[str]:
                 "data/results/sim_to_real.json.", ""]
     from racelab.experiments.sim_to_real import degradation_markdown, markdown
 
-    lines = ["## Table 7.1 analog: Follow the Gap and chapter 06's TD3, nominal sim against the real car", "",
+    lines = ["## Table 7.1 analog: each driver in the nominal sim and in the real-car variant", "",
              f"`{result['provenance']['command']}` (commit {result['provenance']['commit'][:8]}); drivers: "
              + ", ".join(f"{k} ({v or 'no checkpoint'})" for k, v in result["drivers"].items()) + ".", "",
              markdown(result), "",
