@@ -80,7 +80,7 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
     assert "- `paper`, time trial: completion 100 %, 0 %, 80 % on" in text
     assert "below 90 % on reinvent2019_track, new_york." in text
     assert "- `paper`, lap times order the tracks reinvent2019_wide < new_york, not as the paper does" in text
-    assert "- `none`, lap times order the tracks new_york, not as the paper does (centreline length over lap time: " \
+    assert "- `none`, laps new_york alone: no order to compare (centreline length over lap time: " \
            "new_york 0.63 m/s" in text
     assert "order the tracks reinvent2019_wide < reinvent2019_track < new_york and imply reinvent2019_wide 0.18 m/s" in text
     # hazards (one seed, 4 of 5) against paper (10 ± 10 %) on obstacles/new_york: +70 points

@@ -205,9 +205,10 @@ def _differences(all_runs: list[dict]) -> list[str]:
         if laps:
             speeds = ", ".join(f"{t} {TRACK_LENGTHS_M[t] / laps[t]:.2f} m/s" for t in laps)
             same = len(laps) == len(PAPER002_TRACKS) and _order(laps) == _order(PAPER002_LAPS_S)
-            lines.append(f"- `{name}`, lap times order the tracks {_order(laps)}, "
-                         f"{'as the paper does' if same else 'not as the paper does'} (centreline length over lap time: "
-                         f"{speeds}; the action speed is {ACTION_SPEED_MPS} m/s).")
+            order = (f"lap times order the tracks {_order(laps)}, {'as the paper does' if same else 'not as the paper does'}"
+                     if len(laps) > 1 else f"laps {_order(laps)} alone: no order to compare")
+            lines.append(f"- `{name}`, {order} (centreline length over lap time: {speeds}; the action speed is "
+                         f"{ACTION_SPEED_MPS} m/s).")
         for mode in PAPER002_MODES[1:]:
             cells = [(t, table[(mode, t)]) for t in PAPER002_TRACKS if (mode, t) in table]
             if cells:
