@@ -80,7 +80,7 @@ def runs() -> list[dict]:
 
 def group_name(curriculum: str, steps: int) -> str:
     """The name a curriculum's runs at one budget share: the curriculum at paper 002's 20k steps, else
-    with the budget, e.g. "paper, 60k steps"."""
+    with the budget, e.g. "paper, 40k steps"."""
     return curriculum if steps == CHAPTER05_STEPS else f"{curriculum}, {steps // 1000}k steps"
 
 
