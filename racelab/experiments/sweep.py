@@ -193,8 +193,8 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
 CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
 # 20k steps leave PPO's policy near-uniform (entropy about 0.8 of ln 3 = 1.1 nats) and its greedy
 # policy lapping on some seeds only: the issue's larger budget, twice the paper's. A run must finish
-# within one working session (about 2 hours of one core, a session's machine is not kept); 40k steps
-# and the 3x3 evaluation take about 100 minutes.
+# within one working session (a session's machine is not kept): 40k steps and the 3x3 evaluation took
+# 12-21 minutes of one core on session 11's machine, and would take about 100 on the earlier, slower one.
 CHAPTER05_LONG_STEPS = 40_000
 DEEPRACER_ID = "racelab/DeepRacer-v0"
 PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
@@ -224,7 +224,8 @@ def chapter05(steps: int = CHAPTER05_STEPS, long_steps: int = CHAPTER05_LONG_STE
 
 # Dreamer's budget: the first Dreamer (Treitlstrasse, seed 0, a 50k-step run lost with its session's
 # machine at 47k) lapped its track from 14,000 env steps, in 16.8 s by 17,000. A run must finish within
-# one working session (about 2 hours of one core): 20k env steps and the evaluation take about 100 minutes.
+# one working session: 20k env steps and the evaluation took 14-24 minutes of one core on session 11's
+# machine, and would take about 100 on the earlier, slower one.
 CHAPTER07_STEPS = 20_000
 # Dreamer on chapter 06's 3 m/s set-up (`SLOW_ENV`, so the tables compare with its TD3), but one scan:
 # Dreamer's recurrent state sees the motion, and its Follow the Gap prefill reads the lidar alone.
