@@ -101,18 +101,35 @@ def stage(runs_dir: Path) -> str:
     return "training, resume.pt written" if list(runs_dir.rglob("resume.pt")) else "starting"
 
 
+def timed_sweep(runs_dir: Path) -> tuple[float, float]:
+    """Run a sweep to its end; return (s to its first recorded progress, s in all) on this machine now."""
+    t0, sweep, before, first = time.perf_counter(), start_sweep(runs_dir), snapshot(runs_dir), None
+    while sweep.poll() is None:
+        if first is None and snapshot(runs_dir) != before:
+            first = time.perf_counter() - t0
+        time.sleep(0.02)
+    assert sweep.returncode == 0 and first is not None
+    return first, time.perf_counter() - t0
+
+
 @pytest.mark.timeout(900)
 def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted_sweep_does(tmp_path):
-    reference = start_sweep(tmp_path / "reference")  # beside the kills, to share the wall time
+    # The kills' moments are in units of the uninterrupted sweep's start-up (launch to its first recorded
+    # progress, mostly imports), measured here, so they land in the same stages on a fast or slow machine.
+    startup, whole = timed_sweep(tmp_path / "reference")
     killed, rng, stages, t0 = tmp_path / "killed", random.Random(11), [], time.perf_counter()
     for kill in range(KILLS):
         before, sweep = snapshot(killed), start_sweep(killed)
-        after_progress = kill % 3 == 2  # every third kill comes at most 0.5 s after the sweep recorded progress
+        # Every third kill comes just after the sweep recorded progress; never once a run is evaluated, when
+        # the next progress may be the sweep's last, nor does any kill then come after start-up.
+        evaluated = bool(stages) and stages[-1] == "a run evaluated"
+        after_progress = kill % 3 == 2 and not evaluated
         if after_progress:
             deadline = time.time() + 60
             while snapshot(killed) == before and sweep.poll() is None and time.time() < deadline:
                 time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 0.5) if after_progress else rng.uniform(0.3, 3.0))
+        time.sleep(startup * (rng.uniform(0.0, 0.1) if after_progress else rng.uniform(0.1, 0.7) if evaluated
+                              else rng.uniform(0.3, 1.3)))
         assert sweep.poll() is None, f"the sweep finished after {kill} kills; shorten the delays"
         sweep.kill()  # SIGKILL: no handler runs; the children must die through PR_SET_PDEATHSIG
         sweep.wait()
@@ -125,7 +142,6 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
     kill_phase = time.perf_counter() - t0
     assert "training, resume.pt written" in stages  # some kills interrupted training, after a resume checkpoint
     assert subprocess.run([sys.executable, "-c", DRIVER, str(killed)], capture_output=True).returncode == 0
-    assert reference.wait(timeout=600) == 0
     check_every_file_parses(killed)
     assert not list(killed.rglob("*.tmp")) and not list(killed.rglob("in_progress"))
     ours, theirs = recorded(killed), recorded(tmp_path / "reference")
@@ -135,4 +151,4 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
         assert ours[name] == theirs[name], name
         assert weights_ours.keys() == weights_theirs.keys()
         assert all(torch.equal(weights_ours[k], weights_theirs[k]) for k in weights_ours), name
-    print(f"{KILLS} kills in {kill_phase:.1f} s, at: {dict(Counter(stages))}; whole test {time.perf_counter() - t0:.1f} s")
+    print(f"uninterrupted: {whole:.1f} s, {startup:.1f} s to start; {KILLS} kills in {kill_phase:.1f} s, at: {dict(Counter(stages))}; whole test {time.perf_counter() - t0:.1f} s")
