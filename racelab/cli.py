@@ -337,7 +337,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_slim(args) -> int:
-    from racelab.agents.common import slim_checkpoint
+    from racelab.experiments.training import slim_checkpoint
 
     if Path(args.out).resolve() == Path(args.checkpoint).resolve():
         raise ValueError(f"--out {args.out} is the checkpoint itself; write the slim copy beside it")

@@ -352,17 +352,6 @@ def half_precision(state_dict: dict, what: str) -> dict:
     return {key: tensor.half() if tensor.is_floating_point() else tensor for key, tensor in state_dict.items()}
 
 
-def slim_checkpoint(src, dst, half: bool = False) -> Path:
-    """Write ``src``'s checkpoint to ``dst`` as `save_checkpoint` does with ``evaluation_only`` (and
-    ``half``): the file to ship for evaluation. Its metadata gains ``slimmed_from`` (the source's name)."""
-    ckpt = load_checkpoint(src, kind=None)
-    extra = {k: v for k, v in ckpt.items()
-             if k not in ("format", "kind", "config", "state_dicts", "metadata", "evaluation_only", "half")}
-    metadata = {**ckpt["metadata"], "slimmed_from": Path(src).name, "half": half or bool(ckpt.get("half"))}
-    return save_checkpoint(dst, ckpt["kind"], ckpt["config"], ckpt["state_dicts"], metadata, evaluation_only=True,
-                           half=half or bool(ckpt.get("half")), **extra)
-
-
 def read_tagged(path, tag: str, what: str) -> dict:
     """`torch.load` (tensors and plain data only, never code) of a dict whose 'format' entry is
     ``tag``; ValueError naming the file for a damaged file or another format."""

@@ -181,6 +181,7 @@ class DQN(OffPolicyAgent):
     ACTION_SPACE = gym.spaces.Discrete
     MODULES = ("q", "q_target", "optimizer")
     NETWORKS = ("q", "q_target")
+    TARGETS = {"q_target": "q"}
     SCALARS = ("n_updates", "n_episodes")
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: DQNConfig | None = None,

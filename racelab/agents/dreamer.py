@@ -277,6 +277,7 @@ class Dreamer(OffPolicyAgent):
     LOSS_COLUMNS = LOSS_COLUMNS
     MODULES = ("world_model", "actor", "critic", "critic_slow", "return_norm", "model_opt", "actor_opt", "critic_opt")
     NETWORKS = ("world_model", "actor", "critic", "critic_slow", "return_norm")
+    TARGETS = {"critic_slow": "critic"}
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: DreamerConfig | None = None,
                  seed: int | None = None, prefill_policy: Callable | None = None):

@@ -46,8 +46,9 @@ class OffPolicyAgent:
     """Spaces, action scaling, checkpoints and training state of an off-policy agent.
 
     A subclass sets ``kind`` (the checkpoint's kind), ``CONFIG`` (its hyper-parameter dataclass),
-    ``MODULES`` (the state dicts every checkpoint holds), ``NETWORKS`` (whose weights must be finite),
-    ``LOSS_COLUMNS`` (its losses.csv header) and ``SCALARS`` (the numbers beside the state dicts, which
+    ``MODULES`` (the state dicts a training checkpoint holds), ``NETWORKS`` (whose weights must be finite),
+    ``TARGETS`` (each target network and the network it trails: an evaluation-only checkpoint leaves them
+    out, and loading one starts each from its online network), ``LOSS_COLUMNS`` (its losses.csv header) and ``SCALARS`` (the numbers beside the state dicts, which
     `scalars` returns and `load_scalars` checks and restores); it builds ``self.buffer`` and its
     networks, and writes `policy`, `explore` and `update`.
     """
@@ -56,6 +57,7 @@ class OffPolicyAgent:
     CONFIG: type
     MODULES: tuple[str, ...]
     NETWORKS: tuple[str, ...]
+    TARGETS: dict[str, str] = {}
     LOSS_COLUMNS: tuple[str, ...]
     SCALARS: tuple[str, ...] = ("n_updates",)
     ACTION_SPACE: type = gym.spaces.Box  # the kind of action space the agent acts in (DQN: Discrete)
@@ -136,13 +138,14 @@ class OffPolicyAgent:
             raise ValueError(f"checkpoint {path}: n_updates must be a count, got {state['n_updates']!r}")
         self.n_updates = state["n_updates"]
 
-    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False) -> Path:
-        """Save config, networks, optimisers (not with ``evaluation_only``), `scalars` and spaces (not the
-        replay buffer)."""
+    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False, half: bool = False) -> Path:
+        """Save config, networks, optimisers, `scalars` and spaces (not the replay buffer). ``evaluation_only``
+        (and ``half``) leaves out the optimisers and the `TARGETS`: acting reads neither (`save_checkpoint`)."""
         spaces = {"observation": space_spec(self.observation_space), "action": space_spec(self.action_space)}
+        left_out = self.TARGETS if evaluation_only or half else {}
         return save_checkpoint(path, self.kind, asdict(self.config),
-                               {n: getattr(self, n).state_dict() for n in self._modules()}, metadata,
-                               evaluation_only=evaluation_only, spaces=spaces, **self.scalars())
+                               {n: getattr(self, n).state_dict() for n in self._modules() if n not in left_out},
+                               metadata, evaluation_only=evaluation_only, half=half, spaces=spaces, **self.scalars())
 
     @classmethod
     def load(cls, path, data: dict | None = None):
@@ -159,12 +162,16 @@ class OffPolicyAgent:
         if unknown:
             raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that this {cls.kind} agent "
                              f"does not have (it has {list(agent._modules())})")
-        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"]
-                   and not (ckpt.get("evaluation_only") and isinstance(getattr(agent, name), torch.optim.Optimizer))]
+        optional = {name for name in agent._modules() if name in agent.TARGETS
+                    or isinstance(getattr(agent, name), torch.optim.Optimizer)} if ckpt.get("evaluation_only") else set()
+        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"] and name not in optional]
         if missing:
             raise ValueError(f"checkpoint {path} is missing the key {', '.join(repr('state_dicts.' + m) for m in missing)}"
                              " that its config and spaces call for")
         agent.load_training_state({**ckpt, "buffer": None}, path)
+        for target, online in agent.TARGETS.items():  # left out of an evaluation-only file: start from the online net
+            if target in agent._modules() and target not in ckpt["state_dicts"]:
+                getattr(agent, target).load_state_dict(getattr(agent, online).state_dict())
         agent.metadata = ckpt["metadata"]
         return agent
 

@@ -432,12 +432,12 @@ class PPO:
             raise ValueError(f"checkpoint {path}: n_updates must be a count, got {n!r}")
         self.n_updates = n
 
-    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False) -> Path:
-        """Config, network, optimiser (not with ``evaluation_only``), update count and spaces
+    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False, half: bool = False) -> Path:
+        """Config, network, optimiser (not with ``evaluation_only`` or ``half``), update count and spaces
         (`racelab.agents.common.save_checkpoint`)."""
         state = self.training_state()
         return save_checkpoint(path, self.kind, asdict(self.config), state["state_dicts"], metadata,
-                               evaluation_only=evaluation_only,
+                               evaluation_only=evaluation_only, half=half,
                                spaces={"observation": space_spec(self.observation_space),
                                        "action": space_spec(self.action_space)}, n_updates=self.n_updates)
 

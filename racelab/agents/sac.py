@@ -463,6 +463,7 @@ class SAC(OffPolicyAgent):
     # --- checkpoints --------------------------------------------------------------------------
     MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
     NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "disc", "encoder", "encoder_target")
+    TARGETS = {"q1_target": "q1", "q2_target": "q2", "encoder_target": "encoder"}
 
     def _modules(self) -> tuple[str, ...]:
         return (self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())

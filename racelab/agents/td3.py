@@ -144,6 +144,7 @@ class TD3(OffPolicyAgent):
     LOSS_COLUMNS = LOSS_COLUMNS
     MODULES = ("actor", "actor_target", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
     NETWORKS = ("actor", "actor_target", "q1", "q2", "q1_target", "q2_target")
+    TARGETS = {"actor_target": "actor", "q1_target": "q1", "q2_target": "q2"}
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: TD3Config | None = None,
                  seed: int | None = None):

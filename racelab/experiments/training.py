@@ -415,6 +415,15 @@ def load_agent(checkpoint):
     return agents[data["kind"]].load(checkpoint, data)
 
 
+def slim_checkpoint(src, dst, half: bool = False) -> Path:
+    """Write ``src``'s agent to ``dst`` as an evaluation-only checkpoint (no optimisers, no target networks;
+    ``half``: float16 weights), the file to ship for evaluation. Its metadata gains ``slimmed_from`` (the
+    source's name) and ``half``."""
+    agent = load_agent(src)
+    metadata = {**agent.metadata, "slimmed_from": Path(src).name, "half": half or bool(agent.metadata.get("half"))}
+    return agent.save(dst, metadata=metadata, evaluation_only=True, half=metadata["half"])
+
+
 def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000,
                         track: str | None = None, env_kwargs: dict | None = None, sampled: bool = False) -> dict:
     """Deterministic-policy episodes from the checkpoint's own env (on ``track`` when given, with the

@@ -14,6 +14,7 @@ from racelab.agents.dqn import DQN, DQNConfig
 from racelab.agents.frames import FrameReplayBuffer, PaperCNN
 from racelab.agents.ppo import PPO, PPOConfig
 from racelab.agents.sac import SAC, SACConfig
+from racelab.experiments.training import slim_checkpoint
 
 TILES = dict(frame_skip=3, max_negative_steps=10)  # paper 003's frames; short episodes for the tests
 SMALL_SAC = dict(hidden=(32, 32), frame_hidden=(64, 32), batch_size=8, buffer_size=400, learning_starts=20)
@@ -159,6 +160,31 @@ def test_sac_on_frames_is_the_same_run_for_a_seed_and_resumes_bit_for_bit(tmp_pa
     torch.save(data, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="missing the key.*state_dicts.encoder_target"):
         SAC.load(tmp_path / "bad.pt")
+    # The file to ship (`racelab slim`) leaves out the optimisers and the targets; it acts the same.
+    slim = slim_checkpoint(path, tmp_path / "sac_slim.pt")
+    assert set(torch.load(slim, weights_only=True)["state_dicts"]) == {"actor", "q1", "q2", "encoder"}
+    assert slim.stat().st_size < 0.45 * path.stat().st_size
+    small = SAC.load(slim)
+    assert np.array_equal(small.act(obs, deterministic=True), whole.act(obs, deterministic=True))
+    assert same(tensors(small.encoder_target, small.q1_target), tensors(whole.encoder, whole.q1))
+
+
+def test_a_slim_dqn_checkpoint_holds_q_alone_and_acts_the_same(tmp_path):
+    env = tile_env(True)
+    agent = DQN(env.observation_space, env.action_space, DQNConfig(buffer_size=100), seed=0)
+    with torch.no_grad():
+        for p in agent.q_target.parameters():
+            p.add_(1.0)  # a target that trails q
+    full = agent.save(tmp_path / "model.pt", metadata={"note": "test"})
+    slim = slim_checkpoint(full, tmp_path / "slim.pt")
+    data = torch.load(slim, weights_only=True)
+    assert set(data["state_dicts"]) == {"q"} and data["metadata"] == {"note": "test", "slimmed_from": "model.pt",
+                                                                      "half": False}
+    assert slim.stat().st_size < 0.55 * full.stat().st_size  # an untrained Adam holds no state yet
+    loaded = DQN.load(slim)
+    assert same(tensors(loaded.q), tensors(agent.q)) and same(tensors(loaded.q_target), tensors(agent.q))
+    obs, _ = env.reset(seed=3)
+    assert loaded.act(obs, deterministic=True) == agent.act(obs, deterministic=True)
 
 
 @pytest.mark.timeout(240)

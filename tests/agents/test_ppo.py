@@ -204,7 +204,7 @@ def test_a_checkpoint_round_trips_and_bad_or_foreign_ones_are_refused(tmp_path):
 
 
 def test_a_half_precision_copy_holds_the_rounded_weights_and_no_optimiser(tmp_path):
-    from racelab.agents.common import slim_checkpoint
+    from racelab.experiments.training import slim_checkpoint
 
     agent, _ = ppo.train(cartpole, PPOConfig(rollout_steps=128, hidden=(16,)), total_steps=256, seed=0,
                          progress=False)

@@ -142,28 +142,33 @@ def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_pat
     assert whole.n_updates == resumed.n_updates == 650
 
 
-def test_an_evaluation_only_checkpoint_acts_the_same_without_the_optimisers(tmp_path):
+def test_an_evaluation_only_checkpoint_acts_the_same_without_the_optimisers_and_targets(tmp_path):
     agent = filled(TD3(OBS, ACT, TD3Config(**TINY), seed=0))
     for _ in range(4):
         agent.update(*agent.sample_batches())
     full = agent.save(tmp_path / "full.pt", metadata={"env": "Pendulum-v1"})
     slim = agent.save(tmp_path / "slim.pt", metadata={"env": "Pendulum-v1"}, evaluation_only=True)
     ckpt = torch.load(slim, weights_only=True)
-    assert ckpt["evaluation_only"] and set(ckpt["state_dicts"]) == set(TD3.NETWORKS)
-    assert slim.stat().st_size < 0.6 * full.stat().st_size
+    assert ckpt["evaluation_only"] and set(ckpt["state_dicts"]) == {"actor", "q1", "q2"}
+    assert slim.stat().st_size < 0.3 * full.stat().st_size
     loaded = TD3.load(slim)
     for o in np.random.default_rng(1).normal(size=(5, 3)).astype(np.float32):
         np.testing.assert_array_equal(agent.act(o), loaded.act(o))
-    # Only the optimisers may be left out, and only by an evaluation-only checkpoint.
+    assert not same(parameters(agent.q1), parameters(agent.q1_target))  # the trained target trails q1...
+    for target, online in TD3.TARGETS.items():  # ...the loaded one starts from it
+        assert same(parameters(getattr(loaded, target)), parameters(getattr(loaded, online)))
+        assert same(parameters(getattr(loaded, online)), parameters(getattr(agent, online)))
+    # Only the optimisers and targets may be left out, and only by an evaluation-only checkpoint.
     del ckpt["state_dicts"]["q2"]
     torch.save(ckpt, tmp_path / "no_q2.pt")
     with pytest.raises(ValueError, match="no_q2.pt is missing the key 'state_dicts.q2'"):
         TD3.load(tmp_path / "no_q2.pt")
-    ckpt = torch.load(full, weights_only=True)
-    del ckpt["state_dicts"]["critic_opt"]
-    torch.save(ckpt, tmp_path / "no_opt.pt")
-    with pytest.raises(ValueError, match="no_opt.pt is missing the key 'state_dicts.critic_opt'"):
-        TD3.load(tmp_path / "no_opt.pt")
+    for left_out in ("critic_opt", "q1_target"):
+        ckpt = torch.load(full, weights_only=True)
+        del ckpt["state_dicts"][left_out]
+        torch.save(ckpt, tmp_path / "partial.pt")
+        with pytest.raises(ValueError, match=f"partial.pt is missing the key 'state_dicts.{left_out}'"):
+            TD3.load(tmp_path / "partial.pt")
 
 
 def test_save_load_round_trip_and_bad_checkpoints(tmp_path):
