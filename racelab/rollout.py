@@ -24,6 +24,7 @@ class Episode:
     lap_times: list[float]
     progress: float  # laps of progress since the spawn at the end; NaN outside racelab
     crashed: bool  # ended by a contact or by leaving the track
+    ended_by: str = ""  # `ending`'s reason
     info: dict = field(repr=False, default_factory=dict)  # the last step's info
     transitions: dict[str, list] | None = field(repr=False, default=None)  # record=True: TRANSITION_KEYS, per step
 
@@ -36,8 +37,31 @@ class Episode:
         return self.lap_times[0] if self.lap_times else None
 
     def summary(self) -> dict:
+        top_speed = round(float(self.speed.max()), 2) if len(self.speed) else None
         return {"completed": self.completed, "lap_time_s": self.lap_time, "progress": round(self.progress, 4),
-                "crashed": self.crashed}
+                "crashed": self.crashed, "ended_by": self.ended_by, "steps": self.steps, "top_speed": top_speed}
+
+
+STANDING = 0.1  # m/s: a car slower than this stands
+
+
+def ending(terminated: bool, truncated: bool, info: dict, lapped: bool, crashed: bool) -> str:
+    """Why an episode ended: "lap"; "crash" (terminated by a contact or by leaving the track); "step
+    cap" (the caller's ``max_steps``); "stuck off the road" (cut short or out of time, standing off the
+    road or against a wall: a car that cannot reverse may stay there); paper 003's early stop
+    (`NegativeRewardStop`) "off the road" (no new tile while off it) or "negative rewards" (on it);
+    "time limit" (any other truncation); "terminated" (any other end)."""
+    if lapped:
+        return "lap"
+    if crashed:
+        return "crash"
+    if not (terminated or truncated):
+        return "step cap"
+    if (info.get("contact") or info.get("off_track")) and info.get("speed", math.inf) < STANDING:
+        return "stuck off the road"
+    if info.get("negative_reward_stop"):
+        return "off the road" if info.get("off_track") else "negative rewards"
+    return "time limit" if truncated else "terminated"
 
 
 Policy = Callable[[object, dict], np.ndarray]
@@ -69,8 +93,10 @@ def rollout(env, policy: Policy, seed: int | None = None, max_steps: int | None 
             xy.append(info["pose"][:2])
             speed.append(info["speed"])
     crashed = bool(terminated and (info.get("contact") or info.get("off_track")))
-    return Episode(np.asarray(xy) if racing else np.empty((0, 2)), np.asarray(speed), total, steps,
-                   list(info.get("lap_times", [])), info.get("progress", math.nan), crashed, info, transitions)
+    lap_times = list(info.get("lap_times", []))
+    return Episode(np.asarray(xy) if racing else np.empty((0, 2)), np.asarray(speed), total, steps, lap_times,
+                   info.get("progress", math.nan), crashed, ending(terminated, truncated, info, bool(lap_times), crashed),
+                   info, transitions)
 
 
 def record_transitions(env, policy: Policy, episodes: int, seed: int = 0, dtypes: dict | None = None,

@@ -11,7 +11,7 @@ from racelab.experiments import chapter04
 
 
 def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None, final=None, env_id="racelab/TileRace-v0",
-              env_kwargs=None):
+              env_kwargs=None, endings=None):
     directory = root / "chapter04" / name
     directory.mkdir(parents=True)
     record = {"command": f"python -m racelab train {algorithm} ...", "commit": "abcdef123456", "wall_s": 600.0,
@@ -27,7 +27,8 @@ def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None
     for file, values in (("eval_heldout.json", heldout), ("eval_on_carracing.json", carracing),
                          ("eval.json", final or [0.0])):
         if values is not None:
-            (directory / file).write_text(json.dumps({"returns": values, "episodes": [], "seed": 10_000}))
+            episodes = endings if file == "eval_heldout.json" and endings else []
+            (directory / file).write_text(json.dumps({"returns": values, "episodes": episodes, "seed": 10_000}))
 
 
 @pytest.fixture
@@ -37,7 +38,9 @@ def runs_dir(tmp_path, monkeypatch):
     write_run(tmp_path, "dqn_generated_s0", "dqn", 0, [0.0] * 100 + [1000.0] * 100, heldout=[910.0, 890.0],
               carracing=[905.0])
     write_run(tmp_path, "dqn_generated_s1", "dqn", 1, [0.0] * 70 + [1000.0] * 130, heldout=[700.0, 700.0])
-    write_run(tmp_path, "dqn_generated_s2", "dqn", 2, [100.0] * 200, heldout=[300.0])
+    write_run(tmp_path, "dqn_generated_s2", "dqn", 2, [100.0] * 200, heldout=[300.0, 300.0, 300.0],
+              endings=[{"ended_by": why, "steps": steps, "progress": 0.1, "top_speed": speed} for why, steps, speed in
+                       (("stuck off the road", 100, 12.0), ("off the road", 80, 14.0), ("stuck off the road", 90, 13.0))])
     write_run(tmp_path, "ppo_generated_s0", "ppo", 0, [50.0] * 50, heldout=[60.0])
     write_run(tmp_path, "dqn_stack1_generated_s0", "dqn", 0, [20.0] * 120, heldout=[40.0, 60.0],
               env_kwargs={"frame_stack": 1})
@@ -52,14 +55,18 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert runs["dqn_carracingv3_generated_s0"]["tag"] == "carracingv3"
     assert chapter04.greedy_score(runs["dqn_generated_s0"]["heldout"]) == 900.0
     assert chapter04.training_average(runs["dqn_generated_s0"]) == 1000.0  # the last 100 episodes
-    assert chapter04.episodes_to_reach(runs["dqn_generated_s0"]) == 150  # mean of episodes 51-150 is 500
-    assert chapter04.episodes_to_reach(runs["dqn_generated_s2"]) is None
-    assert chapter04.episodes_to_reach(runs["ppo_generated_s0"]) is None  # fewer than 100 episodes
+    assert chapter04.episodes_to_reach(runs["dqn_generated_s0"], 500) == 150  # mean of episodes 51-150 is 500
+    assert chapter04.episodes_to_reach(runs["dqn_generated_s0"], 100) == 110
+    assert chapter04.episodes_to_reach(runs["dqn_generated_s2"], 500) is None
+    assert chapter04.episodes_to_reach(runs["ppo_generated_s0"], 100) is None  # fewer than 100 episodes
     text = chapter04.report()
     mean, std = np.mean([900.0, 700.0, 300.0]), np.std([900.0, 700.0, 300.0])
+    # How the held-out episodes end, for the runs whose evaluation recorded it.
+    assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 13.0 |" in text
+    assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
     dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
     assert f"{mean:.1f} ± {std:.1f} (3)" in dqn_row and "905, 4000, Stable" in dqn_row
-    assert "150, 120, never" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
+    assert "| 110, 100, 100 | 150, 120, never |" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
     assert "| sac | - |" in text and "850, 7000, Moderate" in text  # no sac run yet, the paper's row still there
     assert "- dqn: 1 of 3 seeds (best 900.0, shortfall 0.0)" in text
     assert "| stack1 | frame_stack=1 | 50.0 ± 0.0 (1) |" in text

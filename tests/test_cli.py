@@ -49,7 +49,8 @@ def test_drive_json_has_the_documented_shape(tmp_path):
     assert {"track", "controller", "completion_rate", "mean_lap_time_s", "episodes"} <= set(summary)
     assert summary["track"] == "ciirc" and summary["completion_rate"] == 1.0
     assert len(summary["episodes"]) == 2
-    assert set(summary["episodes"][0]) == {"completed", "lap_time_s", "progress", "crashed"}
+    assert set(summary["episodes"][0]) == {"completed", "lap_time_s", "progress", "crashed", "ended_by", "steps",
+                                           "top_speed"}
     assert out.stat().st_size > 10_000
 
 

@@ -88,3 +88,19 @@ def test_a_racelab_episode_keeps_the_path_of_the_car():
     episode = rollout(env, policy, seed=0, max_steps=50)
     assert episode.steps == 50 and episode.xy.shape == (51, 2) and episode.speed.shape == (51,)
     assert 0.0 < episode.progress < 1.0
+
+
+def test_an_episode_says_how_it_ended():
+    """Full gas on TileRace: off the road at the first corner, then either paper 003's early stop (no new
+    tile off the road) or, without it, the time limit; standing on the road: its early stop."""
+    def tiles(**kwargs):
+        return gym.make("racelab/TileRace-v0", discrete_actions=True, frame_skip=3, track="carracing", **kwargs)
+
+    gas, idle = (lambda obs, info: 3), (lambda obs, info: 0)
+    fast = rollout(tiles(max_negative_steps=50), gas, seed=0)
+    assert fast.summary()["ended_by"] == "off the road" and fast.info["off_track"] and fast.summary()["top_speed"] > 10
+    standing = rollout(tiles(max_negative_steps=20), idle, seed=0).summary()
+    assert (standing["ended_by"], standing["steps"], standing["top_speed"]) == ("negative rewards", 20, 0.0)
+    assert rollout(tiles(max_negative_steps=20), idle, seed=0, max_steps=5).summary()["ended_by"] == "step cap"
+    assert rollout(tiles(), gas, seed=0).summary()["ended_by"] in ("stuck off the road", "time limit")
+    assert rollout(gym.make("CartPole-v1"), lambda obs, info: 0, seed=0).summary()["ended_by"] == "terminated"

@@ -11,6 +11,7 @@ frame, so a score of at least 900 means the whole lap within the 1,000 frames (2
 """
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG)
 PAPER_TABLE3 = {"dqn": (905, 4000, "Stable"), "ppo": (870, 6500, "High Variance"), "sac": (850, 7000, "Moderate")}
 SOLVED = 900  # paper 003's (and Gym's) bar: the mean score of 100 episodes above 900
 TRAINING_WINDOW = 100  # paper 003 reports the mean of the last 100 episodes
-REACH_SCORE = 500  # "episodes to reach": the 100-episode training mean first at or above this
+REACH_SCORES = (100, 500)  # "episodes to reach": the 100-episode training mean first at or above each
 # Public CarRacing results (cited with their step counts): rl-baselines3-zoo's benchmark.md (commit
 # 22e3ff2), one run each, the mean reward of the trained agent's deterministic policy.
 PUBLIC_CARRACING = (
@@ -65,7 +66,7 @@ def training_average(run: dict, window: int = TRAINING_WINDOW) -> float:
     return float(np.mean(returns)) if returns else float("nan")
 
 
-def episodes_to_reach(run: dict, score: float = REACH_SCORE, window: int = TRAINING_WINDOW) -> int | None:
+def episodes_to_reach(run: dict, score: float, window: int = TRAINING_WINDOW) -> int | None:
     """The number of training episodes after which the mean of the last ``window`` first reaches
     ``score`` (None: never within the budget)."""
     returns = np.array([float(row["return"]) for row in run["log"]])
@@ -84,8 +85,8 @@ def spread(values: list[float]) -> str:
     return f"{np.mean(values):.1f} ± {np.std(values):.1f} ({len(values)})"
 
 
-def _reach_text(members: list[dict]) -> str:
-    reached = [episodes_to_reach(r) for r in members]
+def _reach_text(members: list[dict], score: float) -> str:
+    reached = [episodes_to_reach(r, score) for r in members]
     return ", ".join("never" if e is None else str(e) for e in reached) or "-"
 
 
@@ -98,8 +99,8 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _solved(all_runs) + _ablations(all_runs)
-                     + _carracing(all_runs))
+    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _solved(all_runs) + _endings(all_runs)
+                     + _ablations(all_runs) + _carracing(all_runs))
 
 
 def _table3(all_runs: list[dict]) -> list[str]:
@@ -107,23 +108,25 @@ def _table3(all_runs: list[dict]) -> list[str]:
              "Greedy scores: each seed's mean over its evaluation episodes, then mean ± std over the seeds "
              "(number of seeds). Training average: the mean of each seed's last "
              f"{TRAINING_WINDOW} training episodes (ε-greedy or sampled), as paper 003 reports. Episodes to reach: "
-             f"training episodes until the {TRAINING_WINDOW}-episode mean first reached {REACH_SCORE}, per seed.", "",
+             f"training episodes until the {TRAINING_WINDOW}-episode mean first reached the score, per seed.", "",
              "| agent | env steps per run | greedy, held-out tracks | greedy, carracing | greedy, training-range tracks "
-             f"| training average (last {TRAINING_WINDOW}) | episodes to reach {REACH_SCORE} | paper 003: score, episodes, "
-             "stability |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             f"| training average (last {TRAINING_WINDOW}) | "
+             + " | ".join(f"episodes to reach {s}" for s in REACH_SCORES)
+             + " | paper 003: score, episodes, stability |", "| --- " * (6 + len(REACH_SCORES)) + "|"]
     for algorithm in ALGORITHMS:
         members = sorted((r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""),
                          key=lambda r: r["record"]["seed"])
         score, episodes, stability = PAPER_TABLE3[algorithm]
         paper = f"{score}, {episodes}, {stability}"
         if not members:
-            lines.append(f"| {algorithm} | - | - | - | - | - | - | {paper} |")
+            lines.append(f"| {algorithm} |" + " - |" * (5 + len(REACH_SCORES)) + f" {paper} |")
             continue
         steps = ", ".join(sorted({str(r["steps"]) for r in members}))
         lines.append(f"| {algorithm} | {steps} | {spread([greedy_score(r['heldout']) for r in members])} | "
                      f"{spread([greedy_score(r['carracing']) for r in members])} | "
                      f"{spread([greedy_score(r['eval']) for r in members])} | "
-                     f"{spread([training_average(r) for r in members])} | {_reach_text(members)} | {paper} |")
+                     f"{spread([training_average(r) for r in members])} | "
+                     + " | ".join(_reach_text(members, s) for s in REACH_SCORES) + f" | {paper} |")
     return lines + [""]
 
 
@@ -139,6 +142,28 @@ def _solved(all_runs: list[dict]) -> list[str]:
             lines.append(f"- {algorithm}: {sum(s >= SOLVED for s in scores)} of {len(scores)} seeds (best "
                          f"{max(scores):.1f}, shortfall {max(0.0, SOLVED - max(scores)):.1f})")
     return lines + [""]
+
+
+def _endings(all_runs: list[dict]) -> list[str]:
+    """How each TileRace run's greedy held-out episodes end (`racelab.rollout.ending`), how far along
+    the lap and how fast: what stands between a policy and the bar."""
+    rows = []
+    for r in sorted((r for r in all_runs if r["tag"] != CARRACING_TAG and r["heldout"]), key=lambda r: r["name"]):
+        episodes = r["heldout"]["episodes"]
+        if not episodes or not all("ended_by" in e for e in episodes):
+            rows.append(f"| {r['name']} | evaluated before episodes recorded how they end | - | - | - |")
+            continue
+        ends = Counter(e["ended_by"] for e in episodes)
+        rows.append(f"| {r['name']} | {', '.join(f'{why} {n}' for why, n in ends.most_common())} | "
+                    f"{np.mean([e['steps'] for e in episodes]):.0f} | {100 * np.mean([e['progress'] for e in episodes]):.1f} | "
+                    f"{np.mean([e['top_speed'] for e in episodes]):.1f} |")
+    if not rows:
+        return []
+    return ["## How the greedy held-out episodes end", "",
+            "Per run, its greedy episodes on the held-out tracks by how they ended (`racelab.rollout.ending`), their "
+            "mean length in decisions, progress along the lap and top speed.", "",
+            "| run | ended by (episodes) | decisions | progress (% of the lap) | top speed (m/s) |",
+            "| --- | --- | --- | --- | --- |", *rows, ""]
 
 
 def _ablations(all_runs: list[dict]) -> list[str]:
