@@ -65,6 +65,8 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 13.0 |" in text
     assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
     dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
+    header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))
+    assert text.splitlines()[header].count("|") == text.splitlines()[header + 1].count("|") == dqn_row.count("|")
     assert f"{mean:.1f} ± {std:.1f} (3)" in dqn_row and "905, 4000, Stable" in dqn_row
     assert "| 110, 100, 100 | 150, 120, never |" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
     assert "| sac | - |" in text and "850, 7000, Moderate" in text  # no sac run yet, the paper's row still there

@@ -112,7 +112,7 @@ def _table3(all_runs: list[dict]) -> list[str]:
              "| agent | env steps per run | greedy, held-out tracks | greedy, carracing | greedy, training-range tracks "
              f"| training average (last {TRAINING_WINDOW}) | "
              + " | ".join(f"episodes to reach {s}" for s in REACH_SCORES)
-             + " | paper 003: score, episodes, stability |", "| --- " * (6 + len(REACH_SCORES)) + "|"]
+             + " | paper 003: score, episodes, stability |", "| --- " * (7 + len(REACH_SCORES)) + "|"]
     for algorithm in ALGORITHMS:
         members = sorted((r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""),
                          key=lambda r: r["record"]["seed"])
