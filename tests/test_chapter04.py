@@ -57,6 +57,9 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04.training_average(runs["dqn_generated_s0"]) == 1000.0  # the last 100 episodes
     assert chapter04.episodes_to_reach(runs["dqn_generated_s0"], 500) == 150  # mean of episodes 51-150 is 500
     assert chapter04.episodes_to_reach(runs["dqn_generated_s0"], 100) == 110
+    assert chapter04.average_at(runs["dqn_generated_s0"], 1000) == 0.0  # episodes 1-100 end by env step 1000
+    assert chapter04.average_at(runs["dqn_generated_s0"], 1500) == 500.0
+    assert np.isnan(chapter04.average_at(runs["dqn_generated_s0"], 5))  # no episode had ended
     assert chapter04.episodes_to_reach(runs["dqn_generated_s2"], 500) is None
     assert chapter04.episodes_to_reach(runs["ppo_generated_s0"], 100) is None  # fewer than 100 episodes
     text = chapter04.report()
@@ -64,6 +67,7 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     # How the held-out episodes end, for the runs whose evaluation recorded it.
     assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 13.0 |" in text
     assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
+    assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))
     assert text.splitlines()[header].count("|") == text.splitlines()[header + 1].count("|") == dqn_row.count("|")

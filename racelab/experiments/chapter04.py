@@ -85,6 +85,14 @@ def spread(values: list[float]) -> str:
     return f"{np.mean(values):.1f} ± {np.std(values):.1f} ({len(values)})"
 
 
+def average_at(run: dict, env_step: int, window: int = TRAINING_WINDOW) -> float:
+    """Mean return of the last ``window`` training episodes ended by ``env_step`` (NaN: none yet)."""
+    steps = np.array([int(row["env_step"]) for row in run["log"]])
+    returns = np.array([float(row["return"]) for row in run["log"]])
+    end = int(np.searchsorted(steps, env_step, side="right"))
+    return float(returns[max(0, end - window):end].mean()) if end else float("nan")
+
+
 def _reach_text(members: list[dict], score: float) -> str:
     reached = [episodes_to_reach(r, score) for r in members]
     return ", ".join("never" if e is None else str(e) for e in reached) or "-"
@@ -99,7 +107,7 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _solved(all_runs) + _endings(all_runs)
+    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _along(all_runs) + _solved(all_runs) + _endings(all_runs)
                      + _ablations(all_runs) + _carracing(all_runs))
 
 
@@ -127,6 +135,20 @@ def _table3(all_runs: list[dict]) -> list[str]:
                      f"{spread([greedy_score(r['eval']) for r in members])} | "
                      f"{spread([training_average(r) for r in members])} | "
                      + " | ".join(_reach_text(members, s) for s in REACH_SCORES) + f" | {paper} |")
+    return lines + [""]
+
+
+def _along(all_runs: list[dict], quarters: int = 4) -> list[str]:
+    """Each Table III run's training average after each quarter of its budget: still rising, or flat?"""
+    members = sorted((r for r in all_runs if r["tag"] == ""), key=lambda r: (ALGORITHMS.index(r["algorithm"]), r["name"]))
+    if not members:
+        return []
+    marks = [k / quarters for k in range(1, quarters + 1)]
+    lines = ["## The training average along the budget", "",
+             f"The mean return of the last {TRAINING_WINDOW} training episodes ended by each share of the run's env steps.",
+             "", "| run | " + " | ".join(f"{m:.0%}" for m in marks) + " |", "| --- " * (1 + quarters) + "|"]
+    for r in members:
+        lines.append(f"| {r['name']} | " + " | ".join(f"{average_at(r, round(m * r['steps'])):.1f}" for m in marks) + " |")
     return lines + [""]
 
 
