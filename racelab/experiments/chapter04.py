@@ -60,10 +60,17 @@ def greedy_score(evaluation: dict | None) -> float | None:
     return float(np.mean(evaluation["returns"])) if evaluation else None
 
 
+def average_at(run: dict, env_step: float, window: int = TRAINING_WINDOW) -> float:
+    """Mean return of the last ``window`` training episodes ended by ``env_step`` (NaN: none yet)."""
+    steps = np.array([int(row["env_step"]) for row in run["log"]])
+    returns = np.array([float(row["return"]) for row in run["log"]])
+    end = int(np.searchsorted(steps, env_step, side="right"))
+    return float(returns[max(0, end - window):end].mean()) if end else float("nan")
+
+
 def training_average(run: dict, window: int = TRAINING_WINDOW) -> float:
     """Mean return of the run's last ``window`` training episodes (paper 003's score)."""
-    returns = [float(row["return"]) for row in run["log"][-window:]]
-    return float(np.mean(returns)) if returns else float("nan")
+    return average_at(run, np.inf, window)
 
 
 def episodes_to_reach(run: dict, score: float, window: int = TRAINING_WINDOW) -> int | None:
@@ -83,14 +90,6 @@ def spread(values: list[float]) -> str:
     if not values:
         return "-"
     return f"{np.mean(values):.1f} ± {np.std(values):.1f} ({len(values)})"
-
-
-def average_at(run: dict, env_step: int, window: int = TRAINING_WINDOW) -> float:
-    """Mean return of the last ``window`` training episodes ended by ``env_step`` (NaN: none yet)."""
-    steps = np.array([int(row["env_step"]) for row in run["log"]])
-    returns = np.array([float(row["return"]) for row in run["log"]])
-    end = int(np.searchsorted(steps, env_step, side="right"))
-    return float(returns[max(0, end - window):end].mean()) if end else float("nan")
 
 
 def _reach_text(members: list[dict], score: float) -> str:
