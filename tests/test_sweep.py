@@ -68,6 +68,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     assert "--target-update-every" in train_command("chapter04", by_name["dqn_notarget_generated_s0"])
     carracing = by_name["dqn_carracingv3_generated_s0"]
     assert carracing.env_id == "racelab/CarRacingFrames-v0" and carracing.eval_episodes == 50
+    assert ("model.pt", "eval_fullepisodes.json", None, '{"max_negative_steps": 0}') in carracing.evaluations
     order = [r.name for r in runs]  # seed 0 of all, Table III's seeds 1 and 2, then the other seed-1 runs
     assert order.index("sac_generated_s2") < order.index("dqn_stack1_generated_s1") and order[:3] == [
         "dqn_generated_s0", "ppo_generated_s0", "sac_generated_s0"]

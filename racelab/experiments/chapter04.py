@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments.reporting import budget_lines, plot_groups, read_json, save_figure
-from racelab.experiments.sweep import CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
+from racelab.experiments.sweep import CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
 
 EXPERIMENT = "chapter04"
 ALGORITHMS = ("dqn", "ppo", "sac")
@@ -29,11 +29,16 @@ PAPER_TABLE3 = {"dqn": (905, 4000, "Stable"), "ppo": (870, 6500, "High Variance"
 SOLVED = 900  # paper 003's (and Gym's) bar: the mean score of 100 episodes above 900
 TRAINING_WINDOW = 100  # paper 003 reports the mean of the last 100 episodes
 REACH_SCORES = (100, 500)  # "episodes to reach": the 100-episode training mean first at or above each
-# Public CarRacing results (cited with their step counts): rl-baselines3-zoo's benchmark.md (commit
-# 22e3ff2), one run each, the mean reward of the trained agent's deterministic policy.
+# Public CarRacing results, cited with their budgets: rl-baselines3-zoo's benchmark.md (commit 22e3ff2),
+# one run each, the mean reward of the trained agent's deterministic policy; World Models (Ha &
+# Schmidhuber 2018, arXiv:1803.10122, its CarRacing table: 100 random trials; its controller is evolved
+# by CMA-ES, so its budget is rollouts, not env steps); paper 003's own number.
 PUBLIC_CARRACING = (
     ("rl-baselines3-zoo benchmark.md: PPO", "CarRacing-v0", "153.9 ± 74.5", "4M timesteps", "179 episodes"),
     ("rl-baselines3-zoo benchmark.md: PPO-LSTM", "CarRacing-v0", "862.5 ± 97.3", "4M timesteps", "156 episodes"),
+    ("World Models: V, M and C (Ha & Schmidhuber 2018)", "CarRacing-v0", "906 ± 21",
+     "10,000 random rollouts, then CMA-ES", "100 episodes"),
+    ("World Models' table: DQN (Prieur 2017)", "CarRacing-v0", "343 ± 18", "not stated", "-"),
     ("paper 003: DQN (last 100 training episodes)", "CarRacing-v0/v2", "905", "1.6M timesteps, ~4,000 episodes", "-"),
 )
 FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curves.png",
@@ -45,12 +50,14 @@ FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curve
 # ----------------------------------------------------------------------------------------------
 def runs() -> list[dict]:
     """The recorded runs, each with its tag ("" for Table III's runs) and its evaluations: ``heldout``
-    (eval_heldout.json), ``carracing`` (eval_on_carracing.json), None where missing."""
+    (eval_heldout.json), ``carracing`` (eval_on_carracing.json), ``full`` (CarRacing-v3's whole
+    episodes, eval_fullepisodes.json), None where missing."""
     found = []
     for run in recorded_runs(EXPERIMENT):
         run["tag"] = next((t for t in TAGS if run["name"].startswith(f"{run['algorithm']}_{t}_")), "")
         run["heldout"] = read_json(run["directory"] / "eval_heldout.json")
         run["carracing"] = read_json(run["directory"] / "eval_on_carracing.json")
+        run["full"] = read_json(run["directory"] / f"eval_{CARRACING_FULL_EPISODES[0]}.json")
         found.append(run)
     return found
 
@@ -215,15 +222,17 @@ def _carracing(all_runs: list[dict]) -> list[str]:
         return []
     frames = {r["record"]["env_kwargs"].get("frame_skip", 3) for r in members}
     lines = ["## The same DQN on Gymnasium's CarRacing-v3", "",
-             "Greedy over the 50 evaluation seeds (CarRacing tracks training never drew), beside public results "
+             "Greedy over the 50 evaluation seeds (CarRacing tracks training never drew): with the early stop it "
+             "trained with, and over whole episodes (1,000 frames), as the public results are scored. Beside them "
              "with their budgets (a timestep is one env step of that set-up's wrappers; ours are decisions of "
              f"{', '.join(map(str, sorted(frames)))} frames).", "",
              "| agent | env | score | budget | evaluation |", "| --- | --- | --- | --- | --- |"]
     for r in sorted(members, key=lambda r: r["record"]["seed"]):
-        episodes = len(r["eval"]["returns"])
-        lines.append(f"| racelab DQN seed {r['record']['seed']} (greedy) | CarRacing-v3 | "
-                     f"{greedy_score(r['eval']):.1f} ± {np.std(r['eval']['returns']):.1f} | {r['steps']} env steps, "
-                     f"{len(r['log'])} episodes | {episodes} episodes |")
+        for evaluation, how in ((r["eval"], "greedy, early stop"), (r["full"], "greedy, whole episodes")):
+            if evaluation:
+                lines.append(f"| racelab DQN seed {r['record']['seed']} ({how}) | CarRacing-v3 | "
+                             f"{greedy_score(evaluation):.1f} ± {np.std(evaluation['returns']):.1f} | {r['steps']} env "
+                             f"steps, {len(r['log'])} episodes | {len(evaluation['returns'])} episodes |")
         lines.append(f"| racelab DQN seed {r['record']['seed']} (last {TRAINING_WINDOW} training episodes) | "
                      f"CarRacing-v3 | {training_average(r):.1f} | {r['steps']} env steps | - |")
     lines += [f"| {who} | {env} | {score} | {budget} | {evaluation} |" for who, env, score, budget, evaluation in

@@ -288,6 +288,9 @@ CHAPTER04_ENVS = {"dqn": DISCRETE_ENV, "ppo": DISCRETE_ENV, "sac": PAPER003_ENV}
 CHAPTER04_HELD_OUT = json.dumps({"track_seeds": [0, 1000]})  # generated tracks no training episode drives
 CHAPTER04_EVAL_EPISODES = 20
 CARRACING_EVAL_EPISODES = 50  # reset seeds 10,000-10,049: CarRacing tracks training never drew
+# Public CarRacing scores are of whole episodes (1,000 frames): the final model is also evaluated without
+# the early stop it trained with (eval_fullepisodes.json).
+CARRACING_FULL_EPISODES = ("fullepisodes", json.dumps({"max_negative_steps": 0}))
 # The DQN ablations (paper 003's choices undone one at a time): one frame instead of 3, no target network
 # (θ⁻ copied every gradient step), no early termination.
 CHAPTER04_ABLATIONS = {"stack1": ({"frame_stack": 1}, ()), "notarget": ({}, ("--target-update-every", "1")),
@@ -300,7 +303,7 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
     (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
-    episodes; needs requirements-box2d.txt). Seed 0 of everything first, then Table III's seeds 1
+    episodes with and without the early stop; needs requirements-box2d.txt). Seed 0 of everything first, then Table III's seeds 1
     and 2, then the ablations' and CarRacing's seed 1: a sweep cut short has Table III whole."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
@@ -312,7 +315,7 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                  for tag, (change, options) in CHAPTER04_ABLATIONS.items()]
     carracing = [Run("dqn", GENERATED_TRACK, s, steps // 2, env_id=CARRACING_ID, default_steps=CARRACING_STEPS,
                      tag="carracingv3", env_kwargs=json.dumps({"max_negative_steps": 50}), options=UPDATE_EVERY,
-                     eval_episodes=CARRACING_EVAL_EPISODES) for s in (0, 1)]
+                     eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
     return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:]
 
 
@@ -469,7 +472,7 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_exit) if main_thread else None
     try:
-        for run in runs:  # recorded before the sweep evaluated best.pt: evaluate it now
+        for run in runs:  # recorded before the grid asked for an evaluation (or best.pt): evaluate it now
             if run not in todo:
                 _evaluate_missing(run_directory(experiment, run), run)
         if backend == "ray":
