@@ -11,7 +11,7 @@ from racelab.experiments import chapter04
 
 
 def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None, final=None, env_id="racelab/TileRace-v0",
-              env_kwargs=None, endings=None, full=None):
+              env_kwargs=None, endings=None, full=None, heldout_early_stop=None):
     directory = root / "chapter04" / name
     directory.mkdir(parents=True)
     record = {"command": f"python -m racelab train {algorithm} ...", "commit": "abcdef123456", "wall_s": 600.0,
@@ -25,7 +25,8 @@ def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None
         for k, value in enumerate(returns):
             writer.writerow([10 * (k + 1), k, value, 10, "", "", k])
     for file, values in (("eval_heldout.json", heldout), ("eval_on_carracing.json", carracing),
-                         ("eval_fullepisodes.json", full), ("eval.json", final or [0.0])):
+                         ("eval_fullepisodes.json", full), ("eval_heldoutearlystop.json", heldout_early_stop),
+                         ("eval.json", final or [0.0])):
         if values is not None:
             episodes = endings if file == "eval_heldout.json" and endings else []
             (directory / file).write_text(json.dumps({"returns": values, "episodes": episodes, "seed": 10_000}))
@@ -44,6 +45,8 @@ def runs_dir(tmp_path, monkeypatch):
     write_run(tmp_path, "ppo_generated_s0", "ppo", 0, [50.0] * 50, heldout=[60.0])
     write_run(tmp_path, "dqn_stack1_generated_s0", "dqn", 0, [20.0] * 120, heldout=[40.0, 60.0],
               env_kwargs={"frame_stack": 1})
+    write_run(tmp_path, "dqn_noearlystop_generated_s0", "dqn", 0, [20.0] * 60, heldout=[-50.0, -30.0],
+              heldout_early_stop=[10.0, 30.0], env_kwargs={"max_negative_steps": 0})
     write_run(tmp_path, "dqn_carracingv3_generated_s0", "dqn", 0, [10.0] * 30, final=[100.0, 300.0],
               env_id="racelab/CarRacingFrames-v0", full=[50.0, 150.0, 250.0])
     return tmp_path
@@ -75,7 +78,8 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert "| 110, 100, 100 | 150, 120, never |" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
     assert "| sac | - |" in text and "850, 7000, Moderate" in text  # no sac run yet, the paper's row still there
     assert "- dqn: 1 of 3 seeds (best 900.0, shortfall 0.0)" in text
-    assert "| stack1 | frame_stack=1 | 50.0 ± 0.0 (1) |" in text
+    assert "| stack1 | frame_stack=1 | 50.0 ± 0.0 (1) | 50.0 ± 0.0 (1) |" in text  # trained with the early stop
+    assert "| noearlystop | max_negative_steps=0 | -40.0 ± 0.0 (1) | 20.0 ± 0.0 (1) |" in text
     assert "| racelab DQN seed 0 (greedy, early stop) | CarRacing-v3 | 200.0 ± 100.0 |" in text
     assert f"| racelab DQN seed 0 (greedy, whole episodes) | CarRacing-v3 | 150.0 ± {np.std([50, 150, 250]):.1f} |" in text
     assert "| 3 episodes |" in text

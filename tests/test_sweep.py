@@ -65,6 +65,9 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     assert json.loads(held_out) == {"track_seeds": [0, 1000]}
     assert json.loads(by_name["dqn_stack1_generated_s0"].env_kwargs)["frame_stack"] == 1
     assert json.loads(by_name["dqn_noearlystop_generated_s1"].env_kwargs)["max_negative_steps"] == 0
+    early_stop = {e[1]: e[3] for e in by_name["dqn_noearlystop_generated_s1"].evaluations}["eval_heldoutearlystop.json"]
+    assert json.loads(early_stop) == {"track_seeds": [0, 1000], "max_negative_steps": 50}  # scored as the others are
+    assert "eval_heldoutearlystop.json" not in {e[1] for e in by_name["dqn_generated_s1"].evaluations}
     assert "--target-update-every" in train_command("chapter04", by_name["dqn_notarget_generated_s0"])
     carracing = by_name["dqn_carracingv3_generated_s0"]
     assert carracing.env_id == "racelab/CarRacingFrames-v0" and carracing.eval_episodes == 50

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments.reporting import budget_lines, plot_groups, read_json, save_figure
-from racelab.experiments.sweep import CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, recorded_runs, unrecorded_runs
+from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP,
+                                      recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter04"
 ALGORITHMS = ("dqn", "ppo", "sac")
@@ -51,13 +52,16 @@ FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curve
 def runs() -> list[dict]:
     """The recorded runs, each with its tag ("" for Table III's runs) and its evaluations: ``heldout``
     (eval_heldout.json), ``carracing`` (eval_on_carracing.json), ``full`` (CarRacing-v3's whole
-    episodes, eval_fullepisodes.json), None where missing."""
+    episodes, eval_fullepisodes.json), ``heldout_early_stop`` (held out, scored with paper 003's early stop:
+    eval_heldoutearlystop.json for a run trained without it, else ``heldout``), None where missing."""
     found = []
     for run in recorded_runs(EXPERIMENT):
         run["tag"] = next((t for t in TAGS if run["name"].startswith(f"{run['algorithm']}_{t}_")), "")
         run["heldout"] = read_json(run["directory"] / "eval_heldout.json")
         run["carracing"] = read_json(run["directory"] / "eval_on_carracing.json")
         run["full"] = read_json(run["directory"] / f"eval_{CARRACING_FULL_EPISODES[0]}.json")
+        # a run trained with the early stop was evaluated with it: its held-out evaluation is the one
+        run["heldout_early_stop"] = read_json(run["directory"] / f"eval_{HELD_OUT_EARLY_STOP[0]}.json") or run["heldout"]
         found.append(run)
     return found
 
@@ -204,13 +208,16 @@ def _ablations(all_runs: list[dict]) -> list[str]:
                                            and r["record"]["seed"] in seeds]}
     groups |= {tag: [r for r in ablated if r["tag"] == tag] for tag in CHAPTER04_ABLATIONS}
     lines = [f"## DQN ablations (seeds {', '.join(map(str, seeds))})", "",
-             "| set-up | changed | greedy, held-out tracks | training average (last 100) | episodes |",
-             "| --- | --- | --- | --- | --- |"]
+             "Greedy held-out scores as each run's own env scores them, and all with paper 003's early stop (a run "
+             "trained without it otherwise pays the time penalty to the 1,000th frame once stuck).", "",
+             "| set-up | changed | greedy, held-out tracks | greedy, held-out, with the early stop | "
+             "training average (last 100) | episodes |", "| --- | --- | --- | --- | --- | --- |"]
     for tag, members in groups.items():
         if members:
             change, options = CHAPTER04_ABLATIONS.get(tag, ({}, ()))
             changed = ", ".join([f"{k}={v}" for k, v in change.items()] + [" ".join(options)]).strip(", ") or "-"
             lines.append(f"| {tag} | {changed} | {spread([greedy_score(r['heldout']) for r in members])} | "
+                         f"{spread([greedy_score(r['heldout_early_stop']) for r in members])} | "
                          f"{spread([training_average(r) for r in members])} | "
                          f"{', '.join(str(len(r['log'])) for r in members)} |")
     return lines + [""]

@@ -295,6 +295,11 @@ CARRACING_FULL_EPISODES = ("fullepisodes", json.dumps({"max_negative_steps": 0})
 # (θ⁻ copied every gradient step), no early termination.
 CHAPTER04_ABLATIONS = {"stack1": ({"frame_stack": 1}, ()), "notarget": ({}, ("--target-update-every", "1")),
                        "noearlystop": ({"max_negative_steps": 0}, ())}
+# A run trained without the early stop is also scored with it on the held-out tracks (eval_heldoutearlystop.json):
+# without it a car stuck at 10 % of the lap pays the time penalty to the 1,000th frame, and the
+# ablation's score would measure the evaluation as much as the training.
+HELD_OUT_EARLY_STOP = ("heldoutearlystop", json.dumps({"track_seeds": [0, 1000],
+                                                      "max_negative_steps": PAPER003_ENV["max_negative_steps"]}))
 
 
 def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
@@ -306,10 +311,12 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     episodes with and without the early stop; needs requirements-box2d.txt). Seed 0 of everything first, then Table III's seeds 1
     and 2, then the ablations' and CarRacing's seed 1: a sweep cut short has Table III whole."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
+        env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
+        early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
         return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
-                   env_kwargs=json.dumps({**CHAPTER04_ENVS[algorithm], **(change or {})}),
-                   options=(*CHAPTER04_OPTIONS[algorithm], *options), eval_episodes=CHAPTER04_EVAL_EPISODES,
-                   cross_tracks=("carracing",), other_settings=(("heldout", CHAPTER04_HELD_OUT),))
+                   env_kwargs=json.dumps(env), options=(*CHAPTER04_OPTIONS[algorithm], *options),
+                   eval_episodes=CHAPTER04_EVAL_EPISODES, cross_tracks=("carracing",),
+                   other_settings=(("heldout", CHAPTER04_HELD_OUT), *early_stop))
     main = [tiles(a, s) for s in (0, 1, 2) for a in ("dqn", "ppo", "sac")]
     ablations = [tiles("dqn", s, tag, change, options) for s in (0, 1)
                  for tag, (change, options) in CHAPTER04_ABLATIONS.items()]
