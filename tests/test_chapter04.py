@@ -70,6 +70,10 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     # How the held-out episodes end, for the runs whose evaluation recorded it.
     assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 13.0 |" in text
     assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
+    assert "| dqn_carracingv3_generated_s0 (whole episodes) | evaluated before" in text  # CarRacing's two evaluations
+    assert "| dqn_carracingv3_generated_s0 (early stop) |" in text
+    assert chapter04._mean_text([0.1, 0.2], 100) == "15.0" and chapter04._mean_text([1.0, None]) == "-"
+    assert chapter04._mean_text([float("nan")]) == "-"  # CarRacing reports no progress
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))

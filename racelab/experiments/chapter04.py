@@ -149,8 +149,9 @@ def _table3(all_runs: list[dict]) -> list[str]:
 
 
 def _along(all_runs: list[dict], quarters: int = 4) -> list[str]:
-    """Each Table III run's training average after each quarter of its budget: still rising, or flat?"""
-    members = sorted((r for r in all_runs if r["tag"] == ""), key=lambda r: (ALGORITHMS.index(r["algorithm"]), r["name"]))
+    """Each run's training average after each quarter of its budget (Table III's, then the ablations' and
+    CarRacing-v3's): still rising, or flat?"""
+    members = sorted(all_runs, key=lambda r: (r["tag"] != "", ALGORITHMS.index(r["algorithm"]), r["name"]))
     if not members:
         return []
     marks = [k / quarters for k in range(1, quarters + 1)]
@@ -177,25 +178,40 @@ def _solved(all_runs: list[dict]) -> list[str]:
 
 
 def _endings(all_runs: list[dict]) -> list[str]:
-    """How each TileRace run's greedy held-out episodes end (`racelab.rollout.ending`), how far along
-    the lap and how fast: what stands between a policy and the bar."""
+    """How each run's greedy episodes on unseen tracks end (`racelab.rollout.ending`), how far along
+    the lap and how fast: what stands between a policy and the bar. TileRace's runs on the held-out
+    tracks; CarRacing-v3's on its 50 evaluation seeds, with the early stop and over whole episodes."""
+    chosen = []
+    for r in sorted(all_runs, key=lambda r: r["name"]):
+        if r["tag"] == CARRACING_TAG:
+            chosen += [(f"{r['name']} ({how})", e) for e, how in ((r["eval"], "early stop"), (r["full"], "whole episodes")) if e]
+        elif r["heldout"]:
+            chosen.append((r["name"], r["heldout"]))
     rows = []
-    for r in sorted((r for r in all_runs if r["tag"] != CARRACING_TAG and r["heldout"]), key=lambda r: r["name"]):
-        episodes = r["heldout"]["episodes"]
+    for name, evaluation in chosen:
+        episodes = evaluation["episodes"]
         if not episodes or not all("ended_by" in e for e in episodes):
-            rows.append(f"| {r['name']} | evaluated before episodes recorded how they end | - | - | - |")
+            rows.append(f"| {name} | evaluated before episodes recorded how they end | - | - | - |")
             continue
         ends = Counter(e["ended_by"] for e in episodes)
-        rows.append(f"| {r['name']} | {', '.join(f'{why} {n}' for why, n in ends.most_common())} | "
-                    f"{np.mean([e['steps'] for e in episodes]):.0f} | {100 * np.mean([e['progress'] for e in episodes]):.1f} | "
-                    f"{np.mean([e['top_speed'] for e in episodes]):.1f} |")
+        rows.append(f"| {name} | {', '.join(f'{why} {n}' for why, n in ends.most_common())} | "
+                    f"{np.mean([e['steps'] for e in episodes]):.0f} | {_mean_text([e['progress'] for e in episodes], 100)} | "
+                    f"{_mean_text([e['top_speed'] for e in episodes])} |")
     if not rows:
         return []
-    return ["## How the greedy held-out episodes end", "",
-            "Per run, its greedy episodes on the held-out tracks by how they ended (`racelab.rollout.ending`), their "
-            "mean length in decisions, progress along the lap and top speed.", "",
+    return ["## How the greedy episodes on unseen tracks end", "",
+            "Per run, its greedy episodes on the held-out tracks (CarRacing-v3: its 50 evaluation seeds) by how they "
+            "ended (`racelab.rollout.ending`), their mean length in decisions, net progress along the lap at the end and top speed "
+            "(- where the env does not report it: CarRacing gives neither).", "",
             "| run | ended by (episodes) | decisions | progress (% of the lap) | top speed (m/s) |",
             "| --- | --- | --- | --- | --- |", *rows, ""]
+
+
+def _mean_text(values: list, scale: float = 1.0) -> str:
+    """The mean of `values` times `scale` to one decimal, "-" if any is missing (None or NaN)."""
+    if any(v is None or np.isnan(v) for v in values):
+        return "-"
+    return f"{scale * np.mean(values):.1f}"
 
 
 def _ablations(all_runs: list[dict]) -> list[str]:
