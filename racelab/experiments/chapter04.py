@@ -184,7 +184,8 @@ def _endings(all_runs: list[dict]) -> list[str]:
     chosen = []
     for r in sorted(all_runs, key=lambda r: r["name"]):
         if r["tag"] == CARRACING_TAG:
-            chosen += [(f"{r['name']} ({how})", e) for e, how in ((r["eval"], "early stop"), (r["full"], "whole episodes")) if e]
+            chosen += [(f"{r['name']} ({how})", e) for e, how in ((r["eval"], "early stop"), (r["full"], "whole episodes"))
+                       if e]
         elif r["heldout"]:
             chosen.append((r["name"], r["heldout"]))
     rows = []
@@ -201,8 +202,8 @@ def _endings(all_runs: list[dict]) -> list[str]:
         return []
     return ["## How the greedy episodes on unseen tracks end", "",
             "Per run, its greedy episodes on the held-out tracks (CarRacing-v3: its 50 evaluation seeds) by how they "
-            "ended (`racelab.rollout.ending`), their mean length in decisions, net progress along the lap at the end and top speed "
-            "(- where the env does not report it: CarRacing gives neither).", "",
+            "ended (`racelab.rollout.ending`), their mean length in decisions, net progress along the lap at the end "
+            "and top speed (- where the env does not report it: CarRacing gives neither).", "",
             "| run | ended by (episodes) | decisions | progress (% of the lap) | top speed (m/s) |",
             "| --- | --- | --- | --- | --- |", *rows, ""]
 

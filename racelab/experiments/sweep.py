@@ -298,7 +298,7 @@ CHAPTER04_ABLATIONS = {"stack1": ({"frame_stack": 1}, ()), "notarget": ({}, ("--
 # A run trained without the early stop is also scored with it on the held-out tracks (eval_heldoutearlystop.json):
 # without it a car stuck at 10 % of the lap pays the time penalty to the 1,000th frame, and the
 # ablation's score would measure the evaluation as much as the training.
-HELD_OUT_EARLY_STOP = ("heldoutearlystop", json.dumps({"track_seeds": [0, 1000],
+HELD_OUT_EARLY_STOP = ("heldoutearlystop", json.dumps({**json.loads(CHAPTER04_HELD_OUT),
                                                       "max_negative_steps": PAPER003_ENV["max_negative_steps"]}))
 
 
@@ -308,8 +308,9 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
     (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
-    episodes with and without the early stop; needs requirements-box2d.txt). Seed 0 of everything first, then Table III's seeds 1
-    and 2, then the ablations' and CarRacing's seed 1: a sweep cut short has Table III whole."""
+    episodes with and without the early stop; needs requirements-box2d.txt). Seed 0 of everything
+    first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
+    short has Table III whole."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -321,7 +322,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     ablations = [tiles("dqn", s, tag, change, options) for s in (0, 1)
                  for tag, (change, options) in CHAPTER04_ABLATIONS.items()]
     carracing = [Run("dqn", GENERATED_TRACK, s, steps // 2, env_id=CARRACING_ID, default_steps=CARRACING_STEPS,
-                     tag="carracingv3", env_kwargs=json.dumps({"max_negative_steps": 50}), options=UPDATE_EVERY,
+                     tag="carracingv3", options=UPDATE_EVERY,
+                     env_kwargs=json.dumps({"max_negative_steps": PAPER003_ENV["max_negative_steps"]}),
                      eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
     return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:]
 
