@@ -184,8 +184,7 @@ def _endings(all_runs: list[dict]) -> list[str]:
     chosen = []
     for r in sorted(all_runs, key=lambda r: r["name"]):
         if r["tag"] == CARRACING_TAG:
-            chosen += [(f"{r['name']} ({how})", e) for e, how in ((r["eval"], "early stop"), (r["full"], "whole episodes"))
-                       if e]
+            chosen += [(f"{r['name']} ({how})", e) for how, e in _carracing_evaluations(r)]
         elif r["heldout"]:
             chosen.append((r["name"], r["heldout"]))
     rows = []
@@ -206,6 +205,12 @@ def _endings(all_runs: list[dict]) -> list[str]:
             "and top speed (- where the env does not report it: CarRacing gives neither).", "",
             "| run | ended by (episodes) | decisions | progress (% of the lap) | top speed (m/s) |",
             "| --- | --- | --- | --- | --- |", *rows, ""]
+
+
+def _carracing_evaluations(run: dict) -> list[tuple[str, dict]]:
+    """A CarRacing-v3 run's greedy evaluations, (how, evaluation): with the early stop it trained with
+    (eval.json) and over whole episodes (eval_fullepisodes.json), those recorded."""
+    return [(how, e) for how, e in (("early stop", run["eval"]), ("whole episodes", run["full"])) if e]
 
 
 def _mean_text(values: list, scale: float = 1.0) -> str:
@@ -252,11 +257,10 @@ def _carracing(all_runs: list[dict]) -> list[str]:
              f"{', '.join(map(str, sorted(frames)))} frames).", "",
              "| agent | env | score | budget | evaluation |", "| --- | --- | --- | --- | --- |"]
     for r in sorted(members, key=lambda r: r["record"]["seed"]):
-        for evaluation, how in ((r["eval"], "greedy, early stop"), (r["full"], "greedy, whole episodes")):
-            if evaluation:
-                lines.append(f"| racelab DQN seed {r['record']['seed']} ({how}) | CarRacing-v3 | "
-                             f"{greedy_score(evaluation):.1f} ± {np.std(evaluation['returns']):.1f} | {r['steps']} env "
-                             f"steps, {len(r['log'])} episodes | {len(evaluation['returns'])} episodes |")
+        for how, evaluation in _carracing_evaluations(r):
+            lines.append(f"| racelab DQN seed {r['record']['seed']} (greedy, {how}) | CarRacing-v3 | "
+                         f"{greedy_score(evaluation):.1f} ± {np.std(evaluation['returns']):.1f} | {r['steps']} env "
+                         f"steps, {len(r['log'])} episodes | {len(evaluation['returns'])} episodes |")
         lines.append(f"| racelab DQN seed {r['record']['seed']} (last {TRAINING_WINDOW} training episodes) | "
                      f"CarRacing-v3 | {training_average(r):.1f} | {r['steps']} env steps | - |")
     lines += [f"| {who} | {env} | {score} | {budget} | {evaluation} |" for who, env, score, budget, evaluation in
