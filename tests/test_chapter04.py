@@ -40,8 +40,9 @@ def runs_dir(tmp_path, monkeypatch):
               carracing=[905.0])
     write_run(tmp_path, "dqn_generated_s1", "dqn", 1, [0.0] * 70 + [1000.0] * 130, heldout=[700.0, 700.0])
     write_run(tmp_path, "dqn_generated_s2", "dqn", 2, [100.0] * 200, heldout=[300.0, 300.0, 300.0],
-              endings=[{"ended_by": why, "steps": steps, "progress": 0.1, "top_speed": speed} for why, steps, speed in
-                       (("stuck off the road", 100, 12.0), ("off the road", 80, 14.0), ("stuck off the road", 90, 13.0))])
+              endings=[{"ended_by": why, "steps": steps, "progress": progress, "top_speed": speed}
+                       for why, steps, progress, speed in (("stuck off the road", 100, 0.1, 12.0), ("off the road", 80, -0.05, 14.0),
+                                                           ("stuck off the road", 90, 0.25, 13.0))])
     write_run(tmp_path, "ppo_generated_s0", "ppo", 0, [50.0] * 50, heldout=[60.0])
     write_run(tmp_path, "dqn_stack1_generated_s0", "dqn", 0, [20.0] * 120, heldout=[40.0, 60.0],
               env_kwargs={"frame_stack": 1})
@@ -68,12 +69,13 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     text = chapter04.report()
     mean, std = np.mean([900.0, 700.0, 300.0]), np.std([900.0, 700.0, 300.0])
     # How the held-out episodes end, for the runs whose evaluation recorded it.
-    assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 13.0 |" in text
+    assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 1 | 13.0 |" in text  # one behind its start
     assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
     assert "| dqn_carracingv3_generated_s0 (whole episodes) | evaluated before" in text  # CarRacing's two evaluations
     assert "| dqn_carracingv3_generated_s0 (early stop) |" in text
     assert chapter04._mean_text([0.1, 0.2], 100) == "15.0" and chapter04._mean_text([1.0, None]) == "-"
     assert chapter04._mean_text([float("nan")]) == "-"  # CarRacing reports no progress
+    assert chapter04._behind_text([0.1, -0.2, -0.01]) == "2" and chapter04._behind_text([float("nan")]) == "-"
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))

@@ -191,20 +191,21 @@ def _endings(all_runs: list[dict]) -> list[str]:
     for name, evaluation in chosen:
         episodes = evaluation["episodes"]
         if not episodes or not all("ended_by" in e for e in episodes):
-            rows.append(f"| {name} | evaluated before episodes recorded how they end | - | - | - |")
+            rows.append(f"| {name} | evaluated before episodes recorded how they end | - | - | - | - |")
             continue
         ends = Counter(e["ended_by"] for e in episodes)
         rows.append(f"| {name} | {', '.join(f'{why} {n}' for why, n in ends.most_common())} | "
                     f"{np.mean([e['steps'] for e in episodes]):.0f} | {_mean_text([e['progress'] for e in episodes], 100)} | "
-                    f"{_mean_text([e['top_speed'] for e in episodes])} |")
+                    f"{_behind_text([e['progress'] for e in episodes])} | {_mean_text([e['top_speed'] for e in episodes])} |")
     if not rows:
         return []
     return ["## How the greedy episodes on unseen tracks end", "",
             "Per run, its greedy episodes on the held-out tracks (CarRacing-v3: its 50 evaluation seeds) by how they "
-            "ended (`racelab.rollout.ending`), their mean length in decisions, net progress along the lap at the end "
-            "and top speed (- where the env does not report it: CarRacing gives neither).", "",
-            "| run | ended by (episodes) | decisions | progress (% of the lap) | top speed (m/s) |",
-            "| --- | --- | --- | --- | --- |", *rows, ""]
+            "ended (`racelab.rollout.ending`), their mean length in decisions, net progress along the lap at the end, "
+            "how many ended behind their start (net progress below 0: the car drove the track backwards, where "
+            "tiles count too) and top speed (- where the env does not report it: CarRacing gives neither).", "",
+            "| run | ended by (episodes) | decisions | progress (% of the lap) | ended behind the start | top speed (m/s) |",
+            "| --- | --- | --- | --- | --- | --- |", *rows, ""]
 
 
 def _carracing_evaluations(run: dict) -> list[tuple[str, dict]]:
@@ -213,11 +214,19 @@ def _carracing_evaluations(run: dict) -> list[tuple[str, dict]]:
     return [(how, e) for how, e in (("early stop", run["eval"]), ("whole episodes", run["full"])) if e]
 
 
+def _missing(values: list) -> bool:
+    """Whether any of `values` is missing (None or NaN: CarRacing reports no progress or speed)."""
+    return any(v is None or np.isnan(v) for v in values)
+
+
 def _mean_text(values: list, scale: float = 1.0) -> str:
-    """The mean of `values` times `scale` to one decimal, "-" if any is missing (None or NaN)."""
-    if any(v is None or np.isnan(v) for v in values):
-        return "-"
-    return f"{scale * np.mean(values):.1f}"
+    """The mean of `values` times `scale` to one decimal, "-" if any is missing."""
+    return "-" if _missing(values) else f"{scale * np.mean(values):.1f}"
+
+
+def _behind_text(progress: list) -> str:
+    """How many of the episodes' final net progress values are below 0, "-" if any is missing."""
+    return "-" if _missing(progress) else str(sum(p < 0 for p in progress))
 
 
 def _ablations(all_runs: list[dict]) -> list[str]:
