@@ -48,6 +48,9 @@ def runs_dir(tmp_path, monkeypatch):
               env_kwargs={"frame_stack": 1})
     write_run(tmp_path, "dqn_noearlystop_generated_s0", "dqn", 0, [20.0] * 60, heldout=[-50.0, -30.0],
               heldout_early_stop=[10.0, 30.0], env_kwargs={"max_negative_steps": 0})
+    with open(tmp_path / "chapter04" / "dqn_generated_s2" / "losses.csv", "w") as fh:  # Q rises 1, 3, then a quarter without updates, 6
+        fh.write("env_step,episode,updates,loss_q,q_mean,epsilon,lr\n"
+                 + "".join(f"{step},{k},4,0.5,{q},0.5,0.0005\n" for k, (step, q) in enumerate(((100, 0.5), (500, 1.5), (900, 3.0), (2000, 6.0)))))
     write_run(tmp_path, "dqn_carracingv3_generated_s0", "dqn", 0, [10.0] * 30, final=[100.0, 300.0],
               env_id="racelab/CarRacingFrames-v0", full=[50.0, 150.0, 250.0])
     return tmp_path
@@ -89,6 +92,8 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert "| racelab DQN seed 0 (greedy, early stop) | CarRacing-v3 | 200.0 ± 100.0 |" in text
     assert f"| racelab DQN seed 0 (greedy, whole episodes) | CarRacing-v3 | 150.0 ± {np.std([50, 150, 250]):.1f} |" in text
     assert "| 3 episodes |" in text
+    assert "| dqn_generated_s2 | 1.00 | 3.00 | nan | 6.00 |" in text  # Q by quarter of 2,000 env steps
+    assert "| dqn_generated_s0 | " not in text.split("Q estimates along")[1].split("##")[0]  # no losses.csv: left out
     assert "862.5 ± 97.3" in text and "4M timesteps" in text and "906 ± 21" in text  # public results, with budgets
     assert "Not recorded yet:" in text and "sac_generated_s0 (not run)" in text
 

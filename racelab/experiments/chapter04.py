@@ -11,6 +11,7 @@ frame, so a score of at least 900 means the whole lap within the 1,000 frames (2
 """
 from __future__ import annotations
 
+import csv
 from collections import Counter
 from pathlib import Path
 
@@ -118,7 +119,7 @@ def report() -> str:
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _along(all_runs) + _solved(all_runs) + _endings(all_runs)
-                     + _ablations(all_runs) + _carracing(all_runs))
+                     + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
 def _table3(all_runs: list[dict]) -> list[str]:
@@ -251,6 +252,34 @@ def _ablations(all_runs: list[dict]) -> list[str]:
                          f"{spread([greedy_score(r['heldout_early_stop']) for r in members])} | "
                          f"{spread([training_average(r) for r in members])} | "
                          f"{', '.join(str(len(r['log'])) for r in members)} |")
+    return lines + [""]
+
+
+def q_along(run: dict, quarters: int = 4) -> list[float]:
+    """A DQN run's Q estimate in each quarter of its env steps: the mean over the quarter's training
+    episodes of losses.csv's ``q_mean`` (Q_θ(s, a) over the replayed batches of that episode's gradient
+    steps; NaN for a quarter without one)."""
+    with open(run["directory"] / "losses.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    steps = np.array([int(row["env_step"]) for row in rows])
+    q = np.array([float(row["q_mean"]) for row in rows])
+    edges = np.linspace(0, run["steps"], quarters + 1)
+    inside = [(steps > a) & (steps <= b) for a, b in zip(edges[:-1], edges[1:])]
+    return [float(q[m].mean()) if m.any() else float("nan") for m in inside]
+
+
+def _q_along(all_runs: list[dict], quarters: int = 4) -> list[str]:
+    """The DQNs' Q estimates along the budget: what the target network (and `notarget` without it) does
+    to the bootstrapped values."""
+    members = sorted((r for r in all_runs if r["algorithm"] == "dqn" and (r["directory"] / "losses.csv").exists()),
+                     key=lambda r: (r["tag"], r["name"]))
+    if not members:
+        return []
+    lines = ["## The DQNs' Q estimates along the budget", "",
+             "Mean Q_θ(s, a) over the replayed batches (losses.csv's q_mean), averaged over the training episodes "
+             "that ended in each quarter of the run's env steps.", "",
+             "| run | " + " | ".join(f"{k}/{quarters}" for k in range(1, quarters + 1)) + " |", "| --- " * (1 + quarters) + "|"]
+    lines += [f"| {r['name']} | " + " | ".join(f"{v:.2f}" for v in q_along(r, quarters)) + " |" for r in members]
     return lines + [""]
 
 
