@@ -13,8 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
-# A sweep of two tiny runs (800 env steps, 100 gradient steps each, a resume checkpoint at every
-# episode's end) on a short track, evaluated over one episode, in its own process so it can be killed.
+# A sweep of three tiny runs, two at a time (800 env steps, 100 gradient steps each, a resume checkpoint
+# at every episode's end), on a short track, evaluated over one episode, in its own process so it can be
+# killed. The third run is there so that 20 kills never reach the sweep's end: with two, CI's sweep once
+# finished after 17.
 DRIVER = """
 import sys
 from pathlib import Path
@@ -25,7 +27,7 @@ s.RUNS_DIR = Path(sys.argv[1])
 s.TRAIN_OPTIONS = ("--learning-starts", "700", "--checkpoint-every", "100")
 s.EVAL_EPISODES = 1
 s.EXPERIMENTS["faults"] = lambda steps=800: [s.Run("sac", "reinvent2019_wide", seed, steps,
-                                                   options=("--hidden", "8", "8", "--batch", "8")) for seed in (0, 1)]
+                                                   options=("--hidden", "8", "8", "--batch", "8")) for seed in (0, 1, 2)]
 s.sweep("faults", jobs=2)
 """
 KILLS = 20
@@ -130,7 +132,8 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
                 time.sleep(0.02)
         time.sleep(startup * (rng.uniform(0.0, 0.1) if after_progress else rng.uniform(0.1, 0.7) if evaluated
                               else rng.uniform(0.3, 1.3)))
-        assert sweep.poll() is None, f"the sweep finished after {kill} kills; shorten the delays"
+        assert sweep.poll() is None, (f"the sweep finished after {kill} kills ({startup:.1f} s start-up, "
+                                      f"{whole:.1f} s uninterrupted); shorten the delays")
         sweep.kill()  # SIGKILL: no handler runs; the children must die through PR_SET_PDEATHSIG
         sweep.wait()
         stages.append(stage(killed))
@@ -145,7 +148,7 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
     check_every_file_parses(killed)
     assert not list(killed.rglob("*.tmp")) and not list(killed.rglob("in_progress"))
     ours, theirs = recorded(killed), recorded(tmp_path / "reference")
-    assert list(ours) == ["sac_reinvent2019_wide_s0", "sac_reinvent2019_wide_s1"] == list(theirs)
+    assert list(ours) == [f"sac_reinvent2019_wide_s{seed}" for seed in (0, 1, 2)] == list(theirs)
     for name in ours:
         weights_ours, weights_theirs = ours[name].pop("weights"), theirs[name].pop("weights")
         assert ours[name] == theirs[name], name
