@@ -17,7 +17,8 @@ import torch
 # at every episode's end), on a short track, evaluated over one episode, in its own process so it can be
 # killed. The third run is there so that 20 kills never reach the sweep's end: with two, CI's sweep once
 # finished after 17.
-DRIVER = """
+SEEDS = (0, 1, 2)
+DRIVER = f"""
 import sys
 from pathlib import Path
 
@@ -27,7 +28,7 @@ s.RUNS_DIR = Path(sys.argv[1])
 s.TRAIN_OPTIONS = ("--learning-starts", "700", "--checkpoint-every", "100")
 s.EVAL_EPISODES = 1
 s.EXPERIMENTS["faults"] = lambda steps=800: [s.Run("sac", "reinvent2019_wide", seed, steps,
-                                                   options=("--hidden", "8", "8", "--batch", "8")) for seed in (0, 1, 2)]
+                                                   options=("--hidden", "8", "8", "--batch", "8")) for seed in {SEEDS}]
 s.sweep("faults", jobs=2)
 """
 KILLS = 20
@@ -148,7 +149,7 @@ def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted
     check_every_file_parses(killed)
     assert not list(killed.rglob("*.tmp")) and not list(killed.rglob("in_progress"))
     ours, theirs = recorded(killed), recorded(tmp_path / "reference")
-    assert list(ours) == [f"sac_reinvent2019_wide_s{seed}" for seed in (0, 1, 2)] == list(theirs)
+    assert list(ours) == [f"sac_reinvent2019_wide_s{seed}" for seed in SEEDS] == list(theirs)
     for name in ours:
         weights_ours, weights_theirs = ours[name].pop("weights"), theirs[name].pop("weights")
         assert ours[name] == theirs[name], name

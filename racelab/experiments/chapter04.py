@@ -11,13 +11,12 @@ frame, so a score of at least 900 means the whole lap within the 1,000 frames (2
 """
 from __future__ import annotations
 
-import csv
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments.reporting import budget_lines, plot_groups, read_json, save_figure
+from racelab.experiments.reporting import budget_lines, plot_groups, read_csv, read_json, save_figure
 from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP,
                                       recorded_runs, unrecorded_runs)
 
@@ -259,8 +258,7 @@ def q_along(run: dict, quarters: int = 4) -> list[float]:
     """A DQN run's Q estimate in each quarter of its env steps: the mean over the quarter's training
     episodes of losses.csv's ``q_mean`` (Q_θ(s, a) over the replayed batches of that episode's gradient
     steps; NaN for a quarter without one)."""
-    with open(run["directory"] / "losses.csv") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = read_csv(run["directory"] / "losses.csv")
     steps = np.array([int(row["env_step"]) for row in rows])
     q = np.array([float(row["q_mean"]) for row in rows])
     edges = np.linspace(0, run["steps"], quarters + 1)

@@ -72,6 +72,7 @@ import numpy as np
 
 from racelab.atomic import remove_temporaries, write_json, write_text
 from racelab.experiments.provenance import git_commit, provenance
+from racelab.experiments.reporting import read_csv
 from racelab.experiments.training import (IN_PROGRESS, RESUME_EVERY, RESUME_FILE, RUN_FILE, agent_config,
                                           check_recorded_env_kwargs, check_run_directory, commit, in_progress_config,
                                           run_config)
@@ -309,11 +310,6 @@ def join_logs(partial: Path, finished: list[dict]) -> list[dict]:
         writer.writerows(rows)
         write_text(partial / name, text.getvalue())
     return episodes
-
-
-def read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def final_record(curriculum: str, steps: int, seed: int, out: Path, stages: tuple[Stage, ...], finished: list[dict],

@@ -4,6 +4,7 @@ evaluations, the table cells (completion, progress, lap time over seeds), Follow
 baseline table, percentages and lap times as text, learning curves, heat maps and saving figures."""
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -15,6 +16,12 @@ from racelab.experiments.training import first_lap_step, prefill_steps
 def read_json(path: Path) -> dict | None:
     """The JSON document at `path`, None if there is none (an evaluation not made yet)."""
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def read_csv(path: Path) -> list[dict]:
+    """The rows of the CSV file at `path` (a run's log.csv or losses.csv), each a dict by column."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
 
 
 def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:

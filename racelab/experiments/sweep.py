@@ -35,7 +35,7 @@ import numpy as np
 from racelab.atomic import remove_temporaries, write_text
 from racelab.envs.rewards import PRESETS as REWARD_PRESETS
 from racelab.experiments.demos import ENV_ID
-from racelab.experiments.reporting import save_figure as _save
+from racelab.experiments.reporting import read_csv, save_figure as _save
 from racelab.paths import DATA_DIR, REPO_DIR
 from racelab.rollout import rollout
 
@@ -539,14 +539,11 @@ FIGURES = {"fig4": "chapter08_fig4_learning_curves.png", "fig5b": "chapter08_fig
 def recorded_runs(experiment: str) -> list[dict]:
     """Every finished run: its name, provenance (model.json), evaluations of the final model
     (eval.json) and of the best model (eval_best.json, None without one) and training log."""
-    import csv
-
     runs = []
     for evaluation in sorted((RUNS_DIR / experiment).glob("*/eval.json")):
         directory = evaluation.parent
         record = json.loads((directory / "model.json").read_text())
-        with open(directory / "log.csv") as fh:
-            log = list(csv.DictReader(fh))
+        log = read_csv(directory / "log.csv")
         best = directory / "eval_best.json"
         lam = record["command"].split("--lam ")[1].split()[0] if "--lam " in record["command"] else None
         runs.append({"name": directory.name, "directory": directory, "record": record, "log": log,
