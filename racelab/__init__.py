@@ -14,9 +14,10 @@ ENV_IDS = {
     "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
     "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",
     "racelab/TileRace-v0": "racelab.envs.setups:make_tiles",
+    "racelab/TileRace-v1": "racelab.envs.setups:make_tiles_v1",
 }
 # Gymnasium's own CarRacing-v3 with paper 003's preprocessing: not racelab's simulator (no RaceEnv info),
-# and its Box2D is optional (requirements-box2d.txt).
+# and needs Box2D (pinned in requirements.txt).
 EXTERNAL_IDS = {"racelab/CarRacingFrames-v0": "racelab.envs.carracing:make_carracing"}
 
 for _id, _entry_point in {**ENV_IDS, **EXTERNAL_IDS}.items():

@@ -216,6 +216,23 @@ def cmd_baseline(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    import time
+
+    from racelab.experiments.carracing_calibration import calibration_report, need_box2d, report_lines
+    from racelab.experiments.provenance import provenance
+
+    need_box2d()
+    start = time.perf_counter()
+    report = calibration_report(range(args.seed, args.seed + args.tracks), discrete=args.discrete)
+    report["provenance"] = provenance(time.perf_counter() - start, seed=args.seed)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2) if args.json else "\n".join(report_lines(report)))
+    return 0
+
+
 def cmd_demos(args) -> int:
     import time
 
@@ -331,7 +348,7 @@ def cmd_evaluate(args) -> int:
     from racelab.experiments.training import evaluate_checkpoint
 
     result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, track=args.track, env_kwargs=args.env_kwargs,
-                                 sampled=args.sampled)
+                                 sampled=args.sampled, distinct_tracks=args.distinct_tracks)
     print_summary(result, result["checkpoint"], args.json)
     return 0
 
@@ -483,6 +500,15 @@ def build_parser() -> Parser:
                    help="draw Follow the Gap and pure pursuit (racing line) runs per track")
     p.set_defaults(func=cmd_baseline)
 
+    p = sub.add_parser("calibrate", help="TileRace-v1 beside Gymnasium's CarRacing-v3: sizes, speeds and the same "
+                       "driver's scores on both (Box2D, in requirements.txt)")
+    p.add_argument("--tracks", type=positive_int, default=10, help="track seeds per env (default 10)")
+    p.add_argument("--seed", type=bounded(int, 0), default=0, help="the first track seed (default 0)")
+    p.add_argument("--discrete", action="store_true", help="also drive with the five discrete actions")
+    p.add_argument("--out", type=output_file, metavar="FILE", help="also write the report as JSON")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
+
     p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")
     p.add_argument("--track", required=True)
     p.add_argument("--episodes", type=positive_int, default=20)
@@ -523,6 +549,8 @@ def build_parser() -> Parser:
                    help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')
     p.add_argument("--sampled", action="store_true", help="draw each action from the policy's distribution (PPO, "
                    "SAC) instead of taking its mode; seeded per episode")
+    p.add_argument("--distinct-tracks", action="store_true", help="on generated tracks: one track per episode, "
+                   "their seeds drawn without replacement from the env's track_seeds")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_evaluate)
 

@@ -1,5 +1,5 @@
 """racelab/CarRacingFrames-v0: Gymnasium's CarRacing-v3 with paper 003's preprocessing (chapter 04).
-Box2D is optional (requirements-box2d.txt): the tests that drive the env skip without it."""
+Box2D and pygame are in requirements.txt, so every test here drives the env."""
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -7,13 +7,9 @@ import pytest
 import racelab  # noqa: F401  (registers the ids)
 from racelab.envs import carracing
 
-needs_box2d = pytest.mark.skipif(not carracing.box2d_available(), reason="Box2D/pygame not installed "
-                                 "(pip install -r requirements-box2d.txt)")
-
-
 def test_without_box2d_the_error_says_how_to_install_it(monkeypatch):
     monkeypatch.setattr(carracing, "box2d_available", lambda: False)
-    with pytest.raises(ValueError, match="requirements-box2d.txt"):
+    with pytest.raises(ValueError, match="requirements.txt"):
         carracing.make_carracing()
 
 
@@ -25,7 +21,6 @@ def test_bad_arguments_are_refused_by_name(kwargs, message):
         carracing.make_carracing(**kwargs)
 
 
-@needs_box2d
 def test_observation_and_actions_are_tileraces_and_a_seed_replays_the_episode():
     env = gym.make(carracing.ENV_ID, max_negative_steps=50)
     tiles = gym.make("racelab/TileRace-v0", discrete_actions=True, frame_skip=3)

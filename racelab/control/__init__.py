@@ -15,7 +15,7 @@ from racelab.sim.path import ClosedPath
 from racelab.control.pure_pursuit import PurePursuit, pure_pursuit_steering
 from racelab.control.racing_line import (RacingLine, SpeedLimits, acceleration_profile, centerline,
                                          minimum_curvature_line, speed_profile)
-from racelab.control.speed_servo import to_action
+from racelab.control.speed_servo import discrete_action, to_action
 
 CONTROLLERS = {"ftg": FollowTheGap, "pure_pursuit": PurePursuit, "mpc": MPC}
 
@@ -31,5 +31,5 @@ __all__ = [
     "CONTROLLERS", "ClosedPath", "FollowTheGap", "MPC", "MPCWeights", "PurePursuit", "RacingLine", "SpeedLimits",
     "acceleration_profile", "best_point", "centerline", "kinematic_bicycle_step", "linearise", "make_controller",
     "minimum_curvature_line", "preprocess", "pure_pursuit_steering", "safety_bubble", "speed_profile",
-    "to_action", "widest_gap",
+    "discrete_action", "to_action", "widest_gap",
 ]

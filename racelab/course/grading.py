@@ -123,8 +123,9 @@ def show(value, known: dict | None = None) -> str:
         if isinstance(value, list):
             return f"[{inner}]"
         return f"({inner},)" if len(value) == 1 else f"({inner})"
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        fields = ", ".join(f"{f.name}={show(getattr(value, f.name))}" for f in dataclasses.fields(value))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):  # fields at their defaults left out
+        fields = ", ".join(f"{f.name}={show(getattr(value, f.name))}" for f in dataclasses.fields(value)
+                           if f.default is dataclasses.MISSING or not _equal(getattr(value, f.name), f.default))
         return f"{type(value).__name__}({fields})"
     if isinstance(value, (float, np.floating)):
         return _float_text(float(value))

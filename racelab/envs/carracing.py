@@ -5,7 +5,7 @@ trained on. CarRacing-v3 (Box2D) draws a new random track at every reset from it
 so ``reset(seed=k)`` is track k and the 50 evaluation seeds (10,000-10,049, `racelab evaluate
 --episodes 50`) are tracks training never drives (training resets once with its seed, then
 continues the generator). Its five discrete actions (``continuous=False``: nothing, left, right,
-gas, brake) are paper 003's. Box2D and pygame are optional: `requirements-box2d.txt`.
+gas, brake) are paper 003's. Box2D and pygame are pinned in requirements.txt.
 
 Wrappers, in order: `GrayscaleObservation` (96x96 uint8), `racelab.envs.wrappers.FrameSkip`
 (each action for n frames, rewards summed), `NegativeRewardStop` (paper 003's early termination,
@@ -22,7 +22,7 @@ from racelab.envs.wrappers import FrameSkip, NegativeRewardStop
 ENV_ID = "racelab/CarRacingFrames-v0"
 GYMNASIUM_ID = "CarRacing-v3"
 TRACK = "generated"  # the only track: CarRacing draws a new one every reset
-INSTALL = "pip install -r requirements-box2d.txt (Box2D 2.3.10 and pygame 2.6.1, optional dependencies)"
+INSTALL = "pip install -r requirements.txt (it pins Box2D 2.3.10 and pygame 2.6.1)"
 
 
 def box2d_available() -> bool:

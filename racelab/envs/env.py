@@ -25,7 +25,7 @@ from racelab.sim.track import Track, load_track
 from racelab.sim.vehicle import G, VehicleParams, vehicle_preset
 from racelab.sim.world import WALL_THICKNESS_M, World
 
-TERMINATIONS = ("crash", "off_track", "laps", "standstill")
+TERMINATIONS = ("crash", "off_track", "laps", "standstill", "out_of_bounds")
 SPAWNS = ("start", "random")
 DIRECTIONS = ("forward", "reverse", "random")
 RENDER_MODES = ("rgb_array",)
@@ -108,13 +108,14 @@ class RaceEnv(gym.Env):
     ``terminated`` when an event in ``terminate_on`` happens: ``"crash"`` (any contact),
     ``"off_track"`` (more than ``max_tires_off`` tires outside the boundary lines), ``"laps"``
     (``n_laps`` laps done), ``"standstill"`` (slower than ``standstill_mps`` for longer than
-    ``standstill_s``). ``truncated`` after ``max_time_s`` of simulated time. Stepping an ended
+    ``standstill_s``), ``"out_of_bounds"`` (the car's centre outside the square of half side
+    ``playfield_m`` around the centre of the track's bounding box: CarRacing's playfield). ``truncated`` after ``max_time_s`` of simulated time. Stepping an ended
     episode raises ``RuntimeError`` until ``reset()`` (Gymnasium's vector envs and SB3's
     ``VecEnv`` reset ended episodes themselves).
 
     ``info``: progress (laps since the spawn, fractional), lap_count, lap_times, checkpoint,
-    contact, off_track, tires_off, speed, velocity, pose (x, y, yaw), steering, s, d, time,
-    direction (the episode's: "forward" or "reverse"), reward_terms.
+    contact, off_track, tires_off, out_of_bounds, speed, velocity, pose (x, y, yaw), steering, s, d,
+    time, direction (the episode's: "forward" or "reverse"), reward_terms.
 
     ## Arguments
 
@@ -124,7 +125,7 @@ class RaceEnv(gym.Env):
     | name | type | unit | default | meaning |
     | --- | --- | --- | --- | --- |
     | track | str, path or Track | - | "default" | a shipped track name (``racelab tracks``) or a CSV file |
-    | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth" or "deepracer" |
+    | car | str or VehicleParams | - | "f1tenth" | car preset: "f1tenth", "deepracer" or "carracing" (CarRacing-v3's, `racelab.sim.vehicle.CARRACING`) |
     | speed_limit_mps | float or None | m/s | None | cap the car's top speed (no motor force above it); None: the car's own |
     | friction_scale | float | - | 1.0 | multiplies the car's tyre-road friction mu (a real floor's lower grip) |
     | reverse | bool | - | True | a negative motor command reverses the car once stopped; False: it only brakes (CarRacing's brake) |
@@ -150,6 +151,8 @@ class RaceEnv(gym.Env):
     | action_delay_s | float or (float, float) | s | 0.0 | actuation latency, in [0, 1]: the car executes the action of round(delay / control step) steps ago (no motor, wheels straight before); a (low, high) range: drawn at every reset |
     | boundary | str | - | "walls" | "walls" (contact) or "lines" (tires off counted) |
     | runoff_m | float or None | m | 0.0 | walls this far beyond the lines; None: no walls (boundary "lines") |
+    | off_road_grip | float | - | 1.0 | share of a tire's grip off the road, in (0, 1] (CarRacing's grass: 0.6) |
+    | playfield_m | float or None | m | None | half side of the square playfield around the track's centre, for "out_of_bounds" |
     | spawn | str | - | "start" | "start" or "random" |
     | spawn_lateral | float | - | 0.5 | share of the free half-width a random spawn may use, [0, 1] |
     | rolling_start_mps | (float, float) | m/s | (0.0, 0.0) | spawn speed range (low, high), 0 <= low <= high <= top speed |
@@ -202,6 +205,13 @@ class RaceEnv(gym.Env):
       changed within v0: ``TileRace-v0`` sets it False, so its brake no longer reverses the car
       (chapter 04's first DQN, trained where it did, scored by driving backwards at the 5 m/s
       reverse top speed; `data/runs/chapter04_pilots/`).
+    - v1 (``racelab/TileRace-v1``, `racelab.envs.setups.make_tiles_v1`): TileRace as CarRacing-v3
+      plays it (chapter 04). ``TileRace-v0`` stays as it was, for its recorded runs. What v1 needs
+      was added within v0, its defaults leaving every earlier episode unchanged
+      (data/results/determinism_traces.json): ``off_road_grip`` (default 1: grip off the road),
+      ``playfield_m`` (default None) with the termination ``"out_of_bounds"`` and
+      ``info["out_of_bounds"]``, the reward term ``out_of_bounds`` (preset ``"carracing"``), and the
+      car ``"carracing"`` (`VehicleParams.power_throttle`, default False).
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
@@ -234,6 +244,8 @@ class RaceEnv(gym.Env):
         action_delay_s: float | tuple[float, float] = 0.0,
         boundary: str = "walls",
         runoff_m: float | None = 0.0,
+        off_road_grip: float = 1.0,
+        playfield_m: float | None = None,
         spawn: str = "start",
         spawn_lateral: float = 0.5,
         rolling_start_mps: tuple[float, float] = (0.0, 0.0),
@@ -270,6 +282,7 @@ class RaceEnv(gym.Env):
         self.n_checkpoints, self.n_tiles = c["n_checkpoints"], c["n_tiles"]
         self.n_obstacles, self.obstacle_size_m = c["obstacles"], c["obstacle_size_m"]
         self.n_bots, self.bot_speed_mps = c["bots"], c["bot_speed_mps"]
+        self.off_road_grip, self.playfield_m = c["off_road_grip"], c["playfield_m"]
         self.domain_randomization = c["domain_randomization"]
         self.top_speed = top_speed(self.car_params, self.domain_randomization)
         self.reward_fn = Reward(c["reward"], {"max_tires_off": self.max_tires_off, **c["reward_params"]})
@@ -320,6 +333,7 @@ class RaceEnv(gym.Env):
             self._layouts[direction] = self._build_layout(direction)
         self.track, self.world, self.lidar_index, self._raster, self.camera = self._layouts[direction]
         self.direction = direction
+        self._playfield_centre = playfield_centre(self.track, self.playfield_m)
         self.car = None
 
     def _build_layout(self, direction: str) -> "_Layout":
@@ -407,7 +421,8 @@ class RaceEnv(gym.Env):
         self.time, self.steps, self._lap_start_step = 0.0, 0, 0
         self._still_time = 0.0
         self._contact = False
-        self._tires_off = 0
+        self._tires_off = self._count_tires_off() if self.off_road_grip < 1.0 else 0
+        self._out_of_bounds = False
         self._velocity = (self.car.vx, self.car.vy, self.car.yaw_rate)
         self._acceleration = (0.0, 0.0, 0.0)
         self._last_action = np.zeros(2, dtype=np.float32)
@@ -475,7 +490,9 @@ class RaceEnv(gym.Env):
         speed = math.hypot(velocity[0], velocity[1])
         self._still_time = self._still_time + self.dt if speed < self.standstill_mps else 0.0
         self._contact = car.contact
-        self._tires_off = self._count_tires_off() if self.boundary == "lines" or "off_track" in self.terminate_on else 0
+        self._tires_off = (self._count_tires_off() if self.boundary == "lines" or "off_track" in self.terminate_on
+                           or self.off_road_grip < 1.0 else 0)
+        self._out_of_bounds = self.playfield_m is not None and self._outside_playfield(x, y)
         new_tiles = 0
         if self.n_tiles:
             tile = self._tile(self._s)
@@ -496,13 +513,14 @@ class RaceEnv(gym.Env):
             lateral_offset=self._d, track_width=track.w_left[i] + track.w_right[i], reference_error=reference_error,
             tires_off=self._tires_off, contact=self._contact,
             standing_still=self._still_time > self.standstill_s, new_tiles=new_tiles,
-            n_tiles=self.n_tiles, obstacle_distance=self._obstacle_distance(x, y))
+            n_tiles=self.n_tiles, obstacle_distance=self._obstacle_distance(x, y), out_of_bounds=self._out_of_bounds)
         reward, terms = self.reward_fn(facts)
         self._last_action = np.array((motor, steer), dtype=np.float32)
         if self.render_mode is not None:
             self._trail.append((x, y))
         happened = {"crash": facts.contact, "off_track": self._tires_off > self.max_tires_off,
-                    "laps": self.laps.laps >= self.n_laps, "standstill": facts.standing_still}
+                    "laps": self.laps.laps >= self.n_laps, "standstill": facts.standing_still,
+                    "out_of_bounds": self._out_of_bounds}
         terminated = any(happened[k] for k in self.terminate_on)
         truncated = not terminated and self.time >= self.max_time_s - 1e-9
         if terminated or truncated:
@@ -510,8 +528,20 @@ class RaceEnv(gym.Env):
         return self._sense(), float(reward), terminated, truncated, self._info(terms)
 
     def _count_tires_off(self) -> int:
+        """Tires outside the lines; with ``off_road_grip < 1`` each axle's grip for the next step is
+        set from its own tires, as CarRacing sets each wheel's friction from the tiles under it."""
         car = self.car
-        return self.track.count_outside(car.x, car.y, car.yaw, car.wheels, self._index)
+        if self.off_road_grip == 1.0:
+            return self.track.count_outside(car.x, car.y, car.yaw, car.wheels, self._index)
+        front, rear = (self.track.count_outside(car.x, car.y, car.yaw, wheels, self._index)
+                       for wheels in (car.wheels[:2], car.wheels[2:]))
+        loss = 0.5 * (1.0 - self.off_road_grip)
+        car.grip = (1.0 - loss * front, 1.0 - loss * rear)
+        return front + rear
+
+    def _outside_playfield(self, x: float, y: float) -> bool:
+        cx, cy = self._playfield_centre
+        return max(abs(x - cx), abs(y - cy)) > self.playfield_m
 
     def _obstacle_distance(self, x: float, y: float) -> float:
         if not (self.world.obstacles or self.world.bots):
@@ -530,6 +560,7 @@ class RaceEnv(gym.Env):
             "contact": self._contact,
             "off_track": self._tires_off > self.max_tires_off,
             "tires_off": self._tires_off,
+            "out_of_bounds": self._out_of_bounds,
             "speed": math.hypot(self._velocity[0], self._velocity[1]),
             "velocity": self._velocity,
             "pose": (car.x, car.y, car.yaw),
@@ -574,6 +605,19 @@ def _reset_option(name: str, value) -> float:
 
 
 # ---------------------------------------------------------------------- the arguments' bounds
+
+def playfield_centre(track: Track, playfield_m: float | None) -> tuple[float, float]:
+    """The centre of the track's bounding box, or ValueError if the square of half side
+    `playfield_m` around it does not hold the whole road (None: no playfield, any centre)."""
+    low = np.minimum(track.left.min(axis=0), track.right.min(axis=0))
+    high = np.maximum(track.left.max(axis=0), track.right.max(axis=0))
+    centre = 0.5 * (low + high)
+    if playfield_m is not None and float(np.max(high - centre)) >= playfield_m:
+        raise ValueError(f"RaceEnv argument playfield_m={playfield_m!r} is not allowed on track {track.name!r}: "
+                         f"the road reaches {float(np.max(high - centre)):.2f} m from the centre of its bounding box, "
+                         f"so the playfield's half side must be larger")
+    return float(centre[0]), float(centre[1])
+
 
 def car_params(c: dict) -> VehicleParams:
     """The car of the validated arguments `c`: its preset, speed-limited, its friction scaled, and
@@ -749,6 +793,8 @@ ARGUMENTS: dict[str, _Rule] = {
     "action_delay_s": _value_or_range(_real(0.0, 1.0)),
     "boundary": _choice("walls", "lines"),
     "runoff_m": _optional(_real(0.0)),
+    "off_road_grip": _real(0.0, 1.0, low_open=True),
+    "playfield_m": _optional(_real(0.0, 1e6, low_open=True)),
     "spawn": _choice(*SPAWNS),
     "spawn_lateral": _real(0.0, 1.0),
     "rolling_start_mps": _pair(_real(0.0), "(low, high) with low <= high", ordered=True),
@@ -808,6 +854,9 @@ def _check_together(c: dict) -> None:
         fail("lidar_range", "the min range must be below the max range, e.g. (0.06, 10.0)")
     if c["lidar_rays"] % c["lidar_pool"]:
         fail("lidar_pool", f"it must divide lidar_rays={c['lidar_rays']} (e.g. 10 pools 1080 beams into 108)")
+    if ("out_of_bounds" in c["terminate_on"]) != (c["playfield_m"] is not None):
+        fail("playfield_m", "terminate_on 'out_of_bounds' and playfield_m go together: give both (the playfield's "
+             "half side in m) or neither")
     if c["boundary"] == "walls" and c["runoff_m"] is None:
         fail("runoff_m", "boundary='walls' needs walls: give runoff_m >= 0 (0 puts them on the boundary lines)")
     if c["obs_format"] == "flat" and "camera" in c["sensors"] and len(c["sensors"]) > 1:

@@ -15,7 +15,8 @@ preset (`PRESETS`):
   completion bonus ``10 clip(S_target / S_t, 0.5, 1.5)`` once progress reaches 98 %
   (S_target = 250), +20 on lap completion, ``-0.33`` times the obstacle penalty
   ``min(1, 1.5 exp(-d_safe / (d_o + eps)))`` for ``d_o < d_safe = 1 m``, and -10 on a crash.
-- paper 003 (CarRacing): ``+1000/N`` for each new tile and ``-0.1`` per frame.
+- paper 003 (CarRacing): ``+1000/N`` for each new tile and ``-0.1`` per frame; ``"carracing"``
+  adds CarRacing-v3's ``-100`` for leaving the playfield (the episode then ends).
 """
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ class StepFacts:
     new_tiles: int
     n_tiles: int
     obstacle_distance: float  # m to the nearest obstacle or bot centre, inf when there is none
+    out_of_bounds: bool = False  # the car left the playfield (`RaceEnv`'s ``playfield_m``) this step
 
 
 def progress(f: StepFacts, p: dict) -> float:
@@ -114,9 +116,13 @@ def tile(f: StepFacts, p: dict) -> float:
     return f.new_tiles * 1000.0 / f.n_tiles if f.n_tiles else 0.0
 
 
+def out_of_bounds(f: StepFacts, p: dict) -> float:
+    return float(f.out_of_bounds)
+
+
 TERMS = {fn.__name__: fn for fn in (progress, step, standstill, crash, crash_energy, checkpoint, lap_time,
                                     off_track, dense_speed, center, progress_percent, completion_bonus,
-                                    lap_complete, obstacle, tile)}
+                                    lap_complete, obstacle, tile, out_of_bounds)}
 
 DEFAULT_PARAMS = {"t_standard": 60.0, "max_tires_off": 2, "beta": 1.0, "bonus_at": 0.98, "s_target": 250,
                   "d_safe": 1.0}
@@ -136,6 +142,8 @@ PRESETS = {
                   "obstacle": -0.33, "crash": -10.0},
     # paper 003.
     "tiles": {"tile": 1.0, "step": -0.1},
+    # CarRacing-v3's own (paper 003's env): the tiles' reward, and -100 for leaving the playfield.
+    "carracing": {"tile": 1.0, "step": -0.1, "out_of_bounds": -100.0},
 }
 
 

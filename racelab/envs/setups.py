@@ -15,7 +15,9 @@ from gymnasium.wrappers import FrameStackObservation
 
 from racelab.envs.env import RaceEnv
 from racelab.sim.track import load_track
-from racelab.envs.wrappers import CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip, NegativeRewardStop
+from racelab.envs.wrappers import (CARRACING_ACTIONS, CARRACING_V3_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip,
+                                   NegativeRewardStop)
+from racelab.sim.vehicle import CARRACING_M_PER_UNIT
 
 # Paper 001: F1TENTH car, 1080-beam 270 deg lidar over 0.06-10 m as the only observation,
 # [motor, steering] actions, 0.01 s physics step, walls (contact ends the episode).
@@ -79,6 +81,27 @@ TILE_LENGTH_M = 0.5
 # evaluation from (0, 1000) (`racelab.envs.generated_tracks.TRAINING_SEEDS` and `HELD_OUT_SEEDS`).
 TILES_TRACK_LENGTH_M = (150.0, 150.0)
 TILES_TRACK_WIDTH_M = (1.7, 1.7)
+
+# TileRace-v1: CarRacing-v3's rules and sizes at CARRACING_M_PER_UNIT (0.107 m per unit, its car the
+# f1tenth car's size), each measured on CarRacing-v3 (`racelab.experiments.carracing_calibration`):
+# - its car (`racelab.sim.vehicle.CARRACING`), 50 frames/s, 1,000 frames;
+# - off the road is grass, no wall: the tires keep 0.6 of their grip, and only leaving the playfield
+#   (a square of half side 333.3 units around the track, 35.7 m) ends the episode, with -100;
+# - its tracks, from its own generator (`racelab.sim.track_generator.checkpoint_track`): the road
+#   13.33 units wide (1.43 m), laps 1,052 +- 83 units over 30 seeds (112.6 +- 8.9 m), one tile per
+#   3.5 units (0.375 m; N = 301 for the mean lap, where CarRacing counts each track's own);
+# - the camera sees the 49.4 units (5.28 m) CarRacing's 96x96 frame spans along the car, the car
+#   three quarters down (CarRacing's frame is also 61.7 units wide: this square one shows 0.66 m
+#   less to each side, and has no dashboard and no zoom-in over the first second);
+# - its five discrete actions: nothing, left, right, gas 0.2, brake 0.8 (`CARRACING_V3_ACTIONS`).
+TILES_V1 = dict(track="generated", car="carracing", sensors=("camera",), obs_format="flat", camera_size=(96, 96),
+                camera_view_m=round(800 / (2.7 * 6.0) * CARRACING_M_PER_UNIT, 2), camera_car_row=0.75,
+                reward="carracing", physics_dt=0.01, action_repeat=2, boundary="lines", runoff_m=None,
+                off_road_grip=0.6, terminate_on=("laps", "out_of_bounds"),
+                playfield_m=round(2000 / 6.0 * CARRACING_M_PER_UNIT, 2), max_time_s=20.0)
+TILES_V1_TILE_LENGTH_M = round(21 / 6.0 * CARRACING_M_PER_UNIT, 4)
+TILES_V1_LAP_M = 1052.0 * CARRACING_M_PER_UNIT  # CarRacing-v3's mean lap over track seeds 0-29
+TILES_V1_TILES = round(TILES_V1_LAP_M / TILES_V1_TILE_LENGTH_M)
 
 
 def make_race(**kwargs) -> RaceEnv:
@@ -144,7 +167,7 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip:
     (at least 10), 50 Hz control (two 0.01 s steps), lines with walls 2 m beyond, a negative motor
     command that only brakes (``reverse=False``, CarRacing's brake: tiles count in any direction, and
     a DQN that could reverse learned to collect them backwards); one lap ends the episode, 20 s
-    (1000 frames) truncate it.
+    (1000 frames) truncate it. ``racelab/TileRace-v1`` (`make_tiles_v1`) plays like CarRacing-v3.
 
     `frame_stack`: the last k frames stacked (`FrameStackObservation`, k >= 1; 1 = no stacking).
     `discrete_actions`: wrap in `DiscreteActions` with CarRacing's five actions.
@@ -161,31 +184,63 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip:
     are counted for the middle of the length range (300 by default). With a named track the
     generator's arguments are checked, then unused.
     """
-    from racelab.envs.generated_tracks import GENERATED, TILES_ID, TRAINING_SEEDS, GeneratedTrackEnv, validate_generator_kwargs
+    return _tile_race("racelab/TileRace-v0", TILES, TILE_LENGTH_M, CARRACING_ACTIONS, frame_stack, discrete_actions,
+                      frame_skip, max_negative_steps, dict(track_seeds=track_seeds, track_length_m=track_length_m,
+                                                            track_width_m=track_width_m), kwargs)
+
+
+def make_tiles_v1(frame_stack: int = 3, discrete_actions: bool = False, frame_skip: int = 1,
+                  max_negative_steps: int = 0, track_seeds=None, **kwargs):
+    """``racelab/TileRace-v1`` (paper 003, as CarRacing-v3 plays): `TILES_V1` -- a new track every
+    episode from CarRacing-v3's own generator (`racelab.sim.track_generator.checkpoint_track`: about
+    113 m long and 1.43 m wide at 0.107 m per unit), with CarRacing's car
+    (`racelab.sim.vehicle.CARRACING`) on grass off the road (0.6 of the grip, no walls), its reward
+    (+1000/N a tile, N = `TILES_V1_TILES`, one per 0.375 m of the mean lap; -0.1 a frame; -100 and
+    the end for leaving the 35.7 m playfield), its 96x96 camera's reach along the car, 50 frames/s;
+    a lap ends the episode, 1000 frames truncate it. `discrete_actions`: CarRacing-v3's own five
+    (`CARRACING_V3_ACTIONS`: nothing, left, right, gas 0.2, brake 0.8). `track_seeds` and the
+    wrappers' arguments are `make_tiles`'s; a named ``track`` drives that track, one tile per
+    0.375 m. Each value's source is beside `TILES_V1`; ``racelab calibrate`` measures them on both."""
+    from racelab.envs.generated_tracks import CheckpointTrackEnv
+
+    return _tile_race("racelab/TileRace-v1", TILES_V1, TILES_V1_TILE_LENGTH_M, CARRACING_V3_ACTIONS, frame_stack,
+                      discrete_actions, frame_skip, max_negative_steps, dict(track_seeds=track_seeds), kwargs,
+                      track_env=CheckpointTrackEnv, n_tiles=TILES_V1_TILES)
+
+
+def _tile_race(env_id: str, preset: dict, tile_length_m: float, actions, frame_stack, discrete_actions, frame_skip,
+               max_negative_steps, generator: dict, kwargs: dict, track_env=None, n_tiles: int | None = None):
+    """A TileRace: `preset` with `kwargs`, on a named track (one tile per `tile_length_m`, at least
+    10) or a new generated track every episode (`track_env`, default `GeneratedTrackEnv`, with
+    `n_tiles` tiles, default one per `tile_length_m` of the generator's mean length), wrapped as the
+    arguments say (see `make_tiles`)."""
+    from racelab.envs.generated_tracks import GENERATED, TRAINING_SEEDS, GeneratedTrackEnv, validate_generator_kwargs
 
     check_flag("discrete_actions", discrete_actions)
     check_count("frame_skip", frame_skip, 1)
     check_count("max_negative_steps", max_negative_steps, 0)
-    generator = dict(track_seeds=TRAINING_SEEDS if track_seeds is None else track_seeds,
-                     track_length_m=track_length_m, track_width_m=track_width_m)
-    config = {**TILES, **kwargs}
+    if generator["track_seeds"] is None:
+        generator = {**generator, "track_seeds": TRAINING_SEEDS}
+    config = {**preset, **kwargs}
     if isinstance(config["track"], str) and config["track"] == GENERATED:
-        length = float(np.mean(validate_generator_kwargs(generator, TILES_ID)["track_length_m"]))
+        if n_tiles is None:
+            n_tiles = round(float(np.mean(validate_generator_kwargs(generator, env_id)["track_length_m"]))
+                            / tile_length_m)
         config.pop("track")
-        config["n_tiles"] = config.get("n_tiles") or max(10, round(length / TILE_LENGTH_M))
-        env = GeneratedTrackEnv(**generator, env_id=TILES_ID, **config)
+        config["n_tiles"] = config.get("n_tiles") or max(10, n_tiles)
+        env = (track_env or GeneratedTrackEnv)(**generator, env_id=env_id, **config)
     else:
-        validate_generator_kwargs(generator, TILES_ID)
+        validate_generator_kwargs(generator, env_id)
         track = load_track(config["track"])
-        config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / TILE_LENGTH_M)))
+        config.update(track=track, n_tiles=config.get("n_tiles") or max(10, round(track.length / tile_length_m)))
         env = RaceEnv(**config)
     if discrete_actions:
-        env = DiscreteActions(env, CARRACING_ACTIONS)
+        env = DiscreteActions(env, actions)
     if frame_skip > 1:
         env = FrameSkip(env, int(frame_skip))
     if max_negative_steps:
         env = NegativeRewardStop(env, int(max_negative_steps))
-    return stacked(env, frame_stack, "TileRace")
+    return stacked(env, frame_stack, env_id.split("/")[1].split("-")[0])
 
 
 def check_count(name: str, value, low: int, high: int = 10_000) -> None:

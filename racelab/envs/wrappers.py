@@ -12,6 +12,9 @@ DEEPRACER_ACTIONS = ((0.6, 0.0), (0.6, 1.0), (0.6, -1.0))
 
 # Paper 003: CarRacing's five essential actions: nothing, steer left, steer right, gas, brake.
 CARRACING_ACTIONS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-0.8, 0.0))
+# CarRacing-v3's own discrete actions (``continuous=False``), for TileRace-v1's CarRacing car: its
+# "gas" is 0.2 of the throttle, its "brake" 0.8, and its steering target 0.6 rad is past the 0.42 rad lock.
+CARRACING_V3_ACTIONS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.2, 0.0), (-0.8, 0.0))
 
 
 class DiscreteActions(gym.ActionWrapper):

@@ -69,6 +69,7 @@ class Run:
     # also evaluate model.pt on a track under other env arguments: (track, name, JSON), into eval_NAME_on_TRACK.json
     cross_settings: tuple[tuple[str, str, str], ...] = ()
     curriculum: str = ""  # train through this curriculum's stages (`train --curriculum`; they name the tracks)
+    distinct_tracks: bool = False  # evaluate on generated tracks drawn without replacement (`evaluate --distinct-tracks`)
 
     @property
     def name(self) -> str:
@@ -272,6 +273,12 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
 CHAPTER04_STEPS = 200_000
 CARRACING_STEPS = CHAPTER04_STEPS // 2
 TILES_ID = "racelab/TileRace-v0"
+# TileRace-v1 (CarRacing-v3's rules, `racelab calibrate`): paper 003's DQN budget, 1.6 M timesteps read
+# as frames (its ~4,000 episodes of at most 1,000 frames cannot hold 1.6 M decisions of 3 frames), so
+# 533,333 decisions; about 50 minutes a run at the ~180 decisions/s measured with two runs at a time.
+V1_ID = "racelab/TileRace-v1"
+V1_TAG = "v1"
+V1_DQN_STEPS = 1_600_000 // 3
 CARRACING_ID = "racelab/CarRacingFrames-v0"
 GENERATED_TRACK = "generated"
 # Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
@@ -308,7 +315,7 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
     (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
-    episodes with and without the early stop; needs requirements-box2d.txt). Seed 0 of everything
+    episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
     first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
     short has Table III whole."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
@@ -325,7 +332,11 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                      tag="carracingv3", options=UPDATE_EVERY,
                      env_kwargs=json.dumps({"max_negative_steps": PAPER003_ENV["max_negative_steps"]}),
                      eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
-    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:]
+    # TileRace-v1's Table III: 20 distinct held-out tracks per run (drawn without replacement)
+    v1 = [Run("dqn", GENERATED_TRACK, s, V1_DQN_STEPS, env_id=V1_ID, default_steps=V1_DQN_STEPS, tag=V1_TAG,
+              env_kwargs=json.dumps(DISCRETE_ENV), options=UPDATE_EVERY, eval_episodes=CHAPTER04_EVAL_EPISODES,
+              other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True) for s in (0, 1, 2)]
+    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,
@@ -345,10 +356,11 @@ def train_command(experiment: str, run: Run, replace: bool = False) -> list[str]
 
 
 def evaluate_command(checkpoint: Path, episodes: int | None = None, track: str | None = None,
-                     env_kwargs: str | None = None) -> list[str]:
+                     env_kwargs: str | None = None, distinct_tracks: bool = False) -> list[str]:
     return [sys.executable, "-m", "racelab", "evaluate", "--checkpoint", str(checkpoint), "--episodes",
             str(episodes or EVAL_EPISODES), *(("--track", track) if track else ()),
-            *(("--env-kwargs", env_kwargs) if env_kwargs else ()), "--json"]
+            *(("--env-kwargs", env_kwargs) if env_kwargs else ()), *(("--distinct-tracks",) if distinct_tracks else ()),
+            "--json"]
 
 
 THREADS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -409,7 +421,8 @@ def _evaluate_missing(out: Path, run: Run) -> None:
     remove_temporaries(out)
     for checkpoint, evaluation, track, kwargs in run.evaluations:
         if (out / checkpoint).exists() and not (out / evaluation).exists():
-            code, stdout, stderr = run_child(evaluate_command(out / checkpoint, run.eval_episodes, track, kwargs))
+            code, stdout, stderr = run_child(evaluate_command(out / checkpoint, run.eval_episodes, track, kwargs,
+                                                              distinct_tracks=run.distinct_tracks and track is None))
             if code != 0:
                 last = (stderr.strip().splitlines() or ["no output"])[-1]
                 raise ValueError(f"evaluating {out / checkpoint} failed (exit {code}): {last}")

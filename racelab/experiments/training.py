@@ -425,13 +425,16 @@ def slim_checkpoint(src, dst, half: bool = False) -> Path:
 
 
 def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000,
-                        track: str | None = None, env_kwargs: dict | None = None, sampled: bool = False) -> dict:
+                        track: str | None = None, env_kwargs: dict | None = None, sampled: bool = False,
+                        distinct_tracks: bool = False) -> dict:
     """Deterministic-policy episodes from the checkpoint's own env (on ``track`` when given, with the
     user's ``env_kwargs`` over the recorded ones); the same JSON shape as `drive`. On generated tracks
     (``track="generated"``) the result also lists each episode's ``track_seeds``. ``sampled``: the
     actions are drawn from the policy's distribution instead (the policy PPO and SAC train; DQN and
     TD3 act the same either way), torch's generator seeded with each episode's reset seed so that an
-    evaluation replays."""
+    evaluation replays. ``distinct_tracks`` (generated tracks only): the episodes' track seeds are
+    drawn without replacement from the env's ``track_seeds`` (`distinct_track_seeds`), each pinned
+    with ``reset(options={"track_seed": k})``, instead of each reset drawing its own."""
     import torch
 
     from racelab.experiments.drive import summarise
@@ -449,15 +452,22 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     def policy(obs, info):
         actions.append(agent.act(obs, deterministic=not sampled))
         return actions[-1]
+    generated = kwargs["track"] == generated_tracks.GENERATED
+    pinned = [None] * episodes
+    if distinct_tracks:
+        if not (generated and hasattr(env.unwrapped, "generator")):
+            raise ValueError(f"--distinct-tracks draws racelab's generated tracks; {env_id} on track "
+                             f"{kwargs['track']!r} has none to draw")
+        pinned = [{"track_seed": k} for k in distinct_track_seeds(env.unwrapped.generator["track_seeds"], episodes,
+                                                                   seed)]
     runs = []
     for k in range(episodes):
         if hasattr(agent, "reset"):  # an agent with a memory (Dreamer's latent state) starts each episode afresh
             agent.reset()
         if sampled:
             torch.manual_seed(seed + k)
-        runs.append(rollout(env, policy, seed=seed + k))
+        runs.append(rollout(env, policy, seed=seed + k, options=pinned[k]))
     env.close()
-    generated = kwargs["track"] == generated_tracks.GENERATED
     result = summarise(kwargs["track"] if generated else load_track(kwargs["track"]).name, meta["algorithm"], None, runs)
     if generated:  # each episode's own track
         result["track_seeds"] = [r.info.get("track_seed") for r in runs]  # None: CarRacing's own tracks
@@ -467,9 +477,21 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
         result["env_kwargs"] = dict(env_kwargs)
     if sampled:
         result["sampled"] = True
+    if distinct_tracks:
+        result["distinct_tracks"] = True
     result["returns"] = [float(np.round(r.total_reward, 3)) for r in runs]
     result["action_saturation"] = action_saturation(agent, np.array(actions))
     return result
+
+
+def distinct_track_seeds(track_seeds, episodes: int, seed: int) -> list[int]:
+    """`episodes` track seeds from the half-open range `track_seeds`, drawn without replacement by
+    ``np.random.default_rng(seed)``: as many distinct tracks as episodes."""
+    low, high = track_seeds
+    if episodes > high - low:
+        raise ValueError(f"--distinct-tracks needs at least {episodes} track seeds, one per episode; track_seeds "
+                         f"{list(track_seeds)} holds {high - low}")
+    return [int(k) for k in low + np.random.default_rng(seed).choice(high - low, size=episodes, replace=False)]
 
 
 SATURATED = 0.99  # an action component this close to a bound of the box counts as saturated

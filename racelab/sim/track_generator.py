@@ -10,6 +10,10 @@ half widths everywhere, and parts of the loop that are not neighbours along it a
 radii apart. Otherwise the next draw is taken from the same generator, so a seed always gives the
 same track, bit for bit. The loops run counter-clockwise and start at the control point at angle ~0.
 
+`checkpoint_track` is CarRacing-v3's own method instead (TileRace-v1's tracks, at its 0.107 m per
+unit): 12 checkpoints around a circle, then a path that steers towards the next one with a
+limited turn per step, traced until it closes on itself (see its docstring).
+
     python -m racelab.sim.track_generator --seed 7 --length 120 --width 2.2 --out /tmp/random7.csv
 """
 from __future__ import annotations
@@ -94,6 +98,95 @@ def random_track(seed: int, length_m: float = 60.0, width_m: float = 2.0, n_corn
             return track
     raise RuntimeError(f"no drivable track in {MAX_DRAWS} draws for seed {seed} "
                        f"(length {length_m} m, width {width_m} m, {n_corners} corners)")
+
+
+# CarRacing-v3's track constants at 0.107 m per unit (`racelab.sim.vehicle.CARRACING_M_PER_UNIT`).
+CHECKPOINTS = 12
+CHECKPOINT_RADIUS_M = 150.0 * 0.107     # its TRACK_RAD: 900 / 6 units
+CHECKPOINT_STEP_M = 3.5 * 0.107         # its TRACK_DETAIL_STEP: 21 / 6 units, one tile each
+CHECKPOINT_TURN_RAD = 0.31              # its TRACK_TURN_RATE: the most the heading turns per step
+CHECKPOINT_TURN_PER_M = 0.006 / 0.107   # the turn per step per metre the next checkpoint lies to the side
+CHECKPOINT_DEAD_BAND_M = 0.05 * 0.107   # no turn while it lies within this of straight ahead
+CHECKPOINT_MAX_STEPS = 2500
+CHECKPOINT_LAPS = 4                     # laps traced before the last complete one is cut out
+
+
+def checkpoint_track(seed: int, width_m: float = 80 / 6 * 0.107, name: str | None = None) -> Track:
+    """A CarRacing-v3 track, in metres: same seed, same track (though not CarRacing's own for
+    that seed: the random streams differ).
+
+    CarRacing's method: checkpoint k of `CHECKPOINTS` lies at angle ``2 pi k / 12 + U(0, 2 pi / 12)``
+    and radius ``U(R / 3, R)`` (R = `CHECKPOINT_RADIUS_M`), except the first (angle 0) and the last
+    (angle 2 pi 11/12), both at 1.5 R. A point starts at (1.5 R, 0) heading +y and moves
+    `CHECKPOINT_STEP_M` per step; each step its heading turns towards the next checkpoint ahead
+    (in angle around the centre) by ``min(CHECKPOINT_TURN_RAD, CHECKPOINT_TURN_PER_M |p|)``, p
+    the checkpoint's offset to the side. After `CHECKPOINT_LAPS` laps the last full lap between
+    two crossings of the angle -pi/12 is the track, kept if its ends meet within a step sideways
+    and it passes Track's checks (no self-crossing); otherwise the next draw, as CarRacing's
+    ``reset`` redraws. The road is `width_m` wide (CarRacing's 13.3 units)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(MAX_DRAWS):
+        xy = _checkpoint_loop(rng)
+        if xy is None:
+            continue
+        half = np.full(len(xy), width_m / 2)
+        try:
+            return Track(xy, half, half, name=name or f"checkpoint_{seed}")
+        except TrackFileError:
+            continue
+    raise RuntimeError(f"no checkpoint track in {MAX_DRAWS} draws for seed {seed}")
+
+
+def _checkpoint_loop(rng: np.random.Generator) -> np.ndarray | None:
+    """One draw of `checkpoint_track`'s method: the loop's points, or None if it does not close."""
+    n, radius = CHECKPOINTS, CHECKPOINT_RADIUS_M
+    k = np.arange(n)
+    draws = rng.uniform(size=(n, 2))  # per checkpoint: its angle's jitter, its radius
+    angles = 2 * math.pi * (k + draws[:, 0]) / n
+    radii = radius / 3 + draws[:, 1] * (radius - radius / 3)
+    angles[0], angles[-1] = 0.0, 2 * math.pi * (n - 1) / n
+    radii[0] = radii[-1] = 1.5 * radius
+    targets = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
+    start_angle = -math.pi / n
+    x, y, heading = 1.5 * radius, 0.0, 0.0  # heading: the normal to the motion (CarRacing's beta)
+    target, laps, past_half = 0, 0, False
+    points, around = [], []
+    for _ in range(CHECKPOINT_MAX_STEPS):
+        alpha = math.atan2(y, x)
+        if past_half and alpha > 0:
+            laps, past_half = laps + 1, False
+        if alpha < 0:
+            past_half, alpha = True, alpha + 2 * math.pi
+        # the next checkpoint at or beyond alpha; past the last one, alpha counts from -2 pi
+        while alpha > angles[target % n]:
+            target += 1
+            if target % n == 0:
+                alpha -= 2 * math.pi
+        side = (math.cos(heading) * (targets[target % n, 0] - x) + math.sin(heading) * (targets[target % n, 1] - y))
+        while heading - alpha > 1.5 * math.pi:
+            heading -= 2 * math.pi
+        while heading - alpha < -1.5 * math.pi:
+            heading += 2 * math.pi
+        step = (-math.sin(heading) * CHECKPOINT_STEP_M, math.cos(heading) * CHECKPOINT_STEP_M)  # before the turn
+        if abs(side) > CHECKPOINT_DEAD_BAND_M:
+            heading -= math.copysign(min(CHECKPOINT_TURN_RAD, CHECKPOINT_TURN_PER_M * abs(side)), side)
+        x, y = x + step[0], y + step[1]
+        points.append((x, y))
+        around.append(alpha)
+        if laps > CHECKPOINT_LAPS:
+            break
+    around = np.array(around)
+    crossings = np.flatnonzero((around[1:] > start_angle) & (around[:-1] <= start_angle)) + 1
+    if len(crossings) < 2:
+        return None
+    loop = np.array(points[crossings[-2]:crossings[-1] - 1])
+    if len(loop) < 3:
+        return None
+    ahead = loop[1] - loop[0]
+    normal = np.array([-ahead[1], ahead[0]]) / np.hypot(*ahead)
+    if abs(float(normal @ (loop[-1] - loop[0]))) > CHECKPOINT_STEP_M:
+        return None  # the ends do not meet
+    return loop
 
 
 def belt_points(small_radius_m: float, large_radius_m: float, distance_m: float, spacing_m: float = 0.4,

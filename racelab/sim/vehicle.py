@@ -28,7 +28,8 @@ derivatives against the published equations).
 
 Longitudinal. The motor command u in [-1, 1]: u > 0 drives all four wheels (split evenly between the axles) with
 ``F = u m a_max min(1, v_switch / v)`` (constant force, then constant power), none above
-``v_max``; u < 0 brakes both axles while rolling forward and reverses (to ``v_reverse``) once
+``v_max`` (with ``power_throttle``, CarRacing's engine: ``F = m a_max min(1, |u| v_switch / v)``,
+u sets the power and the force is capped, so a light throttle still pulls hard from standstill); u < 0 brakes both axles while rolling forward and reverses (to ``v_reverse``) once
 stopped (``v_reverse = 0``: it only brakes, against the motion either way, as CarRacing's brake). Aerodynamic drag ``-c_d vx |vx|`` and rolling resistance ``-c_rr m g`` oppose motion;
 brake and rolling resistance never reverse the car within one step (they stop it).
 
@@ -65,6 +66,7 @@ class VehicleParams:
     rolling_resistance: float = 0.01  # fraction of the weight
     v_low: float = 1.0  # m/s, slip-angle speed floor (see module docstring)
     speed_command: bool = False  # motor command is a target speed u * v_max (DeepRacer) instead of a force
+    power_throttle: bool = False  # the command sets the motor's power, its force capped at m a_max (CarRacing's engine)
 
     @property
     def wheelbase(self) -> float:
@@ -97,7 +99,23 @@ DEEPRACER = VehicleParams(
     mu=1.0, c_sf=4.718, c_sr=5.4562, max_steer=math.radians(30.0), max_steer_rate=4.0, max_accel=4.0,
     v_switch=1.0, max_brake=4.0, v_max=1.0, v_reverse=0.5, speed_command=True, v_low=0.3)
 
-PRESETS = {p.name: p for p in (F1TENTH, DEEPRACER)}
+# Gymnasium CarRacing-v3's car at CARRACING_M_PER_UNIT: its hull is 5.0 x 2.76 units (wheels
+# included), 0.535 x 0.295 m, the f1tenth car's size. Every other value is measured on CarRacing-v3
+# itself (`racelab.experiments.carracing_calibration`): full gas accelerates at 45 units/s^2 until
+# its power (2,500 units^2/s^3 per unit mass, so v_switch = 55.6 units/s) takes over, and gas 0.2
+# (its discrete "gas") gives a fifth of that power; Box2D caps its speed at 100 units/s (2 units per
+# 1/50 s step); wheels locked it stops at 219 units/s^2, the grip limit (mu = 23.4 / 9.81), and brake
+# 0.8 at 155-218; full lock is 0.42 rad, reached at 3 rad/s; it has no drag or rolling resistance
+# (it coasts at 100 units/s); its yaw inertia is 2.59 units^2 per unit mass. Off the road (grass)
+# its tires keep 0.6 of their grip (`RaceEnv`'s ``off_road_grip``).
+CARRACING_M_PER_UNIT = 0.107
+CARRACING = VehicleParams(
+    name="carracing", length=0.535, width=0.295, lf=0.1735, lr=0.1735, mass=3.74, inertia=0.1108,
+    mu=2.39, c_sf=4.718, c_sr=5.4562, max_steer=0.42, max_steer_rate=3.0, max_accel=4.82,
+    v_switch=5.95, max_brake=22.0, v_max=10.7, v_reverse=0.0, drag=0.0, rolling_resistance=0.0,
+    power_throttle=True)
+
+PRESETS = {p.name: p for p in (F1TENTH, DEEPRACER, CARRACING)}
 
 
 def vehicle_preset(name: "str | VehicleParams") -> VehicleParams:
@@ -135,7 +153,10 @@ def longitudinal_forces(vx: float, command: float, p: VehicleParams, dt: float) 
         top = p.v_max if command >= 0.0 else p.v_reverse
         if speed >= top and (vx >= 0.0) == (command >= 0.0):
             return 0.0, 0.0
-        drive = command * m * p.max_accel * min(1.0, p.v_switch / max(speed, 1e-9))
+        if p.power_throttle:
+            drive = math.copysign(m * p.max_accel * min(1.0, abs(command) * p.v_switch / max(speed, 1e-9)), command)
+        else:
+            drive = command * m * p.max_accel * min(1.0, p.v_switch / max(speed, 1e-9))
         return 0.5 * drive, 0.5 * drive
     # Braking (rolling forward, or any way without reverse): both axles against the motion, never
     # enough to reverse it within the step.
@@ -164,8 +185,9 @@ def friction_circle(fx: float, fy: float, limit: float) -> tuple[float, float]:
 
 
 def body_forces(vx: float, vy: float, r: float, delta: float, command: float, p: VehicleParams,
-                dt: float) -> tuple[float, float, float]:
-    """Total body-frame force (Fx, Fy) and yaw moment Mz on the car for one step."""
+                dt: float, grip: tuple[float, float] = (1.0, 1.0)) -> tuple[float, float, float]:
+    """Total body-frame force (Fx, Fy) and yaw moment Mz on the car for one step. `grip` (front,
+    rear) scales each axle's friction circle, not its stiffness: a tire on grass slides sooner."""
     L = p.wheelbase
     fz_front = p.mass * G * p.lr / L
     fz_rear = p.mass * G * p.lf / L
@@ -175,8 +197,8 @@ def body_forces(vx: float, vy: float, r: float, delta: float, command: float, p:
     vfx, vfy = vx, vy + p.lf * r
     alpha_front = slip_angle(cos_d * vfx + sin_d * vfy, -sin_d * vfx + cos_d * vfy, p.v_low)
     alpha_rear = slip_angle(vx, vy - p.lr * r, p.v_low)
-    fx_front, fy_front = friction_circle(fx_front, p.mu * p.c_sf * fz_front * alpha_front, p.mu * fz_front)
-    fx_rear, fy_rear = friction_circle(fx_rear, p.mu * p.c_sr * fz_rear * alpha_rear, p.mu * fz_rear)
+    fx_front, fy_front = friction_circle(fx_front, p.mu * p.c_sf * fz_front * alpha_front, grip[0] * p.mu * fz_front)
+    fx_rear, fy_rear = friction_circle(fx_rear, p.mu * p.c_sr * fz_rear * alpha_rear, grip[1] * p.mu * fz_rear)
     # Front tire forces act in the wheel frame: rotate them by delta into the body frame.
     front_x = cos_d * fx_front - sin_d * fy_front
     front_y = sin_d * fx_front + cos_d * fy_front

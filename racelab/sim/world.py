@@ -106,6 +106,7 @@ class Car:
         hw = 0.5 * params.width
         # Tire contact points in the body frame: front-left, front-right, rear-left, rear-right.
         self.wheels = np.array([(params.lf, hw), (params.lf, -hw), (-params.lr, hw), (-params.lr, -hw)])
+        self.grip = (1.0, 1.0)  # (front, rear) share of the tires' grip: less off the road (`RaceEnv.off_road_grip`)
         self.touching = 0  # shapes in contact now
         self.contact = False  # touched anything since the last `start_step`
 
@@ -134,7 +135,7 @@ class Car:
     def apply_controls(self, motor: float, steer: float, dt: float) -> None:
         p = self.params
         self.steering = steering_servo(self.steering, steer, p, dt)
-        fx, fy, mz = body_forces(self.vx, self.vy, self.yaw_rate, self.steering, motor, p, dt)
+        fx, fy, mz = body_forces(self.vx, self.vy, self.yaw_rate, self.steering, motor, p, dt, self.grip)
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         self.body.force = (c * fx - s * fy, s * fx + c * fy)
         self.body.torque = mz
