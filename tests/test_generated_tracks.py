@@ -111,7 +111,7 @@ def test_checkpoint_metadata_may_record_the_generator_only_for_its_id():
         env_from_metadata("m.pt", {**meta, "env_kwargs": {"track": "generated", "track_seeds": [5, 1]}})
     with pytest.raises(ValueError, match="its track 'generated' is not a shipped track"):
         env_from_metadata("m.pt", {**meta, "env_id": "racelab/F1Tenth-v0", "env_kwargs": {"track": "generated"}})
-    with pytest.raises(ValueError, match="track_seeds are arguments of racelab/F1TenthGenerated-v0 and racelab/TileRace-v0 only"):
+    with pytest.raises(ValueError, match="track_seeds are arguments of racelab/F1TenthGenerated-v0, racelab/TileRace-v0 and racelab/TileRace-v1 only"):
         check_recorded_env_kwargs("--env-kwargs", {"track": "ciirc", "track_seeds": [0, 9]}, "--env-kwargs",
                                   "racelab/F1Tenth-v0")
 

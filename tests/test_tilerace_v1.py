@@ -1,5 +1,6 @@
 """racelab/TileRace-v1: TileRace as Gymnasium's CarRacing-v3 plays it, measured beside CarRacing-v3
 itself (`racelab.experiments.carracing_calibration`), and the rules it added to RaceEnv."""
+import json
 import math
 
 import gymnasium as gym
@@ -110,3 +111,38 @@ def test_power_throttle_pulls_hard_at_light_gas_from_standstill_then_at_a_share_
 def test_bad_arguments_are_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         gym.make(V1, **kwargs)
+
+
+def test_a_pinned_track_seed_gives_that_track_and_the_spawn_an_unpinned_reset_would():
+    env = gym.make("racelab/F1TenthGenerated-v0", track_length_m=(40.0, 45.0), track_width_m=(1.8, 2.0),
+                   lidar_pool=10, spawn="random")
+    obs, info = env.reset(seed=3)
+    pinned, pinned_info = env.reset(seed=3, options={"track_seed": info["track_seed"]})
+    assert np.array_equal(obs, pinned) and pinned_info["pose"] == info["pose"]
+    _, other = env.reset(seed=3, options={"track_seed": 12})
+    assert other["track_seed"] == 12 and env.unwrapped.track.name == "random_12"
+    with pytest.raises(ValueError, match="reset option track_seed=1.5 is not allowed"):
+        env.reset(options={"track_seed": 1.5})
+
+
+@pytest.mark.timeout(300)
+def test_evaluation_on_distinct_tracks_draws_each_held_out_track_once(tmp_path, capsys):
+    from racelab import cli
+
+    env_kwargs = json.dumps({"discrete_actions": True, "frame_skip": 3, "max_negative_steps": 3})
+    assert cli.main(["train", "dqn", "--env", V1, "--track", "generated", "--steps", "120", "--learning-starts", "100",
+                     "--buffer-size", "400", "--env-kwargs", env_kwargs, "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    model = str(tmp_path / "model.pt")
+    seeds = {}
+    for distinct in (True, False):
+        assert cli.main(["evaluate", "--checkpoint", model, "--env-kwargs", '{"track_seeds": [0, 25]}', "--episodes",
+                         "25", "--json", *(["--distinct-tracks"] if distinct else [])]) == 0
+        seeds[distinct] = json.loads(capsys.readouterr().out)["track_seeds"]
+    assert sorted(seeds[True]) == list(range(25))
+    assert len(set(seeds[False])) < 25  # each reset drawing its own repeats some
+    assert cli.main(["evaluate", "--checkpoint", model, "--env-kwargs", '{"track_seeds": [0, 5]}', "--episodes", "6",
+                     "--distinct-tracks"]) == 2
+    assert "needs at least 6 track seeds" in capsys.readouterr().err
+    assert cli.main(["evaluate", "--checkpoint", model, "--track", "default", "--episodes", "1", "--distinct-tracks"]) == 2
+    assert "--distinct-tracks draws racelab's generated tracks" in capsys.readouterr().err

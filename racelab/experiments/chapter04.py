@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments.reporting import budget_lines, plot_groups, read_csv, read_json, save_figure
-from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP,
+from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_TAG,
                                       recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter04"
 ALGORITHMS = ("dqn", "ppo", "sac")
 CARRACING_TAG = "carracingv3"
-TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG)
+TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG, V1_TAG)
 # Paper 003's Table III: average score (the mean of the last 100 training episodes, §VII-B) and the
 # episodes to convergence; its DQN trained on 1.6 M timesteps (§IV-C-3).
 PAPER_TABLE3 = {"dqn": (905, 4000, "Stable"), "ppo": (870, 6500, "High Variance"), "sac": (850, 7000, "Moderate")}
@@ -117,12 +117,22 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    return "\n".join(lines + budget_lines(all_runs) + _table3(all_runs) + _along(all_runs) + _solved(all_runs) + _endings(all_runs)
+    return "\n".join(lines + budget_lines(all_runs) + table3(all_runs, V1_TAG) + table3(all_runs)
+                     + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs) + _endings(all_runs)
                      + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
-def _table3(all_runs: list[dict]) -> list[str]:
-    lines = ["## Table III analog (TileRace-v0, a new generated track every episode)", "",
+TABLE3_TITLES = {V1_TAG: "## Table III analog on TileRace-v1 (CarRacing-v3's rules, a new track every episode)",
+                 "": "## Table III analog on TileRace-v0 (walls, not grass: why the env matters)"}
+
+
+def table3(all_runs: list[dict], tag: str = "") -> list[str]:
+    """Table III over the runs tagged `tag` ("": TileRace-v0's, `V1_TAG`: TileRace-v1's)."""
+    members_of = {a: sorted((r for r in all_runs if r["algorithm"] == a and r["tag"] == tag),
+                            key=lambda r: r["record"]["seed"]) for a in ALGORITHMS}
+    tracks = [len(set(r["heldout"]["track_seeds"])) for m in members_of.values() for r in m if r["heldout"]]
+    lines = [TABLE3_TITLES[tag], "",
+             (f"Held-out tracks: {min(tracks)}-{max(tracks)} distinct per run. " if tracks else "") +
              "Greedy scores: each seed's mean over its evaluation episodes, then mean ± std over the seeds "
              "(number of seeds). Training average: the mean of each seed's last "
              f"{TRAINING_WINDOW} training episodes (ε-greedy or sampled), as paper 003 reports. Episodes to reach: "
@@ -131,9 +141,7 @@ def _table3(all_runs: list[dict]) -> list[str]:
              f"| training average (last {TRAINING_WINDOW}) | "
              + " | ".join(f"episodes to reach {s}" for s in REACH_SCORES)
              + " | paper 003: score, episodes, stability |", "| --- " * (7 + len(REACH_SCORES)) + "|"]
-    for algorithm in ALGORITHMS:
-        members = sorted((r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""),
-                         key=lambda r: r["record"]["seed"])
+    for algorithm, members in members_of.items():
         score, episodes, stability = PAPER_TABLE3[algorithm]
         paper = f"{score}, {episodes}, {stability}"
         if not members:
@@ -163,13 +171,14 @@ def _along(all_runs: list[dict], quarters: int = 4) -> list[str]:
     return lines + [""]
 
 
-def _solved(all_runs: list[dict]) -> list[str]:
-    """Paper 003's 900 bar on TileRace: how many seeds' greedy held-out mean reach it."""
-    lines = [f"## The {SOLVED} bar", "",
+def _solved(all_runs: list[dict], tag: str = "") -> list[str]:
+    """Paper 003's 900 bar on TileRace (v0's runs, or those tagged `tag`): how many seeds' greedy
+    held-out mean reach it."""
+    lines = [f"## The {SOLVED} bar on TileRace-{'v1' if tag == V1_TAG else 'v0'}", "",
              f"A score of {SOLVED} needs the whole lap (1000 points of tiles) within 1,000 frames (20 s, the "
              "time penalty then 100). Seeds whose greedy held-out mean reaches it, and their best:", ""]
     for algorithm in ALGORITHMS:
-        scores = [greedy_score(r["heldout"]) for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""]
+        scores = [greedy_score(r["heldout"]) for r in all_runs if r["algorithm"] == algorithm and r["tag"] == tag]
         scores = [s for s in scores if s is not None]
         if scores:
             lines.append(f"- {algorithm}: {sum(s >= SOLVED for s in scores)} of {len(scores)} seeds (best "

@@ -317,7 +317,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
     episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
     first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
-    short has Table III whole."""
+    short has Table III whole. Last, TileRace-v1's DQN (tag "v1", seeds 0-2, `V1_DQN_STEPS`: paper
+    003's budget, 8/3 of ``steps``), evaluated on 20 distinct held-out and training-range tracks."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -333,7 +334,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                      env_kwargs=json.dumps({"max_negative_steps": PAPER003_ENV["max_negative_steps"]}),
                      eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
     # TileRace-v1's Table III: 20 distinct held-out tracks per run (drawn without replacement)
-    v1 = [Run("dqn", GENERATED_TRACK, s, V1_DQN_STEPS, env_id=V1_ID, default_steps=V1_DQN_STEPS, tag=V1_TAG,
+    v1_steps = steps * V1_DQN_STEPS // CHAPTER04_STEPS  # the same share of another budget
+    v1 = [Run("dqn", GENERATED_TRACK, s, v1_steps, env_id=V1_ID, default_steps=V1_DQN_STEPS, tag=V1_TAG,
               env_kwargs=json.dumps(DISCRETE_ENV), options=UPDATE_EVERY, eval_episodes=CHAPTER04_EVAL_EPISODES,
               other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True) for s in (0, 1, 2)]
     return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1

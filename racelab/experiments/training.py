@@ -348,7 +348,8 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
     generator = sorted(set(kwargs) & set(generated_tracks.ARGUMENTS))
     if generator and env_id not in generated_tracks.GENERATOR_IDS:
         raise ValueError(f"{source}: {field} {', '.join(generator)} are arguments of "
-                         f"{' and '.join(generated_tracks.GENERATOR_IDS)} only" + (f", not of {env_id}" if env_id else ""))
+                         f"{', '.join(generated_tracks.GENERATOR_IDS[:-1])} and {generated_tracks.GENERATOR_IDS[-1]} only"
+                         + (f", not of {env_id}" if env_id else ""))
     try:
         for name, check in SETUP_ARGUMENTS.items():
             if name in kwargs:
