@@ -347,8 +347,8 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from racelab.experiments.training import evaluate_checkpoint
 
-    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, track=args.track, env_kwargs=args.env_kwargs,
-                                 sampled=args.sampled, distinct_tracks=args.distinct_tracks)
+    result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, seed=args.seed, track=args.track,
+                                 env_kwargs=args.env_kwargs, sampled=args.sampled, distinct_tracks=args.distinct_tracks)
     print_summary(result, result["checkpoint"], args.json)
     return 0
 
@@ -544,6 +544,9 @@ def build_parser() -> Parser:
     p = sub.add_parser("evaluate", help="evaluate a trained checkpoint (same JSON as drive)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--episodes", type=positive_int, default=20)
+    p.add_argument("--seed", type=bounded(int, 0, 2**31 - 1), default=10_000,
+                   help="episode k is reset with seed + k (default 10000, the recorded evaluations' seed; another "
+                   "seed draws fresh episodes)")
     p.add_argument("--track", help="evaluate on this track name or CSV file (default: the checkpoint's, if shipped)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
                    help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')

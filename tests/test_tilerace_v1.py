@@ -140,6 +140,12 @@ def test_evaluation_on_distinct_tracks_draws_each_held_out_track_once(tmp_path, 
                          "25", "--json", *(["--distinct-tracks"] if distinct else [])]) == 0
         seeds[distinct] = json.loads(capsys.readouterr().out)["track_seeds"]
     assert sorted(seeds[True]) == list(range(25))
+    draws = []
+    for seed in ("10000", "10000", "7"):  # --seed draws fresh episodes; the default replays the recorded ones
+        assert cli.main(["evaluate", "--checkpoint", model, "--env-kwargs", '{"track_seeds": [0, 1000]}', "--episodes",
+                         "3", "--distinct-tracks", "--seed", seed, "--json"]) == 0
+        draws.append(json.loads(capsys.readouterr().out)["track_seeds"])
+    assert draws[0] == draws[1] != draws[2]
     assert len(set(seeds[False])) < 25  # each reset drawing its own repeats some
     assert cli.main(["evaluate", "--checkpoint", model, "--env-kwargs", '{"track_seeds": [0, 5]}', "--episodes", "6",
                      "--distinct-tracks"]) == 2
