@@ -80,7 +80,9 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04._mean_text([float("nan")]) == "-"  # CarRacing reports no progress
     assert chapter04._behind_text([0.1, -0.2, -0.01]) == "2" and chapter04._behind_text([float("nan")]) == "-"
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
-    dqn_row = next(line for line in text.splitlines() if line.startswith("| dqn |"))
+    v1_table, v0_table = text.split("## Table III analog on TileRace-v1")[1].split("## Table III analog on TileRace-v0")
+    assert "| dqn | - | - |" in v1_table  # no v1 run recorded here
+    dqn_row = next(line for line in v0_table.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))
     assert text.splitlines()[header].count("|") == text.splitlines()[header + 1].count("|") == dqn_row.count("|")
     assert f"{mean:.1f} ± {std:.1f} (3)" in dqn_row and "905, 4000, Stable" in dqn_row

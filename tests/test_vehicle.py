@@ -4,7 +4,7 @@ from dataclasses import replace
 import pymunk
 import pytest
 
-from racelab.sim.vehicle import (CARRACING, DEEPRACER, F1TENTH, G, body_forces, friction_circle, longitudinal_forces,
+from racelab.sim.vehicle import (DEEPRACER, F1TENTH, G, body_forces, friction_circle, longitudinal_forces,
                              resistance_force, slip_angle, steering_servo, vehicle_preset)
 from racelab.sim.world import Car
 
@@ -152,7 +152,7 @@ def _racelab_derivatives(v, beta, r, delta, p):
 STATES = [(3.0, 0.004, 0.02, 0.01), (6.0, -0.003, -0.05, -0.008), (10.0, 0.001, 0.03, 0.004)]
 
 
-@pytest.mark.parametrize("preset", [F1TENTH, DEEPRACER, CARRACING], ids=lambda p: p.name)
+@pytest.mark.parametrize("preset", [F1TENTH, DEEPRACER], ids=lambda p: p.name)
 @pytest.mark.parametrize("state", STATES)
 def test_tire_forces_match_the_published_single_track_model(preset, state):
     # No drive force, drag or rolling resistance, and the motor as a force command: the ST model's

@@ -130,7 +130,8 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
     """Table III over the runs tagged `tag` ("": TileRace-v0's, `V1_TAG`: TileRace-v1's)."""
     members_of = {a: sorted((r for r in all_runs if r["algorithm"] == a and r["tag"] == tag),
                             key=lambda r: r["record"]["seed"]) for a in ALGORITHMS}
-    tracks = [len(set(r["heldout"]["track_seeds"])) for m in members_of.values() for r in m if r["heldout"]]
+    tracks = [len(set(r["heldout"]["track_seeds"])) for m in members_of.values() for r in m
+              if r["heldout"] and r["heldout"].get("track_seeds")]
     lines = [TABLE3_TITLES[tag], "",
              (f"Held-out tracks: {min(tracks)}-{max(tracks)} distinct per run. " if tracks else "") +
              "Greedy scores: each seed's mean over its evaluation episodes, then mean ± std over the seeds "
