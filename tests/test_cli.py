@@ -376,3 +376,12 @@ def test_slim_writes_an_evaluation_copy_and_refuses_to_overwrite_its_source_or_r
     status, _, err = run_cli(capsys, "slim", str(tmp_path / "junk.pt"), "--out", str(tmp_path / "j.pt"))
     assert status == 2 and "cannot be read" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "j.pt").exists()
+
+
+def test_recorded_commands_name_paths_inside_the_repo_relative_to_it(monkeypatch):
+    from racelab.experiments.provenance import command_line
+    from racelab.paths import REPO_DIR
+
+    monkeypatch.setattr("sys.argv", ["racelab", "train", "dqn", "--out", str(REPO_DIR / "data" / "runs" / "x"),
+                                     "--track", "/tmp/mine.csv"])
+    assert command_line() == "python -m racelab train dqn --out data/runs/x --track /tmp/mine.csv"
