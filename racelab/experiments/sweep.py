@@ -279,6 +279,9 @@ TILES_ID = "racelab/TileRace-v0"
 V1_ID = "racelab/TileRace-v1"
 V1_TAG = "v1"
 V1_DQN_STEPS = 1_600_000 // 3
+# PPO and SAC on v1 at what fits one session beside the DQN's: PPO at v0's budget (the same agent on
+# both envs), SAC at half of it (about 30 CPU-minutes per 100,000 decisions at 55 decisions/s).
+V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": CHAPTER04_STEPS, "sac": CHAPTER04_STEPS // 2}
 CARRACING_ID = "racelab/CarRacingFrames-v0"
 GENERATED_TRACK = "generated"
 # Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
@@ -317,8 +320,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
     episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
     first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
-    short has Table III whole. Last, TileRace-v1's DQN (tag "v1", seeds 0-2, `V1_DQN_STEPS`: paper
-    003's budget, 8/3 of ``steps``), evaluated on 20 distinct held-out and training-range tracks."""
+    short has Table III whole. Last, TileRace-v1's DQN, SAC and PPO (tag "v1", seeds 0-2, budgets
+    `V1_BUDGETS` scaled as ``steps`` is), evaluated on 20 distinct held-out and training-range tracks."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -334,11 +337,14 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                      env_kwargs=json.dumps({"max_negative_steps": PAPER003_ENV["max_negative_steps"]}),
                      eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
     # TileRace-v1's Table III: 20 distinct held-out tracks per run (drawn without replacement)
-    v1_steps = steps * V1_DQN_STEPS // CHAPTER04_STEPS  # the same share of another budget
-    v1 = [Run("dqn", GENERATED_TRACK, s, v1_steps, env_id=V1_ID, default_steps=V1_DQN_STEPS, tag=V1_TAG,
-              env_kwargs=json.dumps(DISCRETE_ENV), options=UPDATE_EVERY, eval_episodes=CHAPTER04_EVAL_EPISODES,
-              other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True) for s in (0, 1, 2)]
-    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1
+    def v1(algorithm, seed):
+        budget = V1_BUDGETS[algorithm]
+        return Run(algorithm, GENERATED_TRACK, seed, steps * budget // CHAPTER04_STEPS, env_id=V1_ID,
+                   default_steps=budget, tag=V1_TAG, env_kwargs=json.dumps(CHAPTER04_ENVS[algorithm]),
+                   options=CHAPTER04_OPTIONS[algorithm], eval_episodes=CHAPTER04_EVAL_EPISODES,
+                   other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True)
+    v1_runs = [v1(a, s) for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
+    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,
