@@ -56,14 +56,14 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     v1 = [r for r in runs if r.tag == "v1"]
     assert [r.name for r in v1] == [f"{a}_v1_generated_s{s}" for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
     assert all(r.env_id == "racelab/TileRace-v1" and r.distinct_tracks for r in v1)
-    assert {r.algorithm: r.steps for r in v1} == {"dqn": 533_333, "sac": CHAPTER04_STEPS // 2, "ppo": CHAPTER04_STEPS}
+    assert {r.algorithm: r.steps for r in v1} == {"dqn": 533_333, "sac": 300_000, "ppo": 533_333}
     v0_twin = {r.algorithm: r for r in runs if r.tag == "" and r.seed == 0}
     assert all((r.env_kwargs, r.options) == (v0_twin[r.algorithm].env_kwargs, v0_twin[r.algorithm].options) for r in v1)
     assert all(not r.distinct_tracks for r in runs if r.tag != "v1")  # v0's evaluations replay as recorded
     assert {r.name for r in chapter04(1000)} == {f"{n}_1000steps" for n in names if "_v1_" not in n} - {
         f"dqn_carracingv3_generated_s{s}_1000steps" for s in (0, 1)} | {
         f"dqn_carracingv3_generated_s{s}_500steps" for s in (0, 1)} | {f"dqn_v1_generated_s{s}_2666steps" for s in (0, 1, 2)} | {
-        f"{a}_v1_generated_s{s}_{n}steps" for a, n in (("sac", 500), ("ppo", 1000)) for s in (0, 1, 2)}
+        f"{a}_v1_generated_s{s}_{n}steps" for a, n in (("sac", 1500), ("ppo", 2666)) for s in (0, 1, 2)}
     by_name = {r.name: r for r in runs}
     dqn, sac = train_command("chapter04", by_name["dqn_generated_s0"]), train_command("chapter04", by_name["sac_generated_s0"])
     assert dqn[dqn.index("--update-every") + 1] == "4" and sac[sac.index("--update-every") + 1] == "4"

@@ -279,9 +279,10 @@ TILES_ID = "racelab/TileRace-v0"
 V1_ID = "racelab/TileRace-v1"
 V1_TAG = "v1"
 V1_DQN_STEPS = 1_600_000 // 3
-# PPO and SAC on v1 at what fits one session beside the DQN's: PPO at v0's budget (the same agent on
-# both envs), SAC at half of it (about 30 CPU-minutes per 100,000 decisions at 55 decisions/s).
-V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": CHAPTER04_STEPS, "sac": CHAPTER04_STEPS // 2}
+# PPO at the DQN's budget (paper 003 gives PPO 6,500 episodes, more than these ~3,000); SAC, which costs
+# about twice as much per decision (`racelab bench pixels_sac`: ~140 decisions/s with two runs at a time,
+# against PPO's ~300), at 300,000, what fits beside them in one session.
+V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": V1_DQN_STEPS, "sac": 300_000}
 CARRACING_ID = "racelab/CarRacingFrames-v0"
 GENERATED_TRACK = "generated"
 # Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
