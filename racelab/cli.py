@@ -167,6 +167,14 @@ def cmd_bench(args) -> int:
             elif "s_per_update" in r:
                 print(f"{name:<28}{r['s_per_update']:>10.3f} s per update ({r['cpu_s_per_update']:.3f} s CPU, "
                       f"{r['ms_per_act']:.2f} ms per act, {r['torch_threads']} torch thread(s))")
+            elif "decisions_per_s" in r:
+                parts = ", ".join(f"{part} {ms:.2f}" for part, ms in r["ms_per_decision"].items())
+                print(f"{name:<28}{r['decisions_per_s']:>10.1f} decisions/s  (ms per decision: {parts}; "
+                      f"loop overhead {100 * r['loop_overhead']:.0f} %)")
+            elif name == bench.CNN_CASE:
+                for run, v in r.items():
+                    print(f"{name + ' ' + run:<34}{v['ms_per_update']:>8.2f} ms per batch-64 update, "
+                          f"{v['ms_per_act']:.3f} ms per act (outputs within {v['max_output_difference']:.1e} of fp32)")
             else:
                 extra = f", median QP solve {r['solve_ms_median']:.2f} ms" if "solve_ms_median" in r else ""
                 print(f"{name:<28}{r['us_per_call_median']:>10.1f} us per call (median){extra}")

@@ -46,13 +46,16 @@ STANDING = 0.1  # m/s: a car slower than this stands
 
 
 def ending(terminated: bool, truncated: bool, info: dict, lapped: bool, crashed: bool) -> str:
-    """Why an episode ended: "lap"; "crash" (terminated by a contact or by leaving the track); "step
+    """Why an episode ended: "lap"; "out of the playfield" (terminated outside CarRacing's square,
+    TileRace-v1's ``out_of_bounds``); "crash" (terminated by a contact or by leaving the track); "step
     cap" (the caller's ``max_steps``); "stuck off the road" (cut short or out of time, standing off the
     road or against a wall: a car that cannot reverse may stay there); paper 003's early stop
     (`NegativeRewardStop`) "off the road" (no new tile while off it) or "negative rewards" (on it);
     "time limit" (any other truncation); "terminated" (any other end)."""
     if lapped:
         return "lap"
+    if terminated and info.get("out_of_bounds"):
+        return "out of the playfield"
     if crashed:
         return "crash"
     if not (terminated or truncated):

@@ -51,6 +51,9 @@ def runs_dir(tmp_path, monkeypatch):
     with open(tmp_path / "chapter04" / "dqn_generated_s2" / "losses.csv", "w") as fh:  # Q rises 1, 3, then a quarter without updates, 6
         fh.write("env_step,episode,updates,loss_q,q_mean,epsilon,lr\n"
                  + "".join(f"{step},{k},4,0.5,{q},0.5,0.0005\n" for k, (step, q) in enumerate(((100, 0.5), (500, 1.5), (900, 3.0), (2000, 6.0)))))
+    # TileRace-v1's DQN, 4,000 decisions: its last 100 episodes by step 2,000 (v0's budget) average 250
+    write_run(tmp_path, "dqn_v1_generated_s0", "dqn", 0, [0.0] * 150 + [500.0] * 50 + [800.0] * 200,
+              heldout=[400.0, 600.0], env_id="racelab/TileRace-v1")
     write_run(tmp_path, "dqn_carracingv3_generated_s0", "dqn", 0, [10.0] * 30, final=[100.0, 300.0],
               env_id="racelab/CarRacingFrames-v0", full=[50.0, 150.0, 250.0])
     return tmp_path
@@ -81,7 +84,10 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04._behind_text([0.1, -0.2, -0.01]) == "2" and chapter04._behind_text([float("nan")]) == "-"
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     v1_table, v0_table = text.split("## Table III analog on TileRace-v1")[1].split("## Table III analog on TileRace-v0")
-    assert "| dqn | - | - |" in v1_table  # no v1 run recorded here
+    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table and "| ppo | - | - |" in v1_table
+    assert "| dqn | 2,000 | 700.0 ± 424.3 (3) | 250.0 ± 0.0 (1) | 800.0 ± 0.0 (1) (4,000) |" in text  # same decisions
+    along = text.split("## The training average along the budget")[1]
+    assert along.index("| dqn_v1_generated_s0 |") < along.index("| dqn_generated_s0 |")  # v1 first
     dqn_row = next(line for line in v0_table.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))
     assert text.splitlines()[header].count("|") == text.splitlines()[header + 1].count("|") == dqn_row.count("|")

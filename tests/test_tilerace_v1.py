@@ -10,6 +10,7 @@ import pytest
 import racelab  # noqa: F401  (registers the ids)
 from racelab.envs.wrappers import CARRACING_V3_ACTIONS
 from racelab.experiments import carracing_calibration as calibration
+from racelab.rollout import ending
 from racelab.sim.track_generator import checkpoint_track
 from racelab.sim.vehicle import CARRACING, CARRACING_M_PER_UNIT, body_forces, longitudinal_forces
 
@@ -82,6 +83,7 @@ def test_off_the_road_is_grass_the_car_keeps_going_with_less_grip_until_the_play
     assert grips and all(g == pytest.approx((0.6, 0.6)) for g in grips)
     assert terminated and info["out_of_bounds"] and not info["contact"]
     assert info["reward_terms"]["out_of_bounds"] == -100.0 and reward < -99
+    assert ending(terminated, truncated, info, lapped=False, crashed=True) == "out of the playfield"
 
 
 def test_grip_scales_only_the_friction_limit():
@@ -152,3 +154,19 @@ def test_evaluation_on_distinct_tracks_draws_each_held_out_track_once(tmp_path, 
     assert "needs at least 6 track seeds" in capsys.readouterr().err
     assert cli.main(["evaluate", "--checkpoint", model, "--track", "default", "--episodes", "1", "--distinct-tracks"]) == 2
     assert "--distinct-tracks draws racelab's generated tracks" in capsys.readouterr().err
+
+
+def test_the_action_table_gives_full_gas_or_refuses_an_unknown_name():
+    from racelab.envs.wrappers import ACTION_TABLES, DiscreteActions
+
+    def table(env):
+        while not isinstance(env, DiscreteActions):
+            env = env.env
+        return env.table
+
+    np.testing.assert_allclose(table(gym.make(V1, discrete_actions=True)), CARRACING_V3_ACTIONS)
+    full = table(gym.make(V1, discrete_actions=True, action_table="full_gas"))
+    assert full[3].tolist() == [1.0, 0.0]
+    np.testing.assert_allclose(full, ACTION_TABLES["full_gas"])
+    with pytest.raises(ValueError, match="action_table='gas' is not allowed: choose one of 'carracing_v3', 'full_gas'"):
+        gym.make(V1, discrete_actions=True, action_table="gas")

@@ -15,7 +15,7 @@ from gymnasium.wrappers import FrameStackObservation
 
 from racelab.envs.env import RaceEnv
 from racelab.sim.track import load_track
-from racelab.envs.wrappers import (CARRACING_ACTIONS, CARRACING_V3_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip,
+from racelab.envs.wrappers import (ACTION_TABLES, CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip,
                                    NegativeRewardStop)
 from racelab.sim.vehicle import CARRACING_M_PER_UNIT
 
@@ -190,7 +190,7 @@ def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip:
 
 
 def make_tiles_v1(frame_stack: int = 3, discrete_actions: bool = False, frame_skip: int = 1,
-                  max_negative_steps: int = 0, track_seeds=None, **kwargs):
+                  max_negative_steps: int = 0, track_seeds=None, action_table: str = "carracing_v3", **kwargs):
     """``racelab/TileRace-v1`` (paper 003, as CarRacing-v3 plays): `TILES_V1` -- a new track every
     episode from CarRacing-v3's own generator (`racelab.sim.track_generator.checkpoint_track`: about
     113 m long and 1.43 m wide at 0.107 m per unit), with CarRacing's car
@@ -198,12 +198,14 @@ def make_tiles_v1(frame_stack: int = 3, discrete_actions: bool = False, frame_sk
     (+1000/N a tile, N = `TILES_V1_TILES`, one per 0.375 m of the mean lap; -0.1 a frame; -100 and
     the end for leaving the 35.7 m playfield), its 96x96 camera's reach along the car, 50 frames/s;
     a lap ends the episode, 1000 frames truncate it. `discrete_actions`: CarRacing-v3's own five
-    (`CARRACING_V3_ACTIONS`: nothing, left, right, gas 0.2, brake 0.8). `track_seeds` and the
+    (`CARRACING_V3_ACTIONS`: nothing, left, right, gas 0.2, brake 0.8), or with ``action_table="full_gas"``
+    the same five with gas 1.0 (`ACTION_TABLES`, chapter 04's action ablation). `track_seeds` and the
     wrappers' arguments are `make_tiles`'s; a named ``track`` drives that track, one tile per
     0.375 m. Each value's source is beside `TILES_V1`; ``racelab calibrate`` measures them on both."""
     from racelab.envs.generated_tracks import CheckpointTrackEnv
 
-    return _tile_race("racelab/TileRace-v1", TILES_V1, TILES_V1_TILE_LENGTH_M, CARRACING_V3_ACTIONS, frame_stack,
+    check_action_table(action_table)
+    return _tile_race("racelab/TileRace-v1", TILES_V1, TILES_V1_TILE_LENGTH_M, ACTION_TABLES[action_table], frame_stack,
                       discrete_actions, frame_skip, max_negative_steps, dict(track_seeds=track_seeds), kwargs,
                       track_env=CheckpointTrackEnv, n_tiles=TILES_V1_TILES)
 
@@ -241,6 +243,13 @@ def _tile_race(env_id: str, preset: dict, tile_length_m: float, actions, frame_s
     if max_negative_steps:
         env = NegativeRewardStop(env, int(max_negative_steps))
     return stacked(env, frame_stack, env_id.split("/")[1].split("-")[0])
+
+
+def check_action_table(value) -> None:
+    """TileRace-v1's ``action_table``: a name of `ACTION_TABLES`."""
+    if not isinstance(value, str) or value not in ACTION_TABLES:
+        raise ValueError(f"setup argument action_table={value!r} is not allowed: choose one of "
+                         f"{', '.join(repr(name) for name in ACTION_TABLES)}")
 
 
 def check_count(name: str, value, low: int, high: int = 10_000) -> None:

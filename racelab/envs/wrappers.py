@@ -15,6 +15,9 @@ CARRACING_ACTIONS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-0.8, 0.0
 # CarRacing-v3's own discrete actions (``continuous=False``), for TileRace-v1's CarRacing car: its
 # "gas" is 0.2 of the throttle, its "brake" 0.8, and its steering target 0.6 rad is past the 0.42 rad lock.
 CARRACING_V3_ACTIONS = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.2, 0.0), (-0.8, 0.0))
+# TileRace-v1's ``action_table``s: CarRacing-v3's own, or the same five with full gas (TileRace-v0's,
+# paper 003's five as cut from a 12-action set whose gas is 1.0)
+ACTION_TABLES = {"carracing_v3": CARRACING_V3_ACTIONS, "full_gas": CARRACING_ACTIONS}
 
 
 class DiscreteActions(gym.ActionWrapper):

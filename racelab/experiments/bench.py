@@ -183,52 +183,170 @@ def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int 
             "load_average_1min": [load, load_average()]}
 
 
-# chapter 04's agents on TileRace-v0's frames (paper 003's set-up: 3 frames of 96x96, frame skip 3)
-PIXEL_CASES = {"pixels_dqn": "dqn", "pixels_sac": "sac"}
-PIXEL_ENV = {"frame_skip": 3, "max_negative_steps": 50}
+# chapter 04's agents from pixels on TileRace-v1 (paper 003's set-up: 3 frames of 96x96, frame skip 3), with the
+# chapter's settings (`sweep.CHAPTER04_OPTIONS`, `sweep.CHAPTER04_ENVS`)
+PIXEL_CASES = {"pixels_dqn": "dqn", "pixels_sac": "sac", "pixels_ppo": "ppo"}
+PIXEL_ENV_ID = "racelab/TileRace-v1"
+# Ways to run paper 003's CNN on this CPU (`cnn_cost`): the default, NHWC tensors, bfloat16 autocast,
+# torch without oneDNN, and torch.compile, on one thread; and the default on two.
+CNN_VARIANTS = ("fp32", "channels_last", "bf16", "no_onednn", "compile")
+CNN_CASE = "pixels_cnn"
+CNN_RUNS = {**{f"{variant}_1thread": (variant, 1) for variant in CNN_VARIANTS}, "fp32_2threads": ("fp32", 2)}
 
 
-def pixel_agent_cost(algorithm: str, steps: int, updates: int, seed: int = 0) -> dict:
-    """Where a pixel agent's env step goes (chapter 04's budget): the wall time of one TileRace-v0
-    step (frame skip 3: three physics steps and three renders of the 96x96 frame), of one greedy or
-    sampled action (the CNN's forward pass on one stack of 3 frames), and of one gradient step on a
-    batch of 64 (`DQNConfig`'s and the chapter's SAC batch), in torch's current threads. The replay
-    holds ``steps`` steps of random driving; the cost does not depend on what it holds."""
+def paper_cnn_step(net, optimizer, frames, variant: str):
+    """One batch through the network (its outputs, float32) and one Adam step on a stand-in loss, the
+    mean square of the outputs: a forward and backward pass of the shape an agent's update makes."""
     import torch
 
-    from racelab.agents.dqn import DQN, DQNConfig
-    from racelab.agents.sac import SAC, SACConfig
+    if variant == "channels_last":
+        frames = frames.contiguous(memory_format=torch.channels_last)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=variant == "bf16"):
+        out = net(frames).float()
+    optimizer.zero_grad()
+    out.pow(2).mean().backward()
+    optimizer.step()
+    return out
 
+
+def cnn_cost(variant: str = "fp32", threads: int = 1, updates: int = 30, n_out: int = 5, seed: int = 0) -> dict:
+    """Paper 003's CNN (`frames.PaperCNN`, 3 x 96 x 96 frames, FC 400 256, ``n_out`` outputs) in one
+    of `CNN_VARIANTS`, on ``threads`` torch threads (restored afterwards): wall ms of one batch-64 forward-backward-Adam step
+    and of one action (a forward pass on one observation), and how far the variant's first outputs
+    and its weights after the timed steps are from the fp32 network's on the same batches (largest
+    absolute difference)."""
+    import contextlib
+    import copy
+
+    import torch
+
+    from racelab.agents.frames import PaperCNN
+
+    if variant not in CNN_VARIANTS:
+        raise ValueError(f"unknown CNN variant {variant!r}; known: {', '.join(CNN_VARIANTS)}")
     torch.manual_seed(seed)
-    env = gym.make("racelab/TileRace-v0", discrete_actions=algorithm == "dqn", **PIXEL_ENV)
-    agent = (DQN(env.observation_space, env.action_space, DQNConfig(buffer_size=steps + 100), seed=seed)
-             if algorithm == "dqn" else
-             SAC(env.observation_space, env.action_space, SACConfig(batch_size=64, buffer_size=steps + 100), seed=seed))
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    load, start = load_average(), time.perf_counter()
-    for _ in range(steps):
-        action = env.action_space.sample()
-        next_obs, reward, terminated, truncated, _ = env.step(action)
-        agent.buffer.add(obs, agent.normalize_action(np.ravel(action)), reward, next_obs, terminated)
-        obs = env.reset()[0] if terminated or truncated else next_obs
-    per_env = (time.perf_counter() - start) / steps
-    start = time.perf_counter()
-    for _ in range(50):
-        agent.act(obs)  # DQN's greedy action, SAC's sampled one: one forward pass each
-    per_act = (time.perf_counter() - start) / 50
-    agent.update(*agent.sample_batches())  # warm-up
-    start, cpu = time.perf_counter(), time.process_time()
-    for _ in range(updates):
-        agent.update(*agent.sample_batches())
-    per_update, cpu_update = (time.perf_counter() - start) / updates, (time.process_time() - cpu) / updates
-    env.close()
-    # what a training run's env step costs when it updates every k steps: env step, action, 1/k update
-    rates = {f"env_steps_per_s_update_every_{k}": round(1 / (per_env + per_act + per_update / k), 1) for k in (1, 2, 4, 8)}
-    return {"ms_per_env_step": round(1e3 * per_env, 2), "ms_per_act": round(1e3 * per_act, 2),
-            "ms_per_update": round(1e3 * per_update, 1), "cpu_ms_per_update": round(1e3 * cpu_update, 1),
-            **rates, "env_steps": steps, "updates": updates, "torch_threads": torch.get_num_threads(),
-            "load_average_1min": [load, load_average()]}
+    reference = PaperCNN((3, 96, 96), n_out, (400, 256))
+    net = copy.deepcopy(reference)
+    if variant == "channels_last":
+        net = net.to(memory_format=torch.channels_last)
+    runner = torch.compile(net) if variant == "compile" else net
+    batches = torch.randint(0, 256, (updates + 3, 64, 3, 96, 96), dtype=torch.uint8,
+                            generator=torch.Generator().manual_seed(seed))
+    optimizers = [torch.optim.Adam(n.parameters(), 1e-4) for n in (reference, net)]
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)  # both networks on the same threads: the same sums in the same order
+    try:
+        with torch.backends.mkldnn.flags(enabled=False) if variant == "no_onednn" else contextlib.nullcontext():
+            first = paper_cnn_step(runner, optimizers[1], batches[0], variant).detach()
+            for batch in batches[1:3]:  # warm-up (compilation, oneDNN's primitive caches)
+                paper_cnn_step(runner, optimizers[1], batch, variant)
+            start = time.perf_counter()
+            for batch in batches[3:]:
+                paper_cnn_step(runner, optimizers[1], batch, variant)
+            per_update = (time.perf_counter() - start) / updates
+            with torch.no_grad():
+                runner(batches[0, :1])  # warm-up for a batch of one
+                start = time.perf_counter()
+                for i in range(50):
+                    runner(batches[0, i % 64:i % 64 + 1])
+                per_act = (time.perf_counter() - start) / 50
+        first_reference = paper_cnn_step(reference, optimizers[0], batches[0], "fp32").detach()
+        for batch in batches[1:]:
+            paper_cnn_step(reference, optimizers[0], batch, "fp32")
+    finally:
+        torch.set_num_threads(previous_threads)
+    with torch.no_grad():
+        weights = max(float((a - b).abs().max()) for a, b in zip(reference.parameters(), net.parameters()))
+    return {"variant": variant, "ms_per_update": round(1e3 * per_update, 2), "ms_per_act": round(1e3 * per_act, 3),
+            "max_output_difference": float((first - first_reference).abs().max()),
+            "max_weight_difference_after_updates": weights, "updates": updates, "torch_threads": threads}
+
+
+class CallClock:
+    """Wall time inside an object's methods (`wrap`), counted from `start`: where a training loop's time goes."""
+
+    def __init__(self):
+        self.seconds, self.calls, self.started = {}, {}, None
+
+    def wrap(self, owner, method: str, part: str) -> None:
+        inner = getattr(owner, method)
+
+        def timed(*args, **kwargs):
+            begin = time.perf_counter()
+            result = inner(*args, **kwargs)
+            if self.started is not None:
+                self.seconds[part] = self.seconds.get(part, 0.0) + time.perf_counter() - begin
+                self.calls[method] = self.calls.get(method, 0) + 1
+            return result
+        setattr(owner, method, timed)  # on the instance: the class and other instances are untouched
+
+    def start(self) -> None:
+        self.started = time.perf_counter()
+
+
+# the agent's methods that run its networks in the training loop: acting, and learning
+AGENT_PARTS = {"dqn": {"explore": "act", "update": "update", "sample_batches": "replay"},
+               "sac": {"explore": "act", "update": "update", "sample_batches": "replay"},
+               "ppo": {"step": "act", "value": "act", "update": "update"}}
+
+
+def chapter04_config(algorithm: str) -> dict:
+    """The chapter's hyper-parameters of ``algorithm`` (`sweep.CHAPTER04_OPTIONS`: ``--name value`` pairs)."""
+    from racelab.experiments.sweep import CHAPTER04_OPTIONS
+
+    options = CHAPTER04_OPTIONS[algorithm]
+    return {name[2:].replace("-", "_"): int(value) for name, value in zip(options[::2], options[1::2])}
+
+
+def pixel_training_cost(algorithm: str, decisions: int, seed: int = 0) -> dict:
+    """Where a chapter 04 training run's time goes on TileRace-v1: the agent's own training loop
+    (`training.train_agent`, chapter 04's settings, one torch thread) runs past its warm-up (the
+    first episode that ends after ``learning_starts``; for PPO the first episode) for at least
+    ``decisions`` more (to an episode's end, after one ``update`` at least), with clocks on the env's step and reset, the agent's acting (DQN's and SAC's
+    ``explore``, PPO's ``step`` and ``value``), its ``update`` and the replay's ``sample_batches``.
+    Reports the decisions per second of that stretch, the ms per decision of each part (``update``
+    spread over the decisions), the ms of one ``update`` call, and the loop's own share: wall time
+    over env + act + update, less 1 (replay sampling counts as the loop's)."""
+    import torch
+
+    from racelab.experiments.sweep import CHAPTER04_ENVS
+    from racelab.experiments.training import agent_config, train_agent
+
+    config = agent_config(algorithm, {**chapter04_config(algorithm),
+                                      **({"buffer_size": decisions + 5000} if algorithm != "ppo" else {})})
+    clock = CallClock()
+
+    def make_env():
+        env = gym.make(PIXEL_ENV_ID, track="generated", **CHAPTER04_ENVS[algorithm])
+        clock.wrap(env, "step", "env")
+        clock.wrap(env, "reset", "env")
+        return env
+
+    warm_up = getattr(config, "learning_starts", 0)
+
+    def callback(agent, row):
+        if clock.started is None and row["env_step"] > warm_up:
+            for method, part in AGENT_PARTS[algorithm].items():
+                clock.wrap(agent, method, part)
+            clock.start()
+            callback.from_step = row["env_step"]
+        return (clock.started is not None and row["env_step"] - callback.from_step >= decisions
+                and clock.calls.get("update", 0) > 0)
+
+    load = load_average()
+    _, history = train_agent(algorithm, make_env, config, total_steps=warm_up + 100 * decisions + 10_000, seed=seed,
+                             progress=False, threads=1, demonstrations=None, log_csv=None, callback=callback)
+    wall = time.perf_counter() - clock.started
+    measured = history[-1]["env_step"] - callback.from_step
+    per_decision = {part: 1e3 * clock.seconds.get(part, 0.0) / measured for part in ("env", "act", "update", "replay")}
+    network_and_env = per_decision["env"] + per_decision["act"] + per_decision["update"]
+    return {"env_id": PIXEL_ENV_ID, "decisions_per_s": round(measured / wall, 1),
+            "ms_per_decision": {**{k: round(v, 3) for k, v in per_decision.items()},
+                                "loop": round(1e3 * wall / measured - network_and_env - per_decision["replay"], 3)},
+            "ms_per_update_call": round(1e3 * clock.seconds["update"] / clock.calls["update"], 2),
+            "loop_overhead": round(1e3 * wall / measured / network_and_env - 1, 3),
+            "decisions": measured, "warm_up_decisions": callback.from_step, "config": chapter04_config(algorithm),
+            "torch_threads": 1, "load_average_1min": [load, load_average()]}
 
 
 CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursuit": ("pure_pursuit", "race"),
@@ -260,7 +378,8 @@ def controller_cost(controller: str, line: str, steps: int) -> dict:
 
 
 def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
-    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset", *VECTOR_CASES, *PPO_CASES, *DREAMER_CASES, *PIXEL_CASES]
+    known = [*CASES, "physics_only", *CONTROLLER_CASES, "generated_reset", *VECTOR_CASES, *PPO_CASES, *DREAMER_CASES,
+             *PIXEL_CASES, CNN_CASE]
     names = cases or known
     unknown = [n for n in names if n not in known]
     if unknown:
@@ -278,7 +397,10 @@ def run(steps: int = 20000, cases: list[str] | None = None) -> dict:
         elif name in DREAMER_CASES:
             results[name] = dreamer_update_cost(*DREAMER_CASES[name], updates=max(3, min(steps // 1000, 20)))
         elif name in PIXEL_CASES:
-            results[name] = pixel_agent_cost(PIXEL_CASES[name], steps=min(steps, 1000), updates=max(3, min(steps // 100, 40)))
+            results[name] = pixel_training_cost(PIXEL_CASES[name], decisions=min(steps, 5000))
+        elif name == CNN_CASE:
+            results[name] = {run: cnn_cost(variant, threads, updates=max(3, min(steps // 500, 40)))
+                             for run, (variant, threads) in CNN_RUNS.items()}
         elif name == "generated_reset":
             results[name] = generated_track_resets(resets=max(1, min(steps // 500, 40)))
         else:

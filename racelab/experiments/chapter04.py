@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments.reporting import budget_lines, plot_groups, read_csv, read_json, save_figure
-from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_TAG,
-                                      recorded_runs, unrecorded_runs)
+from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_ACTION_TAG,
+                                      V1_TAG, recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter04"
 ALGORITHMS = ("dqn", "ppo", "sac")
 CARRACING_TAG = "carracingv3"
-TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG, V1_TAG)
+TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG, V1_TAG, V1_ACTION_TAG)
 # Paper 003's Table III: average score (the mean of the last 100 training episodes, §VII-B) and the
 # episodes to convergence; its DQN trained on 1.6 M timesteps (§IV-C-3).
 PAPER_TABLE3 = {"dqn": (905, 4000, "Stable"), "ppo": (870, 6500, "High Variance"), "sac": (850, 7000, "Moderate")}
@@ -43,7 +43,9 @@ PUBLIC_CARRACING = (
     ("paper 003: DQN (last 100 training episodes)", "CarRacing-v0/v2", "905", "1.6M timesteps, ~4,000 episodes", "-"),
 )
 FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curves.png",
+           "table3_v0": "chapter04_table3_v0.png", "curves_v0": "chapter04_learning_curves_v0.png",
            "ablations": "chapter04_ablations.png"}
+ENV_NAMES = {V1_TAG: "TileRace-v1", "": "TileRace-v0"}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -118,7 +120,8 @@ def report() -> str:
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + table3(all_runs, V1_TAG) + table3(all_runs)
-                     + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs) + _endings(all_runs)
+                     + _same_budget(all_runs) + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs)
+                     + _endings(all_runs)
                      + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
@@ -157,10 +160,36 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
     return lines + [""]
 
 
+def _same_budget(all_runs: list[dict]) -> list[str]:
+    """The same agent on both envs after the same decisions, v0's budget: v0's final training average
+    against v1's at that step (from v1's own logs), then v1's at its end. Whether v1's lead is the env's
+    or its larger budget's."""
+    rows = []
+    for algorithm in ALGORITHMS:
+        v0 = [r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""]
+        budget = max((r["steps"] for r in v0), default=None)
+        v1 = [r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == V1_TAG and budget and r["steps"] >= budget]
+        if v0 and v1:
+            ends = ", ".join(sorted({f"{r['steps']:,}" for r in v1}))
+            rows.append(f"| {algorithm} | {budget:,} | {spread([training_average(r) for r in v0])} | "
+                        f"{spread([average_at(r, budget) for r in v1])} | {spread([training_average(r) for r in v1])} "
+                        f"({ends}) |")
+    if not rows:
+        return []
+    return ["## The same decisions on both envs", "",
+            f"Training averages (last {TRAINING_WINDOW} episodes) after v0's budget of decisions: TileRace-v0's at "
+            "its end, TileRace-v1's read from its log at that step; then TileRace-v1's at its own end. Mean ± std "
+            "over the seeds (number of seeds).", "",
+            "| agent | decisions | TileRace-v0 | TileRace-v1 at the same decisions | TileRace-v1 at its end (decisions) |",
+            "| --- | --- | --- | --- | --- |", *rows, ""]
+
+
 def _along(all_runs: list[dict], quarters: int = 4) -> list[str]:
-    """Each run's training average after each quarter of its budget (Table III's, then the ablations' and
-    CarRacing-v3's): still rising, or flat?"""
-    members = sorted(all_runs, key=lambda r: (r["tag"] != "", ALGORITHMS.index(r["algorithm"]), r["name"]))
+    """Each run's training average after each quarter of its budget (TileRace-v1's Table III, v0's, then
+    the ablations' and CarRacing-v3's): still rising, or flat?"""
+    order = (V1_TAG, "")
+    members = sorted(all_runs, key=lambda r: (order.index(r["tag"]) if r["tag"] in order else len(order),
+                                              ALGORITHMS.index(r["algorithm"]), r["name"]))
     if not members:
         return []
     marks = [k / quarters for k in range(1, quarters + 1)]
@@ -322,9 +351,12 @@ def figures(out: str | Path) -> dict[str, Path]:
     out = Path(out)
     all_runs = runs()
     paths = {name: out / file for name, file in FIGURES.items()}
+    for tag, suffix in ((V1_TAG, ""), ("", "_v0")):
+        members = [r for r in all_runs if r["tag"] == tag]
+        if members:
+            plot_table3(members, paths["table3" + suffix], ENV_NAMES[tag])
+            _plot_curves(members, paths["curves" + suffix], f"Table III's agents on {ENV_NAMES[tag]}")
     main = [r for r in all_runs if r["tag"] == ""]
-    plot_table3(main, paths["table3"])
-    _plot_curves(main, paths["curves"], "Table III's agents on TileRace-v0")
     ablated = [r for r in all_runs if r["tag"] in CHAPTER04_ABLATIONS]
     if ablated:
         seeds = {r["record"]["seed"] for r in ablated}
@@ -333,10 +365,10 @@ def figures(out: str | Path) -> dict[str, Path]:
     return {k: v for k, v in paths.items() if v.exists()}
 
 
-def plot_table3(main: list[dict], path: Path | None = None):
+def plot_table3(main: list[dict], path: Path | None = None, env_name: str = "TileRace-v1"):
     """Table III as a figure: per agent, each seed's greedy held-out score (dots) and training average
-    (crosses), their means (bars), the paper's score (a dash) and the 900 bar. Returns the figure
-    when ``path`` is None (the notebook shows it)."""
+    (crosses), their means (bars), the paper's score (a dash) and the 900 bar, on the env ``env_name``
+    the runs ``main`` trained on. Returns the figure when ``path`` is None (the notebook shows it)."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -355,7 +387,9 @@ def plot_table3(main: list[dict], path: Path | None = None):
     ax.axhline(SOLVED, color="k", ls=":", lw=1, label=f"{SOLVED}: a lap within 20 s")
     ax.set_xticks(range(len(ALGORITHMS)), [a.upper() for a in ALGORITHMS])
     ax.set_ylabel("score (TileRace's tiles − 0.1 per frame)")
-    ax.set_title("Table III analog: one point per seed")
+    budgets = ", ".join(f"{a.upper()} {steps:,}" for a in ALGORITHMS
+                        for steps in sorted({r["steps"] for r in main if r["algorithm"] == a}))
+    ax.set_title(f"Table III analog on {env_name}: one point per seed\n(decisions per run: {budgets})", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     if path is None:
         return fig

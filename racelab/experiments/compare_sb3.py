@@ -108,8 +108,21 @@ def actor_critic(config) -> dict:
 
 
 def sac_extras(config: sac.SACConfig, env: gym.Env) -> dict:
-    """SB3's temperature: learned from our initial α (``auto_<alpha>``) or fixed at it."""
-    return {**actor_critic(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
+    """SB3's temperature: learned from our initial α (``auto_<alpha>``) or fixed at it; on images, paper
+    003's encoder shared by actor and critics (`paper_features`; SB3 trains it with the actor's loss,
+    ours with the critics': `SAC_IMAGE_DIFFERENCES`)."""
+    extras = {**actor_critic(config), "ent_coef": f"auto_{config.alpha}" if config.autotune else config.alpha}
+    if frames.is_image(env.observation_space):
+        extras["policy"] = "CnnPolicy"
+        extras["policy_kwargs"].update(paper_features(config.frame_hidden, 0.0), share_features_extractor=True)
+    return extras
+
+
+SAC_IMAGE_DIFFERENCES = [
+    "the shared image encoder: SB3's learns from the actor's loss (its critics read it without gradient), "
+    "ours from the critics' (the actor reads it without gradient, as in SAC-AE and DrQ): the same networks "
+    "and cost per update, other gradients",
+]
 
 
 def td3_extras(config: td3.TD3Config, env: gym.Env) -> dict:
@@ -145,16 +158,19 @@ PPO_DIFFERENCES = [
 
 def ppo_extras(config: ppo.PPOConfig, env: gym.Env) -> dict:
     """SB3's PPO arguments from ours (see the module docstring), the same network on either observation."""
+    policy = {}
     if isinstance(env.observation_space, gym.spaces.Dict):
         network = {"features_extractor_class": MultimodalExtractor, "net_arch": [], "normalize_images": False,
                    "features_extractor_kwargs": {"cnn_channels": config.cnn_channels,
                                                  "vector_hidden": config.vector_hidden,
                                                  "fusion_dim": config.fusion_dim}}
+    elif frames.is_image(env.observation_space):  # frames: paper 003's CNN shared by linear heads, as ours
+        policy, network = {"policy": "CnnPolicy"}, {**paper_features(config.frame_hidden, 0.0), "net_arch": []}
     else:
         network = {"net_arch": {"pi": list(config.hidden), "vf": list(config.hidden)}, "activation_fn": nn.Tanh}
     if isinstance(env.action_space, gym.spaces.Box):
         network["log_std_init"] = config.log_std_init
-    return {"n_steps": config.rollout_steps // config.num_envs, "batch_size": config.minibatch_size,
+    return {**policy, "n_steps": config.rollout_steps // config.num_envs, "batch_size": config.minibatch_size,
             "n_epochs": config.epochs, "gae_lambda": config.gae_lambda, "clip_range": config.clip_coef,
             "ent_coef": config.ent_coef, "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
             "normalize_advantage": config.normalize_advantage,
@@ -179,11 +195,16 @@ class PaperFeatures(BaseFeaturesExtractor):
         return self.layers(obs)
 
 
+def paper_features(hidden, dropout: float) -> dict:
+    """SB3 policy arguments for paper 003's conv and FC layers (`PaperFeatures`) as the features extractor."""
+    return {"features_extractor_class": PaperFeatures,
+            "features_extractor_kwargs": {"hidden": tuple(hidden), "dropout": dropout}}
+
+
 def dqn_extras(config: dqn.DQNConfig, env: gym.Env) -> dict:
     """Paper 003's network (images) or an MLP of ``hidden`` (vectors), hard target copies, no clipping."""
     if frames.is_image(env.observation_space):
-        policy = {"policy": "CnnPolicy", "policy_kwargs": {"features_extractor_class": PaperFeatures, "net_arch": [],
-                  "features_extractor_kwargs": {"hidden": config.hidden, "dropout": config.dropout}}}
+        policy = {"policy": "CnnPolicy", "policy_kwargs": {**paper_features(config.hidden, config.dropout), "net_arch": []}}
     else:
         policy = {"policy": "MlpPolicy", "policy_kwargs": {"net_arch": list(config.hidden)}}
     # SB3 counts its target interval in env steps, ours in gradient steps: the same copies per update.
@@ -286,6 +307,18 @@ def summary(runs: list[dict]) -> dict:
     return out
 
 
+def differences(algorithm: str, make_env) -> dict:
+    """What is not the same on both sides, when something is."""
+    if algorithm == "ppo":
+        return {"differences": PPO_DIFFERENCES}
+    if algorithm == "sac":
+        env = make_env()
+        image = frames.is_image(env.observation_space)
+        env.close()
+        return {"differences": SAC_IMAGE_DIFFERENCES} if image else {}
+    return {}
+
+
 def config_fields(args) -> dict:
     """The config fields the shared options give: SAC's and TD3's with this script's defaults; for PPO and
     DQN only those given (``--batch-size`` is PPO's ``minibatch_size``)."""
@@ -328,7 +361,7 @@ def main(argv=None) -> dict:
     results = {"provenance": None, "algorithm": args.algorithm, "env": args.env, "env_kwargs": args.env_kwargs,
                "steps": args.steps, "eval_episodes": args.eval_episodes, "config": asdict(config),
                "versions": {"torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__},
-               "runs": [], **({"differences": PPO_DIFFERENCES} if args.algorithm == "ppo" else {})}
+               "runs": [], **differences(args.algorithm, make_env)}
     git_commit()  # the code this process runs, before an hour of training gives anyone time to check out another
     load_before = os.getloadavg()
     warm_up(make_env)

@@ -27,6 +27,7 @@ import subprocess
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -279,10 +280,15 @@ TILES_ID = "racelab/TileRace-v0"
 V1_ID = "racelab/TileRace-v1"
 V1_TAG = "v1"
 V1_DQN_STEPS = 1_600_000 // 3
-# PPO at the DQN's budget (paper 003 gives PPO 6,500 episodes, more than these ~3,000); SAC, which costs
-# about twice as much per decision (`racelab bench pixels_sac`: ~140 decisions/s with two runs at a time,
-# against PPO's ~300), at 300,000, what fits beside them in one session.
-V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": V1_DQN_STEPS, "sac": 300_000}
+# PPO at v0's budget (the same agent, decisions and settings on both envs); SAC, which costs about twice
+# as much per decision as PPO (`racelab bench pixels_sac pixels_ppo`), at 300,000, what fits in one session
+# beside them and the action ablation.
+V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": CHAPTER04_STEPS, "sac": 300_000}
+# The v1 DQN's ablation of the action set (seeds 0 and 1, its budget): CarRacing-v3's five actions give
+# gas 0.2; with full gas (`action_table="full_gas"`) the calibration's discrete driver scores 878.9 on
+# v1's tracks 0-9 against 754.8 (`racelab calibrate --discrete`).
+V1_ACTION_TAG = "v1fullgas"
+V1_ACTION_ABLATION = {"action_table": "full_gas"}
 CARRACING_ID = "racelab/CarRacingFrames-v0"
 GENERATED_TRACK = "generated"
 # Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
@@ -322,7 +328,9 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
     first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
     short has Table III whole. Last, TileRace-v1's DQN, SAC and PPO (tag "v1", seeds 0-2, budgets
-    `V1_BUDGETS` scaled as ``steps`` is), evaluated on 20 distinct held-out and training-range tracks."""
+    `V1_BUDGETS` scaled as ``steps`` is) and the DQN's action ablation (`V1_ACTION_TAG`, seeds 0 and 1,
+    after SAC's seeds 0 and 1, so that the longest runs start first), evaluated on 20 distinct held-out and
+    training-range tracks."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -345,7 +353,10 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                    options=CHAPTER04_OPTIONS[algorithm], eval_episodes=CHAPTER04_EVAL_EPISODES,
                    other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True)
     v1_runs = [v1(a, s) for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
-    return main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs
+    action_ablation = [dataclasses.replace(v1("dqn", s), tag=V1_ACTION_TAG,
+                                           env_kwargs=json.dumps({**DISCRETE_ENV, **V1_ACTION_ABLATION})) for s in (0, 1)]
+    return (main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs[:5]
+            + action_ablation + v1_runs[5:])
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,

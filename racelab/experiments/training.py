@@ -37,7 +37,7 @@ import racelab  # noqa: F401  (registers the ids)
 from racelab.atomic import remove_temporaries, write_json
 from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
-from racelab.envs.setups import check_count, check_deepracer_mode, check_flag, check_frame_stack
+from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR, repo_relative
 from racelab.experiments.provenance import git_commit, provenance
@@ -58,7 +58,8 @@ SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"
                    "discrete_actions": lambda value: check_flag("discrete_actions", value),
                    "mode": check_deepracer_mode,
                    "frame_skip": lambda value: check_count("frame_skip", value, 1),
-                   "max_negative_steps": lambda value: check_count("max_negative_steps", value, 0)}
+                   "max_negative_steps": lambda value: check_count("max_negative_steps", value, 0),
+                   "action_table": check_action_table}
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000

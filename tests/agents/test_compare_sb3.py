@@ -129,3 +129,24 @@ def test_dqn_compare_runs_on_discrete_tile_race():
     assert tuple(results["config"]["hidden"]) == (400, 256) and results["config"]["lr"] == 5e-4  # paper 003's defaults
     assert [r["impl"] for r in results["runs"]] == ["racelab", "sb3"]
     assert all(run["steps_per_s"] > 0 and np.isfinite(run["mean_return"]) for run in results["runs"])
+
+
+def test_ppo_and_sac_on_frames_map_to_sb3_with_paper_003s_encoder():
+    from racelab.agents.ppo import PPO, PPOConfig
+    from racelab.agents.sac import SAC, SACConfig
+    from racelab.experiments.compare_sb3 import PaperFeatures
+
+    count = lambda module: sum(p.numel() for p in module.parameters())  # noqa: E731
+    env = gym.make("racelab/TileRace-v1", discrete_actions=True, frame_skip=3)
+    model = sb3_model(ALGORITHMS["ppo"], PPOConfig(), env, seed=0)
+    assert isinstance(model.policy.features_extractor, PaperFeatures) and model.policy.share_features_extractor
+    assert count(model.policy) == count(PPO(env.observation_space, env.action_space, PPOConfig()).net)
+    env = gym.make("racelab/TileRace-v1", frame_skip=3)
+    config = SACConfig(batch_size=64, buffer_size=1000, update_every=4)
+    model = sb3_model(ALGORITHMS["sac"], config, env, seed=0)
+    ours = SAC(env.observation_space, env.action_space, config)
+    assert model.policy.share_features_extractor and model.policy.actor.features_extractor is model.policy.critic.features_extractor
+    # one encoder, the actor and two critics: SB3's shared extractor appears once in the policy
+    assert count(model.policy.actor) + count(model.policy.critic) - count(model.policy.actor.features_extractor) == (
+        count(ours.encoder) + count(ours.actor) + count(ours.q1) + count(ours.q2))
+    assert (model.batch_size, model.train_freq.frequency) == (64, 4)
