@@ -170,3 +170,13 @@ def test_the_action_table_gives_full_gas_or_refuses_an_unknown_name():
     np.testing.assert_allclose(full, ACTION_TABLES["full_gas"])
     with pytest.raises(ValueError, match="action_table='gas' is not allowed: choose one of 'carracing_v3', 'full_gas'"):
         gym.make(V1, discrete_actions=True, action_table="gas")
+
+
+def test_full_gas_lifts_the_discrete_driver_that_carracing_v3s_gas_holds_back():
+    """With CarRacing-v3's five actions (gas 0.2) the calibration's driver runs out of frames before the lap
+    ends; the same five with gas 1.0 finish sooner and score more (chapter 04's action ablation)."""
+    driver = calibration.TileDriver()
+    own = [calibration.drive_tilerace(seed, driver, True) for seed in (0, 1)]
+    full = [calibration.drive_tilerace(seed, driver, True, "full_gas") for seed in (0, 1)]
+    assert all(e["frames"] == 1000 for e in own) and all(e["frames"] < 1000 for e in full)
+    assert np.mean([e["score"] for e in full]) > np.mean([e["score"] for e in own]) + 50

@@ -12,7 +12,9 @@
 2. **The driver**: pure pursuit on the centerline with racelab's friction-limited speed profile
    (`TileDriver`), in metres on both envs (CarRacing's track, pose and speed scaled by
    `CARRACING_M_PER_UNIT`), with continuous actions, or with the five discrete ones
-   (`racelab.control.discrete_action`). Each env's own score, frames and tiles, per track seed.
+   (`racelab.control.discrete_action`). Each env's own score, frames and tiles, per track seed. With
+   the discrete actions, also TileRace-v1's with full gas (``action_table="full_gas"``, the same five
+   with gas 1.0): how much of the 900 bar the five actions leave to an expert.
 
 The calibration test (tests/test_carracing_calibration.py) asks that the continuous driver's mean
 scores be within 3 % of each other and both at least 900.
@@ -197,8 +199,11 @@ def _straight_track(length_m: float, width_m: float) -> Track:
     return Track(np.array(points), half, half, name="stadium")
 
 
-def drive_tilerace(seed: int, driver: TileDriver, discrete: bool) -> dict:
-    """One TileRace-v1 episode of `driver` on track seed `seed` (``reset(seed=seed)``)."""
+def drive_tilerace(seed: int, driver: TileDriver, discrete: bool, action_table: str = "carracing_v3") -> dict:
+    """One TileRace-v1 episode of `driver` on track seed `seed` (``reset(seed=seed)``); discrete: the
+    five actions of `action_table` (`racelab.envs.wrappers.ACTION_TABLES`)."""
+    from racelab.envs.wrappers import ACTION_TABLES
+
     env = gym.make(V1_ID, frame_stack=1)
     _, info = env.reset(seed=seed)
     race = env.unwrapped
@@ -210,10 +215,8 @@ def drive_tilerace(seed: int, driver: TileDriver, discrete: bool) -> dict:
         speed = info["speed"]
         target, steering = pursuit.action(x - back * math.cos(yaw), y - back * math.sin(yaw), yaw, speed)
         if discrete:
-            from racelab.envs.wrappers import CARRACING_V3_ACTIONS
-
-            action = np.array(CARRACING_V3_ACTIONS[discrete_action(target, steering, info["steering"], speed,
-                                                                   CARRACING.max_steer_rate / FPS)])
+            action = np.array(ACTION_TABLES[action_table][discrete_action(target, steering, info["steering"], speed,
+                                                                          CARRACING.max_steer_rate / FPS)])
         else:
             action = to_action(target, steering, speed, CARRACING.max_steer, driver.speed_gain)
         _, reward, terminated, truncated, info = env.step(action)
@@ -240,6 +243,10 @@ def calibration_report(seeds: range, discrete: bool = False, driver: TileDriver 
                     "tilerace": [drive_tilerace(s, driver, mode == "discrete") for s in seeds]}
         means = {env: float(np.mean([e["score"] for e in runs])) for env, runs in episodes.items()}
         report[mode] = {"episodes": episodes, "mean_score": means, "ratio": means["tilerace"] / means["carracing"]}
+    if discrete:
+        episodes = [drive_tilerace(s, driver, True, "full_gas") for s in seeds]
+        report["discrete_full_gas"] = {"episodes": {"tilerace": episodes},
+                                       "mean_score": {"tilerace": float(np.mean([e["score"] for e in episodes]))}}
     return report
 
 
@@ -260,4 +267,9 @@ def report_lines(report: dict) -> list[str]:
             lines.append(f"driver, {mode} actions, track seeds {report['seeds'][0]}-{report['seeds'][1] - 1}: mean score "
                          f"CarRacing-v3 {m['mean_score']['carracing']:.1f}, TileRace-v1 {m['mean_score']['tilerace']:.1f} "
                          f"(ratio {m['ratio']:.3f})")
+    if "discrete_full_gas" in report:
+        episodes = report["discrete_full_gas"]["episodes"]["tilerace"]
+        lines.append(f"driver, discrete actions with full gas (action_table 'full_gas'), TileRace-v1: mean score "
+                     f"{report['discrete_full_gas']['mean_score']['tilerace']:.1f}, "
+                     f"{sum(e['score'] >= 900 for e in episodes)} of {len(episodes)} tracks at 900 or more")
     return lines
