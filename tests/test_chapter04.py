@@ -54,6 +54,10 @@ def runs_dir(tmp_path, monkeypatch):
     # TileRace-v1's DQN, 4,000 decisions: its last 100 episodes by step 2,000 (v0's budget) average 250
     write_run(tmp_path, "dqn_v1_generated_s0", "dqn", 0, [0.0] * 150 + [500.0] * 50 + [800.0] * 200,
               heldout=[400.0, 600.0], env_id="racelab/TileRace-v1")
+    write_run(tmp_path, "dqn_v1fullgas_generated_s0", "dqn", 0, [900.0] * 120, heldout=[950.0, 850.0],
+              env_id="racelab/TileRace-v1", env_kwargs={"action_table": "full_gas"},
+              endings=[{"ended_by": "lap", "completed": True, "steps": 300, "progress": 1.0, "top_speed": 9.0},
+                       {"ended_by": "time limit", "completed": False, "steps": 334, "progress": 0.9, "top_speed": 8.0}])
     write_run(tmp_path, "dqn_carracingv3_generated_s0", "dqn", 0, [10.0] * 30, final=[100.0, 300.0],
               env_id="racelab/CarRacingFrames-v0", full=[50.0, 150.0, 250.0])
     return tmp_path
@@ -86,6 +90,10 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     v1_table, v0_table = text.split("## Table III analog on TileRace-v1")[1].split("## Table III analog on TileRace-v0")
     assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table and "| ppo | - | - |" in v1_table
     assert "| dqn | 2,000 | 700.0 ± 424.3 (3) | 250.0 ± 0.0 (1) | 800.0 ± 0.0 (1) (4,000) |" in text  # same decisions
+    actions = text.split("CarRacing-v3's actions against full gas (seeds 0)")[1].split("##")[0]
+    assert "| CarRacing-v3's (gas 0.2) | 500.0 ± 0.0 (1) | 500.0 | 0 |" in actions
+    assert "| full gas (gas 1.0) | 900.0 ± 0.0 (1) | 900.0 | 1 | 0.0 ± 0.0 (1) | 900.0 ± 0.0 (1) | 900.0 |" in actions
+    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table  # the ablation is not one of Table III's seeds
     along = text.split("## The training average along the budget")[1]
     assert along.index("| dqn_v1_generated_s0 |") < along.index("| dqn_generated_s0 |")  # v1 first
     dqn_row = next(line for line in v0_table.splitlines() if line.startswith("| dqn |"))

@@ -120,8 +120,8 @@ def report() -> str:
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + table3(all_runs, V1_TAG) + table3(all_runs)
-                     + _same_budget(all_runs) + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs)
-                     + _endings(all_runs)
+                     + same_budget(all_runs) + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs)
+                     + _action_ablation(all_runs) + _endings(all_runs)
                      + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
@@ -160,7 +160,7 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
     return lines + [""]
 
 
-def _same_budget(all_runs: list[dict]) -> list[str]:
+def same_budget(all_runs: list[dict]) -> list[str]:
     """The same agent on both envs after the same decisions, v0's budget: v0's final training average
     against v1's at that step (from v1's own logs), then v1's at its end. Whether v1's lead is the env's
     or its larger budget's."""
@@ -290,6 +290,34 @@ def _ablations(all_runs: list[dict]) -> list[str]:
                          f"{spread([greedy_score(r['heldout_early_stop']) for r in members])} | "
                          f"{spread([training_average(r) for r in members])} | "
                          f"{', '.join(str(len(r['log'])) for r in members)} |")
+    return lines + [""]
+
+
+def _action_ablation(all_runs: list[dict]) -> list[str]:
+    """TileRace-v1's DQN with CarRacing-v3's five actions against the same DQN with full gas, on the
+    seeds both have: per seed, then mean ± std."""
+    ablated = sorted((r for r in all_runs if r["tag"] == V1_ACTION_TAG), key=lambda r: r["record"]["seed"])
+    if not ablated:
+        return []
+    seeds = [r["record"]["seed"] for r in ablated]
+    own = sorted((r for r in all_runs if r["tag"] == V1_TAG and r["algorithm"] == "dqn" and r["record"]["seed"] in seeds),
+                 key=lambda r: r["record"]["seed"])
+    lines = [f"## TileRace-v1's DQN: CarRacing-v3's actions against full gas (seeds {', '.join(map(str, seeds))})", "",
+             "CarRacing-v3's five actions give gas 0.2; `action_table=\"full_gas\"` gives the same five with gas 1.0 "
+             "(TileRace-v0's). Per seed, then mean ± std over the seeds (number of seeds); laps: held-out episodes "
+             "that completed the lap.", "",
+             "| actions | greedy, held-out tracks | per seed | laps, held-out | greedy, training-range tracks | "
+             f"training average (last {TRAINING_WINDOW}) | per seed |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, members in (("CarRacing-v3's (gas 0.2)", own), ("full gas (gas 1.0)", ablated)):
+        if members:
+            greedy = [greedy_score(r["heldout"]) for r in members]
+            laps = [sum(bool(e.get("completed")) for e in r["heldout"]["episodes"]) if r["heldout"] else None
+                    for r in members]
+            lines.append(f"| {name} | {spread(greedy)} | {', '.join('-' if g is None else f'{g:.1f}' for g in greedy)} | "
+                         f"{', '.join('-' if n is None else str(n) for n in laps)} | "
+                         f"{spread([greedy_score(r['eval']) for r in members])} | "
+                         f"{spread([training_average(r) for r in members])} | "
+                         f"{', '.join(f'{training_average(r):.1f}' for r in members)} |")
     return lines + [""]
 
 
