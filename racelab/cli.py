@@ -175,9 +175,11 @@ def cmd_bench(args) -> int:
                 for run, v in r.items():
                     print(f"{name + ' ' + run:<34}{v['ms_per_update']:>8.2f} ms per batch-64 update, "
                           f"{v['ms_per_act']:.3f} ms per act (outputs within {v['max_output_difference']:.1e} of fp32)")
-            else:
+            elif "us_per_call_median" in r:
                 extra = f", median QP solve {r['solve_ms_median']:.2f} ms" if "solve_ms_median" in r else ""
                 print(f"{name:<28}{r['us_per_call_median']:>10.1f} us per call (median){extra}")
+            else:  # e.g. generated_reset: its figures as they are
+                print(f"{name:<28}" + ", ".join(f"{k} {v}" for k, v in r.items()))
     return 0
 
 

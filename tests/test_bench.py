@@ -44,3 +44,12 @@ def test_bench_prints_the_pixel_cases_in_one_line_each(capsys, monkeypatch):
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 3 and "decisions/s" in lines[0] and "loop overhead" in lines[0]
     assert "pixels_cnn channels_last_1thread" in lines[2] and "ms per batch-64 update" in lines[2]
+
+
+def test_bench_prints_every_kind_of_case_as_text(capsys):
+    from racelab import cli
+
+    assert cli.main(["bench", "generated_reset", "physics_only", "controller_ftg", "--steps", "500"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == ["generated_reset", "physics_only", "controller_ftg"]
+    assert "cpu_ms_per_reset_median" in lines[0] and "steps/s" in lines[1] and "us per call" in lines[2]
