@@ -54,6 +54,8 @@ def runs_dir(tmp_path, monkeypatch):
     # TileRace-v1's DQN, 4,000 decisions: its last 100 episodes by step 2,000 (v0's budget) average 250
     write_run(tmp_path, "dqn_v1_generated_s0", "dqn", 0, [0.0] * 150 + [500.0] * 50 + [800.0] * 200,
               heldout=[400.0, 600.0], env_id="racelab/TileRace-v1")
+    write_run(tmp_path, "ppo_v1_generated_s0", "ppo", 0, [10.0] * 50, heldout=[20.0], env_id="racelab/TileRace-v1")
+    write_run(tmp_path, "ppo_v1_generated_s0_800steps", "ppo", 0, [30.0] * 80, heldout=[40.0], env_id="racelab/TileRace-v1")
     write_run(tmp_path, "dqn_v1fullgas_generated_s0", "dqn", 0, [900.0] * 120, heldout=[950.0, 850.0],
               env_id="racelab/TileRace-v1", env_kwargs={"action_table": "full_gas"},
               endings=[{"ended_by": "lap", "completed": True, "steps": 300, "progress": 1.0, "top_speed": 9.0},
@@ -88,7 +90,10 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04._behind_text([0.1, -0.2, -0.01]) == "2" and chapter04._behind_text([float("nan")]) == "-"
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     v1_table, v0_table = text.split("## Table III analog on TileRace-v1")[1].split("## Table III analog on TileRace-v0")
-    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table and "| ppo | - | - |" in v1_table
+    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table and "| sac | - | - |" in v1_table
+    assert "| ppo | 500 | 20.0 ± 0.0 (1) |" in v1_table and "| ppo | 800 | 40.0 ± 0.0 (1) |" in v1_table  # a row per budget
+    assert "- ppo at 500 env steps: 0 of 1 seeds" in text and "- ppo at 800 env steps: 0 of 1 seeds" in text
+    assert "| ppo | 500 | 50.0 ± 0.0 (1) | 10.0 ± 0.0 (1) | 10.0 ± 0.0 (1) (500) |" in text  # v0's budget: the 500 run
     assert "| dqn | 2,000 | 700.0 ± 424.3 (3) | 250.0 ± 0.0 (1) | 800.0 ± 0.0 (1) (4,000) |" in text  # same decisions
     actions = text.split("CarRacing-v3's actions against full gas (seeds 0)")[1].split("##")[0]
     assert "| CarRacing-v3's (gas 0.2) | 500.0 ± 0.0 (1) | 500.0 | 0 |" in actions

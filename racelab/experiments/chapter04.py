@@ -150,14 +150,22 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
         paper = f"{score}, {episodes}, {stability}"
         if not members:
             lines.append(f"| {algorithm} |" + " - |" * (5 + len(REACH_SCORES)) + f" {paper} |")
-            continue
-        steps = ", ".join(sorted({str(r["steps"]) for r in members}))
-        lines.append(f"| {algorithm} | {steps} | {spread([greedy_score(r['heldout']) for r in members])} | "
-                     f"{spread([greedy_score(r['carracing']) for r in members])} | "
-                     f"{spread([greedy_score(r['eval']) for r in members])} | "
-                     f"{spread([training_average(r) for r in members])} | "
-                     + " | ".join(_reach_text(members, s) for s in REACH_SCORES) + f" | {paper} |")
+        for steps, budget in _by_budget(members):  # a row per budget
+            lines.append(_table3_row(algorithm, steps, budget, paper))
     return lines + [""]
+
+
+def _by_budget(members: list[dict]) -> list[tuple[int, list[dict]]]:
+    """Runs grouped by their env steps, smallest budget first."""
+    return [(steps, [r for r in members if r["steps"] == steps]) for steps in sorted({r["steps"] for r in members})]
+
+
+def _table3_row(algorithm: str, steps: int, members: list[dict], paper: str) -> str:
+    return (f"| {algorithm} | {steps} | {spread([greedy_score(r['heldout']) for r in members])} | "
+            f"{spread([greedy_score(r['carracing']) for r in members])} | "
+            f"{spread([greedy_score(r['eval']) for r in members])} | "
+            f"{spread([training_average(r) for r in members])} | "
+            + " | ".join(_reach_text(members, s) for s in REACH_SCORES) + f" | {paper} |")
 
 
 def same_budget(all_runs: list[dict]) -> list[str]:
@@ -169,6 +177,7 @@ def same_budget(all_runs: list[dict]) -> list[str]:
         v0 = [r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == ""]
         budget = max((r["steps"] for r in v0), default=None)
         v1 = [r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == V1_TAG and budget and r["steps"] >= budget]
+        v1 = [r for r in v1 if r["steps"] == min(r["steps"] for r in v1)]  # the budget nearest v0's
         if v0 and v1:
             ends = ", ".join(sorted({f"{r['steps']:,}" for r in v1}))
             rows.append(f"| {algorithm} | {budget:,} | {spread([training_average(r) for r in v0])} | "
@@ -208,11 +217,13 @@ def _solved(all_runs: list[dict], tag: str = "") -> list[str]:
              f"A score of {SOLVED} needs the whole lap (1000 points of tiles) within 1,000 frames (20 s, the "
              "time penalty then 100). Seeds whose greedy held-out mean reaches it, and their best:", ""]
     for algorithm in ALGORITHMS:
-        scores = [greedy_score(r["heldout"]) for r in all_runs if r["algorithm"] == algorithm and r["tag"] == tag]
-        scores = [s for s in scores if s is not None]
-        if scores:
-            lines.append(f"- {algorithm}: {sum(s >= SOLVED for s in scores)} of {len(scores)} seeds (best "
-                         f"{max(scores):.1f}, shortfall {max(0.0, SOLVED - max(scores)):.1f})")
+        budgets = _by_budget([r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == tag])
+        for steps, members in budgets:
+            scores = [s for s in (greedy_score(r["heldout"]) for r in members) if s is not None]
+            if scores:
+                at = f" at {steps:,} env steps" if len(budgets) > 1 else ""
+                lines.append(f"- {algorithm}{at}: {sum(s >= SOLVED for s in scores)} of {len(scores)} seeds (best "
+                             f"{max(scores):.1f}, shortfall {max(0.0, SOLVED - max(scores)):.1f})")
     return lines + [""]
 
 
@@ -394,14 +405,16 @@ def figures(out: str | Path) -> dict[str, Path]:
 
 
 def plot_table3(main: list[dict], path: Path | None = None, env_name: str = "TileRace-v1"):
-    """Table III as a figure: per agent, each seed's greedy held-out score (dots) and training average
-    (crosses), their means (bars), the paper's score (a dash) and the 900 bar, on the env ``env_name``
-    the runs ``main`` trained on. Returns the figure when ``path`` is None (the notebook shows it)."""
+    """Table III as a figure: per agent, at its largest budget, each seed's greedy held-out score (dots)
+    and training average (crosses), their means (bars), the paper's score (a dash) and the 900 bar, on
+    the env ``env_name`` the runs ``main`` trained on. Returns the figure when ``path`` is None (the notebook shows it)."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
+    budgets = {}
     for i, algorithm in enumerate(ALGORITHMS):
-        members = [r for r in main if r["algorithm"] == algorithm]
+        members = _by_budget([r for r in main if r["algorithm"] == algorithm])
+        budgets[algorithm], members = members[-1] if members else (None, [])  # its largest budget
         greedy = [s for s in (greedy_score(r["heldout"]) for r in members) if s is not None]
         training = [training_average(r) for r in members]
         if greedy:
@@ -415,9 +428,8 @@ def plot_table3(main: list[dict], path: Path | None = None, env_name: str = "Til
     ax.axhline(SOLVED, color="k", ls=":", lw=1, label=f"{SOLVED}: a lap within 20 s")
     ax.set_xticks(range(len(ALGORITHMS)), [a.upper() for a in ALGORITHMS])
     ax.set_ylabel("score (TileRace's tiles − 0.1 per frame)")
-    budgets = ", ".join(f"{a.upper()} {steps:,}" for a in ALGORITHMS
-                        for steps in sorted({r["steps"] for r in main if r["algorithm"] == a}))
-    ax.set_title(f"Table III analog on {env_name}: one point per seed\n(decisions per run: {budgets})", fontsize=9)
+    shown = ", ".join(f"{a.upper()} {steps:,}" for a, steps in budgets.items() if steps)
+    ax.set_title(f"Table III analog on {env_name}: one point per seed\n(decisions per run: {shown})", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     if path is None:
         return fig

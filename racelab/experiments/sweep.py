@@ -328,9 +328,9 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
     first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
     short has Table III whole. Last, TileRace-v1's DQN, SAC and PPO (tag "v1", seeds 0-2, budgets
-    `V1_BUDGETS` scaled as ``steps`` is) and the DQN's action ablation (`V1_ACTION_TAG`, seeds 0 and 1,
-    after SAC's seeds 0 and 1, so that the longest runs start first), evaluated on 20 distinct held-out and
-    training-range tracks."""
+    `V1_BUDGETS` scaled as ``steps`` is), the DQN's action ablation (`V1_ACTION_TAG`, seeds 0 and 1,
+    after SAC's seeds 0 and 1, so that the longest runs start first) and PPO at the DQN's budget too,
+    evaluated on 20 distinct held-out and training-range tracks."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -355,8 +355,10 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     v1_runs = [v1(a, s) for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
     action_ablation = [dataclasses.replace(v1("dqn", s), tag=V1_ACTION_TAG,
                                            env_kwargs=json.dumps({**DISCRETE_ENV, **V1_ACTION_ABLATION})) for s in (0, 1)]
+    # PPO again at the DQN's budget: its runs cost minutes (`racelab bench pixels_ppo`)
+    ppo_long = [dataclasses.replace(v1("ppo", s), steps=steps * V1_DQN_STEPS // CHAPTER04_STEPS) for s in (0, 1, 2)]
     return (main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs[:5]
-            + action_ablation + v1_runs[5:])
+            + action_ablation + v1_runs[5:] + ppo_long)
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,
