@@ -355,8 +355,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     v1_runs = [v1(a, s) for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
     action_ablation = [dataclasses.replace(v1("dqn", s), tag=V1_ACTION_TAG,
                                            env_kwargs=json.dumps({**DISCRETE_ENV, **V1_ACTION_ABLATION})) for s in (0, 1)]
-    # PPO again at the DQN's budget: its runs cost minutes (`racelab bench pixels_ppo`)
-    ppo_long = [dataclasses.replace(v1("ppo", s), steps=steps * V1_DQN_STEPS // CHAPTER04_STEPS) for s in (0, 1, 2)]
+    # PPO again at the DQN's budget, seeds 0 and 1: is its shortfall the budget's?
+    ppo_long = [dataclasses.replace(v1("ppo", s), steps=steps * V1_DQN_STEPS // CHAPTER04_STEPS) for s in (0, 1)]
     return (main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs[:5]
             + action_ablation + v1_runs[5:] + ppo_long)
 
