@@ -39,3 +39,24 @@ def test_observation_and_actions_are_tileraces_and_a_seed_replays_the_episode():
     assert np.array_equal(first[0], again[0]) and first[1] == again[1]
     assert not np.array_equal(first[0][-1], other[0][-1])  # another seed, another track
     assert np.array_equal(first[0][1][:-1], first[0][0][1:])  # a stack of the last 3 frames
+
+
+@pytest.mark.parametrize("frames", [31, 32, 33])  # the episode ends on a frame the skip would not draw, or on a drawn one
+def test_skipping_the_discarded_frames_drawing_leaves_the_episode_bit_for_bit(frames):
+    from racelab.envs.wrappers import FrameSkip
+
+    def episode(skip):
+        env = skip(gym.make(carracing.GYMNASIUM_ID, continuous=False, max_episode_steps=frames), 3)
+        obs, _ = env.reset(seed=11)
+        steps, ended = [(obs, 0.0, False, False)], False
+        while not ended:
+            obs, reward, terminated, truncated, _ = env.step(3 if len(steps) % 4 else 1)
+            steps.append((obs, reward, terminated, truncated))
+            ended = terminated or truncated
+        env.close()
+        return steps
+
+    drawn, undrawn = episode(FrameSkip), episode(carracing.UndrawnFrameSkip)
+    assert len(drawn) == len(undrawn) == 1 + -(-frames // 3) and drawn[-1][3]  # ended by the time limit
+    for (obs, *rest), (obs_undrawn, *rest_undrawn) in zip(drawn, undrawn):
+        assert np.array_equal(obs, obs_undrawn) and obs.any() and rest == rest_undrawn

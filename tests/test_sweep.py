@@ -51,8 +51,10 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     names = {r.name for r in runs}
     assert {f"{a}_generated_s{s}" for a in ("dqn", "ppo", "sac") for s in (0, 1, 2)} <= names
     assert {f"dqn_{t}_generated_s{s}" for t in ("stack1", "notarget", "noearlystop", "carracingv3") for s in (0, 1)} <= names
-    assert len(runs) == 30 and {r.steps for r in runs if r.tag not in ("carracingv3", "v1", "v1fullgas")} == {CHAPTER04_STEPS}
-    assert {r.steps for r in runs if r.tag == "carracingv3"} == {CHAPTER04_STEPS // 2}
+    assert len(runs) == 33 and {r.steps for r in runs if r.tag not in ("carracingv3", "v1", "v1fullgas")} == {CHAPTER04_STEPS}
+    assert sorted((r.steps, r.seed) for r in runs if r.tag == "carracingv3") == [
+        (CHAPTER04_STEPS // 2, 0), (CHAPTER04_STEPS // 2, 1), (2 * CHAPTER04_STEPS, 0), (2 * CHAPTER04_STEPS, 1),
+        (2 * CHAPTER04_STEPS, 2)]  # the first two runs, and three seeds at 4x their budget
     v1 = [r for r in runs if r.tag == "v1"]
     action = [r for r in runs if r.tag == "v1fullgas"]
     assert [r.name for r in action] == ["dqn_v1fullgas_generated_s0", "dqn_v1fullgas_generated_s1"]
@@ -68,11 +70,12 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     v0_twin = {r.algorithm: r for r in runs if r.tag == "" and r.seed == 0}
     assert all((r.env_kwargs, r.options) == (v0_twin[r.algorithm].env_kwargs, v0_twin[r.algorithm].options) for r in v1)
     assert all(not r.distinct_tracks for r in runs if not r.tag.startswith("v1"))  # v0's evaluations replay as recorded
-    assert {r.name for r in chapter04(1000)} == {f"{n}_1000steps" for n in names if "_v1" not in n} - {
+    assert {r.name for r in chapter04(1000)} == {f"{n}_1000steps" for n in names if "_v1" not in n and "steps" not in n} - {
         f"dqn_carracingv3_generated_s{s}_1000steps" for s in (0, 1)} | {
         f"dqn_carracingv3_generated_s{s}_500steps" for s in (0, 1)} | {f"dqn_v1_generated_s{s}_2666steps" for s in (0, 1, 2)} | {
         f"{a}_v1_generated_s{s}_{n}steps" for a, n in (("sac", 1500), ("ppo", 1000)) for s in (0, 1, 2)} | {
-        f"dqn_v1fullgas_generated_s{s}_2666steps" for s in (0, 1)} | {f"ppo_v1_generated_s{s}_2666steps" for s in (0, 1)}
+        f"dqn_v1fullgas_generated_s{s}_2666steps" for s in (0, 1)} | {f"ppo_v1_generated_s{s}_2666steps" for s in (0, 1)} | {
+        f"dqn_carracingv3_generated_s{s}_2000steps" for s in (0, 1, 2)}
     by_name = {r.name: r for r in runs}
     dqn, sac = train_command("chapter04", by_name["dqn_generated_s0"]), train_command("chapter04", by_name["sac_generated_s0"])
     assert dqn[dqn.index("--update-every") + 1] == "4" and sac[sac.index("--update-every") + 1] == "4"
@@ -94,7 +97,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     assert order.index("sac_generated_s2") < order.index("dqn_stack1_generated_s1") and order[:3] == [
         "dqn_generated_s0", "ppo_generated_s0", "sac_generated_s0"]
     assert cli.main(["sweep", "chapter04", "--dry-run"]) == 0
-    assert "chapter04: 30 runs" in capsys.readouterr().out
+    assert "chapter04: 33 runs" in capsys.readouterr().out
 
 
 @pytest.mark.timeout(300)

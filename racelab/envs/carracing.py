@@ -7,13 +7,15 @@ so ``reset(seed=k)`` is track k and the 50 evaluation seeds (10,000-10,049, `rac
 continues the generator). Its five discrete actions (``continuous=False``: nothing, left, right,
 gas, brake) are paper 003's. Box2D and pygame are pinned in requirements.txt.
 
-Wrappers, in order: `GrayscaleObservation` (96x96 uint8), `racelab.envs.wrappers.FrameSkip`
-(each action for n frames, rewards summed), `NegativeRewardStop` (paper 003's early termination,
-a truncation) and `FrameStackObservation` (the last k frames): the observation is TileRace-v0's.
+Wrappers, in order: `UndrawnFrameSkip` (each action for n frames, rewards summed, the frames the
+skip discards not drawn), `GrayscaleObservation` (96x96 uint8), `NegativeRewardStop` (paper 003's
+early termination, a truncation) and `FrameStackObservation` (the last k frames): the observation
+is TileRace-v0's.
 """
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 from gymnasium.wrappers import GrayscaleObservation
 
 from racelab.envs.setups import check_count, check_flag, stacked
@@ -35,6 +37,32 @@ def box2d_available() -> bool:
     return True
 
 
+class UndrawnFrameSkip(FrameSkip):
+    """`FrameSkip` on CarRacing-v3 that does not draw the frames it discards. CarRacing draws its
+    96x96 frame with pygame at every step, about 95 % of a step's CPU (`racelab bench carracing`),
+    and the drawing only reads the car and the track: skipping it for the first n - 1 frames of
+    each repeat leaves the physics, the rewards and the observations bit for bit as they were
+    (tests/test_carracing.py), at about a third of the cost. A frame the episode ends on is drawn
+    after its step, from the same state."""
+
+    def frame(self, action, shown: bool):
+        car = self.env.unwrapped
+        if shown:
+            return self.env.step(action)
+        car._render = _undrawn  # an instance attribute shadows the method for this one step
+        try:
+            obs, reward, terminated, truncated, info = self.env.step(action)
+        finally:
+            del car._render
+        if terminated or truncated:
+            obs = car.state = car._render("state_pixels")
+        return obs, reward, terminated, truncated, info
+
+
+def _undrawn(mode: str) -> np.ndarray:
+    return np.zeros((96, 96, 3), dtype=np.uint8)  # a blank of CarRacing's 96x96 RGB state
+
+
 def make_carracing(track: str = TRACK, frame_stack: int = 3, frame_skip: int = 3, max_negative_steps: int = 0,
                    discrete_actions: bool = True, render_mode: str | None = None):
     """``racelab/CarRacingFrames-v0``: CarRacing-v3 (discrete actions, 1,000 frames, a new track every
@@ -53,9 +81,11 @@ def make_carracing(track: str = TRACK, frame_stack: int = 3, frame_skip: int = 3
     check_count("max_negative_steps", max_negative_steps, 0)
     if not box2d_available():
         raise ValueError(f"{ENV_ID} needs Gymnasium's CarRacing-v3, which needs Box2D and pygame: {INSTALL}")
-    env = GrayscaleObservation(gym.make(GYMNASIUM_ID, continuous=False, render_mode=render_mode))
+    env = gym.make(GYMNASIUM_ID, continuous=False, render_mode=render_mode)
     if frame_skip > 1:
-        env = FrameSkip(env, int(frame_skip))
+        # a window or a video shows every frame: only an env without one skips drawing
+        env = (FrameSkip if render_mode else UndrawnFrameSkip)(env, int(frame_skip))
+    env = GrayscaleObservation(env)
     if max_negative_steps:
         env = NegativeRewardStop(env, int(max_negative_steps))
     return stacked(env, frame_stack, "CarRacingFrames")

@@ -52,12 +52,17 @@ class FrameSkip(gym.Wrapper):
 
     def step(self, action):
         total = 0.0
-        for _ in range(self.skip):
-            obs, reward, terminated, truncated, info = self.env.step(action)
+        for i in range(self.skip):
+            obs, reward, terminated, truncated, info = self.frame(action, shown=i == self.skip - 1)
             total += float(reward)
             if terminated or truncated:
                 break
         return obs, total, terminated, truncated, info
+
+    def frame(self, action, shown: bool):
+        """One step of the wrapped env; ``shown`` is False for a frame whose observation the skip
+        discards unless the episode ends on it (an env that can skip drawing it overrides this)."""
+        return self.env.step(action)
 
 
 class NegativeRewardStop(gym.Wrapper):

@@ -269,10 +269,13 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
 # episode (as CarRacing draws one), greedy evaluation on held-out track seeds.
 # The budget (README, "DQN from pixels"): env steps (decisions of 3 frames) per run, 600,000 frames. On one core
 # about 1.2 CPU-hours for DQN and 2.2 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
-# `--update-every 4`, resets of the generated tracks included); Table III's 9 runs about 12. CarRacing-v3 costs
-# about 3x TileRace's CPU per frame (Box2D and pygame), so its DQN gets half the env steps: about 2.5 CPU-hours.
+# `--update-every 4`, resets of the generated tracks included); Table III's 9 runs about 12. CarRacing-v3 cost
+# about 3x TileRace's CPU per frame (Box2D and pygame), so its first DQN runs got half the env steps. Since
+# `UndrawnFrameSkip` draws only the frames the agent sees, a CarRacing decision costs ~4 ms instead of ~12, and
+# its DQN gets 4x that budget (paper 003's is 1.6 M timesteps): three seeds, run at once, in about 80 minutes.
 CHAPTER04_STEPS = 200_000
 CARRACING_STEPS = CHAPTER04_STEPS // 2
+CARRACING_LONG_STEPS = 4 * CARRACING_STEPS
 TILES_ID = "racelab/TileRace-v0"
 # TileRace-v1 (CarRacing-v3's rules, `racelab calibrate`): paper 003's DQN budget, 1.6 M timesteps read
 # as frames (its ~4,000 episodes of at most 1,000 frames cannot hold 1.6 M decisions of 3 frames), so
@@ -330,7 +333,8 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
     short has Table III whole. Last, TileRace-v1's DQN, SAC and PPO (tag "v1", seeds 0-2, budgets
     `V1_BUDGETS` scaled as ``steps`` is), the DQN's action ablation (`V1_ACTION_TAG`, seeds 0 and 1,
     after SAC's seeds 0 and 1, so that the longest runs start first) and PPO at the DQN's budget too,
-    evaluated on 20 distinct held-out and training-range tracks."""
+    evaluated on 20 distinct held-out and training-range tracks; and the CarRacing-v3 DQN again at 4x
+    its first budget (`CARRACING_LONG_STEPS`), seeds 0-2."""
     def tiles(algorithm, seed, tag="", change=None, options=()):
         env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
         early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
@@ -357,8 +361,10 @@ def chapter04(steps: int = CHAPTER04_STEPS) -> list[Run]:
                                            env_kwargs=json.dumps({**DISCRETE_ENV, **V1_ACTION_ABLATION})) for s in (0, 1)]
     # PPO again at the DQN's budget, seeds 0 and 1: is its shortfall the budget's?
     ppo_long = [dataclasses.replace(v1("ppo", s), steps=steps * V1_DQN_STEPS // CHAPTER04_STEPS) for s in (0, 1)]
+    carracing_long = [dataclasses.replace(carracing[0], seed=s, steps=steps * CARRACING_LONG_STEPS // CHAPTER04_STEPS)
+                      for s in (0, 1, 2)]
     return (main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs[:5]
-            + action_ablation + v1_runs[5:] + ppo_long)
+            + action_ablation + v1_runs[5:] + ppo_long + carracing_long)
 
 
 EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chapter05, "chapter04": chapter04,
