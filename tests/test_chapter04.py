@@ -79,7 +79,8 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04.episodes_to_reach(runs["dqn_generated_s2"], 500) is None
     assert chapter04.episodes_to_reach(runs["ppo_generated_s0"], 100) is None  # fewer than 100 episodes
     text = chapter04.report()
-    mean, std = np.mean([900.0, 700.0, 300.0]), np.std([900.0, 700.0, 300.0])
+    # over seeds: the IQM and its 95 % bootstrap interval (of 3 seeds: their mean, and the range here)
+    assert chapter04.spread([900.0, 700.0, 300.0]) == "633.3 [300.0, 900.0] (3)" and chapter04.spread([None]) == "-"
     # How the held-out episodes end, for the runs whose evaluation recorded it.
     assert "| dqn_generated_s2 | stuck off the road 2, off the road 1 | 90 | 10.0 | 1 | 13.0 |" in text  # one behind its start
     assert "| dqn_generated_s0 | evaluated before episodes recorded how they end |" in text
@@ -90,26 +91,28 @@ def test_scores_are_each_seeds_mean_then_over_seeds_and_the_paper_is_beside_them
     assert chapter04._behind_text([0.1, -0.2, -0.01]) == "2" and chapter04._behind_text([float("nan")]) == "-"
     assert "| dqn_generated_s0 | 0.0 | 0.0 | 500.0 | 1000.0 |" in text  # at 25, 50, 75 and 100 % of 2,000 steps
     v1_table, v0_table = text.split("## Table III analog on TileRace-v1")[1].split("## Table III analog on TileRace-v0")
-    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table and "| sac | - | - |" in v1_table
-    assert "| ppo | 500 | 20.0 ± 0.0 (1) |" in v1_table and "| ppo | 800 | 40.0 ± 0.0 (1) |" in v1_table  # a row per budget
+    assert "| dqn | 4000 | 500.0 (1) |" in v1_table and "| sac | - | - |" in v1_table
+    assert "| ppo | 500 | 20.0 (1) |" in v1_table and "| ppo | 800 | 40.0 (1) |" in v1_table  # a row per budget
     assert "- ppo at 500 env steps: 0 of 1 seeds" in text and "- ppo at 800 env steps: 0 of 1 seeds" in text
-    assert "| ppo | 500 | 50.0 ± 0.0 (1) | 10.0 ± 0.0 (1) | 10.0 ± 0.0 (1) (500) |" in text  # v0's budget: the 500 run
-    assert "| dqn | 2,000 | 700.0 ± 424.3 (3) | 250.0 ± 0.0 (1) | 800.0 ± 0.0 (1) (4,000) |" in text  # same decisions
-    actions = text.split("CarRacing-v3's actions against full gas (seeds 0)")[1].split("##")[0]
-    assert "| CarRacing-v3's (gas 0.2) | 500.0 ± 0.0 (1) | 500.0 | 0 |" in actions
-    assert "| full gas (gas 1.0) | 900.0 ± 0.0 (1) | 900.0 | 1 | 0.0 ± 0.0 (1) | 900.0 ± 0.0 (1) | 900.0 |" in actions
-    assert "| dqn | 4000 | 500.0 ± 0.0 (1) |" in v1_table  # the ablation is not one of Table III's seeds
+    assert "| ppo | 500 | 50.0 (1) | 10.0 (1) | 10.0 (1) (500) |" in text  # v0's budget: the 500 run
+    assert f"| dqn | 2,000 | {chapter04.spread([1000.0, 1000.0, 100.0])} | 250.0 (1) | 800.0 (1) (4,000) |" in text  # same decisions
+    actions = text.split("## TileRace-v1's DQN: CarRacing-v3's actions against full gas (seeds 0)")[1].split("##")[0]
+    assert "| CarRacing-v3's (gas 0.2) | 500.0 (1) | 500.0 | 0 |" in actions
+    assert "| full gas (gas 1.0) | 900.0 (1) | 900.0 | 1 | 0.0 (1) | 900.0 (1) | 900.0 |" in actions
+    assert "| dqn | 4000 | 500.0 (1) |" in v1_table  # the ablation is not one of Table III's seeds
+    supported = text.split("## What the held-out scores support")[1].split("##")[0]
+    assert "full gas (seeds 0): full gas above gas 0.2 on one seed, an observation only" in supported
     along = text.split("## The training average along the budget")[1]
     assert along.index("| dqn_v1_generated_s0 |") < along.index("| dqn_generated_s0 |")  # v1 first
     dqn_row = next(line for line in v0_table.splitlines() if line.startswith("| dqn |"))
     header = text.splitlines().index(next(line for line in text.splitlines() if line.startswith("| agent |")))
     assert text.splitlines()[header].count("|") == text.splitlines()[header + 1].count("|") == dqn_row.count("|")
-    assert f"{mean:.1f} ± {std:.1f} (3)" in dqn_row and "905, 4000, Stable" in dqn_row
-    assert "| 110, 100, 100 | 150, 120, never |" in dqn_row and "905.0 ± 0.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
+    assert "633.3 [300.0, 900.0] (3)" in dqn_row and "905, 4000, Stable" in dqn_row
+    assert "| 110, 100, 100 | 150, 120, never |" in dqn_row and "905.0 (1)" in dqn_row  # reach; carracing: one seed evaluated
     assert "| sac | - |" in text and "850, 7000, Moderate" in text  # no sac run yet, the paper's row still there
     assert "- dqn: 1 of 3 seeds (best 900.0, shortfall 0.0)" in text
-    assert "| stack1 | frame_stack=1 | 50.0 ± 0.0 (1) | 50.0 ± 0.0 (1) |" in text  # trained with the early stop
-    assert "| noearlystop | max_negative_steps=0 | -40.0 ± 0.0 (1) | 20.0 ± 0.0 (1) |" in text
+    assert "| stack1 | frame_stack=1 | 50.0 (1) | 50.0 (1) |" in text  # trained with the early stop
+    assert "| noearlystop | max_negative_steps=0 | -40.0 (1) | 20.0 (1) |" in text
     assert "| racelab DQN seed 0 (greedy, early stop) | CarRacing-v3 | 200.0 ± 100.0 |" in text
     assert f"| racelab DQN seed 0 (greedy, whole episodes) | CarRacing-v3 | 150.0 ± {np.std([50, 150, 250]):.1f} |" in text
     assert "| 3 episodes |" in text

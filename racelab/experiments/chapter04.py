@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from racelab.experiments import stats
 from racelab.experiments.reporting import budget_lines, plot_groups, read_csv, read_json, save_figure
-from racelab.experiments.sweep import (CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_ACTION_TAG,
+from racelab.experiments.sweep import (CARRACING_EVAL_EPISODES, CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_ACTION_TAG,
                                       V1_TAG, recorded_runs, unrecorded_runs)
 
 EXPERIMENT = "chapter04"
@@ -46,6 +47,8 @@ FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curve
            "table3_v0": "chapter04_table3_v0.png", "curves_v0": "chapter04_learning_curves_v0.png",
            "ablations": "chapter04_ablations.png"}
 ENV_NAMES = {V1_TAG: "TileRace-v1", "": "TileRace-v0"}
+SEED_SPREAD = ("the IQM over the seeds [its 95 % stratified-bootstrap interval] (number of seeds), "
+               "`racelab.experiments.stats`")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -98,11 +101,14 @@ def episodes_to_reach(run: dict, score: float, window: int = TRAINING_WINDOW) ->
 
 
 def spread(values: list[float]) -> str:
-    """'mean ± std (n)' over seeds, '-' for none."""
+    """'IQM [95 % CI] (n)' over seeds (`racelab.experiments.stats`), '-' for none."""
     values = [v for v in values if v is not None and v == v]
     if not values:
         return "-"
-    return f"{np.mean(values):.1f} ± {np.std(values):.1f} ({len(values)})"
+    found = stats.estimate(values)
+    if found.runs < 2:
+        return f"{found.value:.1f} (1)"
+    return f"{found.value:.1f} [{found.low:.1f}, {found.high:.1f}] ({found.runs})"
 
 
 def _reach_text(members: list[dict], score: float) -> str:
@@ -121,7 +127,7 @@ def report() -> str:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + table3(all_runs, V1_TAG) + table3(all_runs)
                      + same_budget(all_runs) + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs)
-                     + _action_ablation(all_runs) + _endings(all_runs)
+                     + claims(all_runs) + _action_ablation(all_runs) + _endings(all_runs)
                      + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
@@ -137,8 +143,8 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
               if r["heldout"] and r["heldout"].get("track_seeds")]
     lines = [TABLE3_TITLES[tag], "",
              (f"Held-out tracks: {min(tracks)}-{max(tracks)} distinct per run. " if tracks else "") +
-             "Greedy scores: each seed's mean over its evaluation episodes, then mean ± std over the seeds "
-             "(number of seeds). Training average: the mean of each seed's last "
+             "Greedy scores: each seed's mean over its evaluation episodes, then "
+             f"{SEED_SPREAD}. Training average: the mean of each seed's last "
              f"{TRAINING_WINDOW} training episodes (ε-greedy or sampled), as paper 003 reports. Episodes to reach: "
              f"training episodes until the {TRAINING_WINDOW}-episode mean first reached the score, per seed.", "",
              "| agent | env steps per run | greedy, held-out tracks | greedy, carracing | greedy, training-range tracks "
@@ -153,6 +159,38 @@ def table3(all_runs: list[dict], tag: str = "") -> list[str]:
         for steps, budget in _by_budget(members):  # a row per budget
             lines.append(_table3_row(algorithm, steps, budget, paper))
     return lines + [""]
+
+
+def claims(all_runs: list[dict]) -> list[str]:
+    """What the held-out scores let one say, by `racelab.experiments.stats`' rule: Table III's agents on
+    TileRace-v1 pair by pair at their largest budgets (a headline: 5 seeds needed), and the action
+    ablation against its DQN (3 seeds needed), each as a sentence with its intervals."""
+    def held_out(tag, algorithm):
+        members = [r for r in all_runs if r["algorithm"] == algorithm and r["tag"] == tag and r["heldout"]]
+        largest = max((r["steps"] for r in members), default=None)
+        seeds = {r["record"]["seed"]: greedy_score(r["heldout"]) for r in members if r["steps"] == largest}
+        return seeds, largest
+
+    table = {a: held_out(V1_TAG, a) for a in ALGORITHMS}
+    lines = []
+    for x, y in (("sac", "dqn"), ("dqn", "ppo"), ("sac", "ppo")):
+        (scores_x, steps_x), (scores_y, steps_y) = table[x], table[y]
+        if len(scores_x) and len(scores_y):
+            found = stats.compare(x.upper(), list(scores_x.values()), y.upper(), list(scores_y.values()))
+            lines.append(f"- TileRace-v1, {x} at {steps_x:,} against {y} at {steps_y:,} decisions: {found.text()}.")
+    full_gas, _ = held_out(V1_ACTION_TAG, "dqn")
+    own = {s: v for s, v in table["dqn"][0].items() if s in full_gas}
+    if full_gas and own:
+        found = stats.compare("gas 0.2", list(own.values()), "full gas", list(full_gas.values()),
+                              min_seeds=stats.MIN_SEEDS_ABLATION)
+        lines.append(f"- TileRace-v1's DQN, CarRacing-v3's actions against full gas (seeds "
+                     f"{', '.join(map(str, sorted(full_gas)))}): {found.text()}.")
+    if not lines:
+        return []
+    return ["## What the held-out scores support", "",
+            f"A difference is claimed only where the two {stats.TEST_NAME} do not overlap, on at least "
+            f"{stats.MIN_SEEDS_HEADLINE} seeds for Table III and {stats.MIN_SEEDS_ABLATION} for an ablation.", "",
+            *lines, ""]
 
 
 def _by_budget(members: list[dict]) -> list[tuple[int, list[dict]]]:
@@ -187,8 +225,8 @@ def same_budget(all_runs: list[dict]) -> list[str]:
         return []
     return ["## The same decisions on both envs", "",
             f"Training averages (last {TRAINING_WINDOW} episodes) after v0's budget of decisions: TileRace-v0's at "
-            "its end, TileRace-v1's read from its log at that step; then TileRace-v1's at its own end. Mean ± std "
-            "over the seeds (number of seeds).", "",
+            "its end, TileRace-v1's read from its log at that step; then TileRace-v1's at its own end: "
+            f"{SEED_SPREAD}.", "",
             "| agent | decisions | TileRace-v0 | TileRace-v1 at the same decisions | TileRace-v1 at its end (decisions) |",
             "| --- | --- | --- | --- | --- |", *rows, ""]
 
@@ -306,7 +344,7 @@ def _ablations(all_runs: list[dict]) -> list[str]:
 
 def _action_ablation(all_runs: list[dict]) -> list[str]:
     """TileRace-v1's DQN with CarRacing-v3's five actions against the same DQN with full gas, on the
-    seeds both have: per seed, then mean ± std."""
+    seeds both have: per seed, then over the seeds (`spread`)."""
     ablated = sorted((r for r in all_runs if r["tag"] == V1_ACTION_TAG), key=lambda r: r["record"]["seed"])
     if not ablated:
         return []
@@ -315,7 +353,7 @@ def _action_ablation(all_runs: list[dict]) -> list[str]:
                  key=lambda r: r["record"]["seed"])
     lines = [f"## TileRace-v1's DQN: CarRacing-v3's actions against full gas (seeds {', '.join(map(str, seeds))})", "",
              "CarRacing-v3's five actions give gas 0.2; `action_table=\"full_gas\"` gives the same five with gas 1.0 "
-             "(TileRace-v0's). Per seed, then mean ± std over the seeds (number of seeds); laps: held-out episodes "
+             f"(TileRace-v0's). Per seed, then {SEED_SPREAD}; laps: held-out episodes "
              "that completed the lap.", "",
              "| actions | greedy, held-out tracks | per seed | laps, held-out | greedy, training-range tracks | "
              f"training average (last {TRAINING_WINDOW}) | per seed |", "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -377,9 +415,16 @@ def _carracing(all_runs: list[dict]) -> list[str]:
                          f"steps, {len(r['log'])} episodes | {len(evaluation['returns'])} episodes |")
         lines.append(f"| racelab DQN seed {r['record']['seed']} (last {TRAINING_WINDOW} training episodes) | "
                      f"CarRacing-v3 | {training_average(r):.1f} | {r['steps']} env steps | - |")
+    for steps, budget in _by_budget(members):  # over the seeds, a row per budget
+        for how, key in (("early stop", "eval"), ("whole episodes", "full")):
+            lines.append(f"| racelab DQN, {len(budget)} seeds (greedy, {how}) | CarRacing-v3 | "
+                         f"{spread([greedy_score(r[key]) for r in budget])} | {steps} env steps | "
+                         f"{CARRACING_EVAL_EPISODES} episodes a seed |")
+        lines.append(f"| racelab DQN, {len(budget)} seeds (last {TRAINING_WINDOW} training episodes) | CarRacing-v3 | "
+                     f"{spread([training_average(r) for r in budget])} | {steps} env steps | - |")
     lines += [f"| {who} | {env} | {score} | {budget} | {evaluation} |" for who, env, score, budget, evaluation in
               PUBLIC_CARRACING]
-    return lines + [""]
+    return lines + ["", f"A seed's score: the mean ± std of its episodes; over seeds: {SEED_SPREAD}.", ""]
 
 
 # ----------------------------------------------------------------------------------------------
