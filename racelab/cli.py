@@ -243,6 +243,25 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_trace(args) -> int:
+    from racelab.experiments import determinism
+
+    if args.write:
+        made = determinism.write()
+        print(f"wrote {len(made['traces'])} traces to {determinism.TRACES_FILE} ({made['machine']})")
+        return 0
+    before = determinism.recorded()
+    today = determinism.traces(seeds=before.get("seeds"), steps=before.get("steps"))
+    differ = determinism.changed(today, before["traces"])
+    for key in sorted(today):
+        print(f"{key}: {today[key]}" + (f" (recorded {before['traces'].get(key, 'none')})" if key in differ else ""))
+    if differ:
+        print(f"{len(differ)} of {len(today)} traces differ from {determinism.TRACES_FILE.name} (made on "
+              f"{before.get('machine', 'an unrecorded machine')}; this is {determinism.machine()}): a change that alters "
+              "these episodes needs a new env version or its shipped results re-made; then `racelab trace --write`")
+    return 1 if differ else 0
+
+
 def cmd_demos(args) -> int:
     import time
 
@@ -518,6 +537,11 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=output_file, metavar="FILE", help="also write the report as JSON")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("trace", help="digest every env id's seeded episodes and compare them with "
+                       "data/results/determinism_traces.json (exit 1 where they differ)")
+    p.add_argument("--write", action="store_true", help="write today's traces to the file instead")
+    p.set_defaults(func=cmd_trace)
 
     p = sub.add_parser("demos", help="record paper 000's MPC demonstrations on SparseRace-v0")
     p.add_argument("--track", required=True)

@@ -13,6 +13,7 @@ import racelab
 from racelab.envs.env import (ARGUMENTS, MAX_PHYSICS_DT_S, RaceEnv, max_physics_dt, top_speed,
                               validate_env_kwargs)
 from racelab.envs.sensors import SENSORS, Sensor, register
+from racelab.experiments.determinism import digest, episode_bytes
 from racelab.sim.vehicle import DEEPRACER, F1TENTH, G
 from racelab.sim.track import load_track, track_names
 
@@ -55,24 +56,10 @@ def test_rgb_array_render(env_id):
     env.close()
 
 
-def _episode_digest(env_id, seed, steps=300, **kwargs):
-    env = gym.make(env_id, **kwargs)
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    chunks = [np.asarray(gym.spaces.flatten(env.observation_space, obs)).tobytes()]
-    for _ in range(steps):
-        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        chunks += [np.asarray(gym.spaces.flatten(env.observation_space, obs)).tobytes(),
-                   np.float64(reward).tobytes(), np.asarray(info["pose"]).tobytes()]
-        if terminated or truncated:
-            obs, _ = env.reset()
-    return b"".join(chunks)
-
-
 @pytest.mark.parametrize("env_id", ["racelab/F1Tenth-v0", "racelab/SparseRace-v0"])
 def test_same_seed_same_episode_bit_for_bit(env_id):
-    assert _episode_digest(env_id, 3) == _episode_digest(env_id, 3)
-    assert _episode_digest(env_id, 3) != _episode_digest(env_id, 4)
+    assert episode_bytes(env_id, 3) == episode_bytes(env_id, 3)
+    assert episode_bytes(env_id, 3) != episode_bytes(env_id, 4)
 
 
 def test_same_seed_same_episode_after_other_episodes_in_the_same_env():
@@ -97,17 +84,10 @@ def test_same_seed_same_episode_after_other_episodes_in_the_same_env():
 
 
 def test_same_seed_same_episode_in_a_new_process():
-    import inspect
-
-    # The child gets the digest function's own source: it imports only the installed racelab.
-    code = ("import hashlib\nimport gymnasium as gym\nimport numpy as np\nimport racelab\n"
-            + inspect.getsource(_episode_digest)
-            + "print(hashlib.sha256(_episode_digest('racelab/SparseRace-v0', 5)).hexdigest())\n")
+    code = "from racelab.experiments.determinism import digest\nprint(digest('racelab/SparseRace-v0', 5))\n"
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
             for _ in range(2)]
-    import hashlib
-    here = hashlib.sha256(_episode_digest("racelab/SparseRace-v0", 5)).hexdigest()
-    assert runs[0].stdout.strip() == runs[1].stdout.strip() == here
+    assert runs[0].stdout.strip() == runs[1].stdout.strip() == digest("racelab/SparseRace-v0", 5)
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0.0], [0.0, np.inf], [-np.inf, 1.0]])
