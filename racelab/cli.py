@@ -243,12 +243,31 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    from racelab.experiments import replay
+
+    stale = 0
+    for path in args.files:
+        if args.write:
+            found = replay.remake(path)
+        else:
+            found = replay.differences(replay.read_evaluation(path), replay.replay(path, args.episodes))
+        stale += bool(found)
+        verdict = ("re-made: " if args.write else "differs: ") + "; ".join(found[:3]) + (
+            f" (and {len(found) - 3} more)" if len(found) > 3 else "") if found else "replays"
+        print(f"{path}: {verdict}")
+    if stale and not args.write:
+        print(f"{stale} of {len(args.files)} evaluations differ from today's code (`racelab replay --write` re-makes them)")
+    return 1 if stale and not args.write else 0
+
+
 def cmd_trace(args) -> int:
     from racelab.experiments import determinism
+    from racelab.paths import repo_relative
 
     if args.write:
         made = determinism.write()
-        print(f"wrote {len(made['traces'])} traces to {determinism.TRACES_FILE} ({made['machine']})")
+        print(f"wrote {len(made['traces'])} traces to {repo_relative(determinism.TRACES_FILE)} ({made['machine']})")
         return 0
     before = determinism.recorded()
     today = determinism.traces(seeds=before.get("seeds"), steps=before.get("steps"))
@@ -537,6 +556,13 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=output_file, metavar="FILE", help="also write the report as JSON")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("replay", help="replay recorded evaluations (eval*.json) on today's code, episode by episode "
+                       "(exit 1 where one differs)")
+    p.add_argument("files", nargs="+", metavar="EVAL.json")
+    p.add_argument("--episodes", type=positive_int, help="replay only each file's first N episodes")
+    p.add_argument("--write", action="store_true", help="re-make each file that differs, from today's code")
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("trace", help="digest every env id's seeded episodes and compare them with "
                        "data/results/determinism_traces.json (exit 1 where they differ)")

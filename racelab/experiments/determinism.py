@@ -14,13 +14,13 @@ from __future__ import annotations
 import hashlib
 import json
 import numbers
-import platform
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import racelab
+from racelab.experiments.provenance import machine
 from racelab.paths import DATA_DIR
 
 TRACES_FILE = DATA_DIR / "results" / "determinism_traces.json"
@@ -72,23 +72,6 @@ def traces(ids=None, seeds=None, steps: int | None = None) -> dict[str, str]:
     """{"id/seedN": digest} for each id and seed (default: every id, `SEEDS`, `STEPS`)."""
     return {f"{env_id}/seed{seed}": digest(env_id, seed, steps or STEPS)
             for env_id in (ids or traced_ids()) for seed in (seeds or SEEDS)}
-
-
-def machine() -> str:
-    """The CPU and the SIMD NumPy dispatches to: NumPy's vector kernels of sin, exp and the like can
-    differ in the last bit between AVX2 and AVX-512, so traces compare within one kind of CPU."""
-    model = next((line.split(":", 1)[1].strip() for line in _cpuinfo() if line.startswith("model name")),
-                 platform.processor() or platform.machine())
-    from numpy._core._multiarray_umath import __cpu_features__
-    simd = "AVX512_SKX" if __cpu_features__.get("AVX512_SKX") else "AVX2" if __cpu_features__.get("AVX2") else "baseline"
-    return f"{model} ({platform.machine()}, NumPy {np.__version__} with {simd})"
-
-
-def _cpuinfo() -> list[str]:
-    try:
-        return Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return []
 
 
 def recorded(path: Path | None = None) -> dict:

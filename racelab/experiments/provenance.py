@@ -38,8 +38,23 @@ def command_line(call: str | None = None) -> str:
     return call
 
 
+def machine() -> str:
+    """The CPU and the SIMD NumPy dispatches to: NumPy's vector kernels (sin, exp and the like) can
+    differ in the last bit between AVX2 and AVX-512, so bit-for-bit replays hold within one kind of CPU."""
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        cpuinfo = []
+    model = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")),
+                 platform.processor() or "cpu")
+    import numpy as np
+    from numpy._core._multiarray_umath import __cpu_features__
+    simd = "AVX512_SKX" if __cpu_features__.get("AVX512_SKX") else "AVX2" if __cpu_features__.get("AVX2") else "baseline"
+    return f"{platform.machine()}, {model}, NumPy {np.__version__} with {simd}"
+
+
 def provenance(wall_s: float, call: str | None = None, **extra) -> dict:
     return {"command": command_line(call), "commit": git_commit(),
             "finished": datetime.datetime.now().isoformat(timespec="seconds"), "wall_s": round(wall_s, 1),
-            "python": platform.python_version(), "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
+            "python": platform.python_version(), "machine": machine(),
             **extra}

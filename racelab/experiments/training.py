@@ -428,7 +428,7 @@ def slim_checkpoint(src, dst, half: bool = False) -> Path:
 
 def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 10_000,
                         track: str | None = None, env_kwargs: dict | None = None, sampled: bool = False,
-                        distinct_tracks: bool = False) -> dict:
+                        distinct_tracks: bool = False, only_first: int | None = None) -> dict:
     """Deterministic-policy episodes from the checkpoint's own env (on ``track`` when given, with the
     user's ``env_kwargs`` over the recorded ones); the same JSON shape as `drive`. On generated tracks
     (``track="generated"``) the result also lists each episode's ``track_seeds``. ``sampled``: the
@@ -436,7 +436,9 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     TD3 act the same either way), torch's generator seeded with each episode's reset seed so that an
     evaluation replays. ``distinct_tracks`` (generated tracks only): the episodes' track seeds are
     drawn without replacement from the env's ``track_seeds`` (`distinct_track_seeds`), each pinned
-    with ``reset(options={"track_seed": k})``, instead of each reset drawing its own."""
+    with ``reset(options={"track_seed": k})``, instead of each reset drawing its own. ``only_first``: play
+    only the first n of the ``episodes`` (a replay of part of an evaluation, whose distinct tracks are
+    drawn for its whole count)."""
     import torch
 
     from racelab.experiments.drive import summarise
@@ -463,7 +465,7 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
         pinned = [{"track_seed": k} for k in distinct_track_seeds(env.unwrapped.generator["track_seeds"], episodes,
                                                                    seed)]
     runs = []
-    for k in range(episodes):
+    for k in range(episodes if only_first is None else min(only_first, episodes)):
         if hasattr(agent, "reset"):  # an agent with a memory (Dreamer's latent state) starts each episode afresh
             agent.reset()
         if sampled:
