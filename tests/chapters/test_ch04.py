@@ -12,7 +12,7 @@ def _tensor(rng, shape, scale=1.0, mean=0.0):
     return torch.as_tensor(rng.normal(mean, scale, shape), dtype=torch.float32)
 
 
-def test_4_1_td_target(solution, rng):
+def test_4_2_td_target(solution, rng):
     answer = solution("td_target")
     r = torch.tensor([1.0, -0.5, 2.0])
     q = torch.tensor([[1.0, 5.0, -2.0], [3.0, 4.0, -1.0], [0.0, 0.0, 7.0]])
@@ -35,7 +35,7 @@ def test_4_1_td_target(solution, rng):
     check_cases(answer, cases, rtol=1e-5, atol=1e-5, time_limit=20.0)
 
 
-def test_4_2_epsilon_at(solution, rng):
+def test_4_3_epsilon_at(solution, rng):
     answer = solution("epsilon_at")
     cases = [(0, 1.0, 0.05, 0.995), (1, 1.0, 0.05, 0.995), (100, 1.0, 0.05, 0.995)]
     # Boundaries: n at and around where the floor takes over (ln 0.05 / ln 0.995 = 597.6); far past it;
@@ -54,7 +54,7 @@ def _frames(rng, t, h, w):
     return rng.integers(0, 256, (t, h, w), dtype=np.uint8)
 
 
-def test_4_3_stack_frames(solution, rng):
+def test_4_1_stack_frames(solution, rng):
     answer = solution("stack_frames")
     ramp = np.arange(5, dtype=np.uint8).reshape(5, 1, 1) * np.ones((1, 2, 3), np.uint8)  # frame t is all t
     cases = [(ramp, 3), (ramp, 2), (_frames(rng, 6, 4, 4), 3)]

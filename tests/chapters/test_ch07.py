@@ -15,7 +15,7 @@ def _tensor(rng, shape, scale=1.0, mean=0.0):
     return torch.as_tensor(rng.normal(mean, scale, shape), dtype=torch.float32)
 
 
-def test_7_1_lambda_returns(solution, rng):
+def test_7_3_lambda_returns(solution, rng):
     answer = solution("lambda_returns")
     reward, next_value = torch.tensor([1.0, 2.0, 3.0]), torch.tensor([10.0, 20.0, 30.0])
     discount = torch.tensor([0.9, 0.9, 0.5])
@@ -79,7 +79,7 @@ def _rssm(rng, embed, act, deter, stoch, classes, hidden):
     return RSSM(embed, act, deter, stoch, classes, hidden)
 
 
-def test_7_3_rssm_step(solution, rng):
+def test_7_1_rssm_step(solution, rng):
     answer = solution("rssm_step")
     cases = []
     # Boundaries: the zero state and zero action of an episode's first step; one sample; categorical
