@@ -301,3 +301,31 @@ def test_an_invalid_notebook_is_one_line_on_stderr(tmp_path, capsys):
     assert code == 2 and out == "" and err.count("\n") == 1 and "not a Jupyter notebook" in err, (out, err)
     code, out, err = _grade_output(capsys, 1, "--notebook", broken, "--reference")
     assert code == 2 and err.count("\n") == 1 and "not both" in err
+
+
+@pytest.mark.timeout(300)
+def test_an_answer_that_changes_its_input_in_place_fails_naming_the_argument(tmp_path):
+    path = _notebook_with(tmp_path, [
+        "import torch\ndef td_target(reward, terminated, next_q_target, gamma):  # right value, reward changed\n"
+        "    reward += gamma * (1 - terminated) * next_q_target.max(-1).values\n    return reward",
+        "def smoothed_target_action(target_action, noise, noise_clip):  # right value, noise clamped in place\n"
+        "    return (target_action + noise.clamp_(-noise_clip, noise_clip)).clamp(-1.0, 1.0)",
+    ])
+    rows = {r["name"]: r for r in grade(4, str(path))}
+    message = rows["td_target"]["message"]
+    assert rows["td_target"]["status"] == "FAILED" and "changed its input in place" in message, message
+    assert "it changed `reward`" in message and "x = x + y" in message, message
+    rows = {r["name"]: r for r in grade(6, str(path))}
+    message = rows["smoothed_target_action"]["message"]
+    assert rows["smoothed_target_action"]["status"] == "FAILED" and "it changed `noise`" in message, message
+
+
+@pytest.mark.timeout(120)
+def test_an_error_inside_torch_keeps_the_students_own_line(tmp_path):
+    path = _notebook_with(tmp_path, [
+        "import torch\ndef helper(x):\n    return torch.nn.functional.linear(x, torch.zeros(3, 7))  # wrong shape\n",
+        "def td_target(reward, terminated, next_q_target, gamma):\n    return helper(next_q_target)",
+    ])
+    message = {r["name"]: r for r in grade(4, str(path))}["td_target"]["message"]
+    assert "student.ipynb, cell 2" in message and "return helper(next_q_target)" in message, message
+    assert "student.ipynb, cell 1" in message and "RuntimeError" in message, message

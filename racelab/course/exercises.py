@@ -95,14 +95,43 @@ class NotebookCells:
     errors: dict  # exercise name -> message (with the student's line)
 
 
+DEFINITIONS = (ast.Import, ast.ImportFrom, ast.FunctionDef, ast.ClassDef)
+
+
+def _is_constant(node: ast.stmt) -> bool:
+    """``NAME = literal`` (or annotated): a constant a helper or an exercise may use."""
+    if not isinstance(node, (ast.Assign, ast.AnnAssign)) or node.value is None:
+        return False
+    try:
+        ast.literal_eval(node.value)
+    except ValueError:
+        return False
+    return True
+
+
 def _cell_kind(tree: ast.Module, names: set[str]) -> set[str] | None:
-    """The exercise names a cell defines, an empty set for an import-only cell, None for any other cell."""
+    """The exercise names a cell defines, an empty set for a cell of only imports, functions, classes and
+    constants (the helpers an exercise may use), None for any other cell."""
     defined = {node.name for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))}
     if defined & names:
         return defined & names
-    if tree.body and all(isinstance(node, (ast.Import, ast.ImportFrom)) for node in tree.body):
+    if tree.body and all(isinstance(node, DEFINITIONS) or _is_constant(node) for node in tree.body):
         return set()
     return None
+
+
+def _bound(node: ast.stmt) -> set[str]:
+    """The names a definition binds."""
+    if isinstance(node, (ast.Import, ast.ImportFrom)):
+        return {(alias.asname or alias.name).split(".")[0] for alias in node.names}
+    if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+        return {node.name}
+    targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+    return {n.id for target in targets for n in ast.walk(target) if isinstance(n, ast.Name)}
+
+
+def _mentioned(tree: ast.AST) -> set[str]:
+    return {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
 
 
 def _read_cells(notebook: Path) -> list:
@@ -118,12 +147,14 @@ def _read_cells(notebook: Path) -> list:
 
 
 def notebook_cells(notebook: str | Path, chapter: int) -> NotebookCells:
-    """The cells `AnswerProcess` runs: those that define an exercise's function, and the imports they use.
+    """The cells `AnswerProcess` runs: those that define an exercise's function, and the imports, helper
+    functions, classes and constants they use.
 
-    Reads the *saved* .ipynb as JSON (never runs it). Of an import-only cell, only the
-    statements that bind a name the exercise cells mention are kept (the others become blank
-    lines, so line numbers stay the notebook's): grading does not wait for a plotting or
-    training import. A cell that does not parse is recorded against the exercises it was
+    Reads the *saved* .ipynb as JSON (never runs it). Of a cell of only imports, functions, classes
+    and ``NAME = literal`` constants, only the statements that bind a name the exercise cells use,
+    directly or through a kept helper, are kept (the others become blank lines, so line numbers stay
+    the notebook's): grading does not wait for a plotting or training import, and a helper may live
+    in a cell of its own. A cell that does not parse is recorded against the exercises it was
     meant to define, with the student's line.
     """
     notebook = Path(notebook)
@@ -143,16 +174,30 @@ def notebook_cells(notebook: str | Path, chapter: int) -> NotebookCells:
         kind = _cell_kind(tree, names)
         if kind is not None:
             parsed.append((Cell(index, filename, source, frozenset(kind)), tree))
-    used = {node.id for cell, tree in parsed if cell.defines for node in ast.walk(tree) if isinstance(node, ast.Name)}
-    cells = [cell if cell.defines else _only_used_imports(cell, tree, used) for cell, tree in parsed]
+    used = set().union(*(_mentioned(tree) for cell, tree in parsed if cell.defines))
+    kept = _used_definitions([tree for cell, tree in parsed if not cell.defines], used)
+    cells = [cell if cell.defines else _only(cell, tree, kept) for cell, tree in parsed]
     return NotebookCells(notebook, [cell for cell in cells if cell.source.strip()], errors)
 
 
-def _only_used_imports(cell: Cell, tree: ast.Module, used: set[str]) -> Cell:
+def _used_definitions(trees: list, used: set[str]) -> set[int]:
+    """The ids of the definitions the exercise cells use, directly or through a kept helper."""
+    kept, grown = set(), True
+    while grown:
+        grown = False
+        for node in (node for tree in trees for node in tree.body):
+            if id(node) not in kept and _bound(node) & (used | {"*"}):
+                kept.add(id(node))
+                used |= _mentioned(node)
+                grown = True
+    return kept
+
+
+def _only(cell: Cell, tree: ast.Module, kept: set[int]) -> Cell:
+    """The cell with only its ``kept`` definitions (the others become blank lines, so line numbers stay the notebook's)."""
     lines = cell.source.splitlines(True)
     for node in tree.body:
-        bound = {(alias.asname or alias.name).split(".")[0] for alias in node.names}
-        if not bound & (used | {"*"}):
+        if id(node) not in kept:
             for line in range(node.lineno - 1, node.end_lineno):
                 lines[line] = "\n"
     return Cell(cell.index, cell.filename, "".join(lines), cell.defines)

@@ -188,9 +188,20 @@ def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, n
     shrunk_args, detail = _shrink(answer, cases[index], kind, detail, reference, rtol, atol, normalise)
     where = f"case {index + 1} of {len(cases)}" + (", shrunk to a smaller input that fails the same way"
                                                    if shrunk_args is not cases[index] else "")
-    what = "raised an error" if kind == "raised" else "is wrong"
+    if kind == "changed":
+        what, detail = "changed its input in place", _changed_text(answer.exercise, detail)
+    else:
+        what = "raised an error" if kind == "raised" else "is wrong"
     pytest.fail(f"{answer.label} {what} on {where}:\n{_call(answer.exercise, shrunk_args, known)}\n"
                 f"{textwrap.indent(detail.rstrip(), '    ')}", pytrace=False)
+
+
+def _changed_text(exercise: Exercise, indices) -> str:
+    names = list(inspect.signature(exercise.reference_function()).parameters)
+    changed = ", ".join(f"`{names[k]}`" if k < len(names) else f"argument {k + 1}" for k in indices)
+    return (f"it changed {changed}: the caller's values are not the function's to change. Compute into a new "
+            "value (`x = x + y` rather than `x += y`; `clamp` rather than `clamp_`; `np.clip(a, lo, hi)` "
+            "rather than `out=a`).")
 
 
 def _expected(reference, args, normalise):

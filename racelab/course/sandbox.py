@@ -20,6 +20,7 @@ import io
 import linecache
 import os
 import pickle
+import re
 import subprocess
 import sys
 import time
@@ -263,21 +264,54 @@ def _load_functions(chapter: int, cells, send) -> dict:
     return functions
 
 
+STUDENT_CELL = re.compile(r"\.ipynb, cell \d+$")
+
+
 def _students_traceback(exc: BaseException, frames: int) -> str:
-    """The last `frames` frames of the traceback, without the grader's own frame that called the student's code."""
-    return "".join(traceback.format_exception(type(exc), exc, exc.__traceback__.tb_next, limit=-frames))
+    """The traceback without the grader's own frame that called the student's code: every frame of the
+    student's cells ("NAME.ipynb, cell N", `racelab.course.exercises.Cell`), and the last `frames` frames
+    (torch's or numpy's, where the error was raised), the frames skipped between them marked."""
+    summary = traceback.extract_tb(exc.__traceback__.tb_next)
+    last = len(summary) - frames
+    kept = [k for k, frame in enumerate(summary) if k >= last or STUDENT_CELL.search(frame.filename)]
+    lines = ["Traceback (most recent call last):\n"]
+    for before, k in zip([-1, *kept], kept):
+        if k > before + 1:
+            lines.append(f"  ... ({k - before - 1} frame{'s' if k - before - 1 > 1 else ''} of library code)\n")
+        lines += traceback.format_list([summary[k]])
+    return "".join(lines + traceback.format_exception_only(type(exc), exc))
+
+
+def _snapshot(value):
+    """What an argument holds, to tell whether a call changed it: arrays and tensors by their bytes, a
+    torch module by its state, other objects by their attributes."""
+    if isinstance(value, (tuple, list)):
+        return type(value).__name__, [_snapshot(v) for v in value]
+    if isinstance(value, dict):
+        return "dict", {k: _snapshot(v) for k, v in value.items()}
+    if hasattr(value, "state_dict") and callable(value.state_dict):
+        return type(value).__name__, _snapshot(dict(value.state_dict()))
+    encoded = encode(value)
+    if encoded[0] == "other" and hasattr(value, "__dict__"):
+        return type(value).__name__, _snapshot(vars(value))
+    return encoded
 
 
 def _run_cases(function, cases, send) -> None:
     send(("started",))
     for args in cases:
+        given = copy.deepcopy(args)  # a copy per call: an answer that edits its input spoils nothing
         try:
-            value = function(*copy.deepcopy(args))  # a copy per call: an answer that edits its input spoils nothing
+            value = function(*given)
         except NotImplementedError as exc:
             send(("unfinished", str(exc)))
             return
         except BaseException as exc:  # noqa: BLE001 - the student's error becomes the failure message
             send(("raised", _students_traceback(exc, 3)))
+            return
+        changed = [k for k, (before, after) in enumerate(zip(args, given)) if _snapshot(before) != _snapshot(after)]
+        if changed:
+            send(("changed", changed))
             return
         send(("returned", encode(value)))
 
