@@ -329,3 +329,16 @@ def test_an_error_inside_torch_keeps_the_students_own_line(tmp_path):
     message = {r["name"]: r for r in grade(4, str(path))}["td_target"]["message"]
     assert "student.ipynb, cell 2" in message and "return helper(next_q_target)" in message, message
     assert "student.ipynb, cell 1" in message and "RuntimeError" in message, message
+
+
+@pytest.mark.timeout(300)
+def test_a_loss_with_the_right_value_and_wrong_gradients_fails_naming_the_input(tmp_path):
+    path = _notebook_with(tmp_path, [
+        "import torch\ndef kl_loss(latent, post, prior, balance, free_nats):  # the balance weights swapped\n"
+        "    prior_term = latent.kl(post.detach(), prior).clamp(min=free_nats).mean()\n"
+        "    post_term = latent.kl(post, prior.detach()).clamp(min=free_nats).mean()\n"
+        "    with torch.no_grad():\n        kl = latent.kl(post, prior).mean()\n"
+        "    return (1 - balance) * prior_term + balance * post_term, kl",
+    ])
+    row = {r["name"]: r for r in grade(7, str(path))}["kl_loss"]
+    assert row["status"] == "FAILED" and "the gradient with respect to `post`" in row["message"], row["message"]

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from racelab.course.exercises import Exercise
-from racelab.course.sandbox import AnswerProcess, Other, Stopped, plain
+from racelab.course.sandbox import AnswerProcess, Other, Stopped, plain, with_gradients
 
 UNFINISHED = "UNFINISHED"
 TIME_LIMIT_S = 10.0  # for all the cases of one exercise
@@ -52,15 +52,19 @@ class Answer:
 # ----------------------------------------------------------------------------------------------
 # Comparing and showing values
 # ----------------------------------------------------------------------------------------------
-def difference(returned, expected, rtol: float, atol: float) -> str | None:
-    """None when `returned` matches `expected`; otherwise one line: the first index that differs, both values there."""
+def difference(returned, expected, rtol: float, atol: float, labels=None) -> str | None:
+    """None when `returned` matches `expected`; otherwise one line: the first index that differs, both values there.
+    ``labels`` name a tuple's items (a label, or a list of labels for a nested tuple)."""
     if isinstance(expected, (tuple, list)):
         if not isinstance(returned, (tuple, list, np.ndarray)) or len(returned) != len(expected):
             return f"returned {describe(returned)}, expected {len(expected)} values: {describe(expected)}"
         for k, (r, e) in enumerate(zip(returned, expected)):
-            found = difference(r, e, rtol, atol)
+            label = labels[k] if labels else None
+            found = difference(r, e, rtol, atol, label if isinstance(label, list) else None)
             if found:
-                return f"value {k} of the {len(expected)} returned: {found}"
+                if isinstance(label, str):
+                    return f"{label}: {found}"
+                return found if isinstance(label, list) else f"value {k} of the {len(expected)} returned: {found}"
         return None
     try:
         got = np.asarray(returned, dtype=np.float64)
@@ -167,17 +171,25 @@ def _equal(a, b) -> bool:
 # Checking an answer on the cases of one exercise
 # ----------------------------------------------------------------------------------------------
 def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, normalise=None,
-                known: dict | None = None, time_limit: float = TIME_LIMIT_S) -> None:
+                known: dict | None = None, time_limit: float = TIME_LIMIT_S, gradients: tuple[str, ...] = ()) -> None:
     """Run the answer on every args tuple in `cases` and fail (pytest) on the first that disagrees with the reference.
 
     `normalise(args, result)`, if given, is applied to both results before comparing (e.g. s modulo
     the lap length); `known` names constants so a failing input prints as `F1TENTH`, not its fields.
+    `gradients` names the tensor arguments whose gradients (of the first output's sum) must match the
+    reference's too (`racelab.course.sandbox.with_gradients`): a loss is graded on what it trains.
     """
     cases = list(cases)
+    names = list(inspect.signature(answer.exercise.reference_function()).parameters)
+    wrt = tuple(names.index(n) for n in gradients)
     reference = answer.exercise.reference_function()
+    labels = None
+    if wrt:  # (value, gradients): a failure names which
+        reference = with_gradients(reference, wrt)
+        labels = ["the value", [f"the gradient with respect to `{names[k]}`" for k in wrt]]
     expected = [_expected(reference, args, normalise) for args in cases]
-    outcomes, stopped = answer.process.run(answer.exercise.name, cases, time_limit)
-    failure = _first_failure(cases, expected, outcomes, rtol, atol, normalise)
+    outcomes, stopped = answer.process.run(answer.exercise.name, cases, time_limit, wrt)
+    failure = _first_failure(cases, expected, outcomes, rtol, atol, normalise, labels)
     if failure is None and stopped is None:
         return
     if failure is None:
@@ -185,7 +197,7 @@ def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, n
     index, kind, detail = failure
     if kind == "unfinished":
         pytest.skip(f"{UNFINISHED}: {answer.label} still raises NotImplementedError")
-    shrunk_args, detail = _shrink(answer, cases[index], kind, detail, reference, rtol, atol, normalise)
+    shrunk_args, detail = _shrink(answer, cases[index], kind, detail, reference, rtol, atol, normalise, wrt, labels)
     where = f"case {index + 1} of {len(cases)}" + (", shrunk to a smaller input that fails the same way"
                                                    if shrunk_args is not cases[index] else "")
     if kind == "changed":
@@ -209,7 +221,7 @@ def _expected(reference, args, normalise):
     return normalise(args, value) if normalise else value
 
 
-def _first_failure(cases, expected, outcomes, rtol, atol, normalise):
+def _first_failure(cases, expected, outcomes, rtol, atol, normalise, labels=None):
     """(index, kind, detail) of the first outcome that is not a correct return, or None."""
     for index, (kind, value) in enumerate(outcomes):
         if kind != "returned":
@@ -219,13 +231,13 @@ def _first_failure(cases, expected, outcomes, rtol, atol, normalise):
                 value = normalise(cases[index], value)
             except Exception:  # noqa: BLE001 - a value of the wrong kind cannot be normalised
                 return index, "returned", f"returned {describe(value)}, expected {describe(expected[index])}"
-        found = difference(value, expected[index], rtol, atol)
+        found = difference(value, expected[index], rtol, atol, labels)
         if found:
             return index, "returned", found
     return None
 
 
-def _shrink(answer, args, kind, detail, reference, rtol, atol, normalise):
+def _shrink(answer, args, kind, detail, reference, rtol, atol, normalise, wrt=(), labels=None):
     """A smaller input that fails the same way: halve the longest array arguments while the answer still fails."""
     for _ in range(MAX_SHRINKS):
         for smaller in _halves(args):
@@ -233,10 +245,10 @@ def _shrink(answer, args, kind, detail, reference, rtol, atol, normalise):
                 expected = _expected(reference, smaller, normalise)
             except Exception:  # noqa: BLE001 - too small for the reference: not a valid case
                 continue
-            outcomes, stopped = answer.process.run(answer.exercise.name, [smaller], TIME_LIMIT_S)
+            outcomes, stopped = answer.process.run(answer.exercise.name, [smaller], TIME_LIMIT_S, wrt)
             if stopped is not None:
                 return args, detail
-            failure = _first_failure([smaller], [expected], outcomes, rtol, atol, normalise)
+            failure = _first_failure([smaller], [expected], outcomes, rtol, atol, normalise, labels)
             if failure is not None and failure[1] == kind:
                 args, detail = smaller, failure[2]
                 break

@@ -154,7 +154,8 @@ class AnswerProcess:
     """The answers of one chapter: a notebook's functions (`cells`), or racelab's references (`cells=None`).
 
     `problem(name)` is why exercise `name` cannot be graded (a cell that does not run, no such
-    function), or None; `run(name, cases, time_limit)` returns the child's outcomes, one per case
+    function), or None; `run(name, cases, time_limit, gradients)` returns the child's outcomes (with
+    `gradients`, argument indices: each value and its gradients, `with_gradients`), one per case
     until the first that is not ("returned", value), and a `Stopped` if the child ended or ran out
     of time. A child that died is started again for the next run.
     """
@@ -182,9 +183,9 @@ class AnswerProcess:
         self._ensure()
         return self.problems.get(name)
 
-    def run(self, name: str, cases: list, time_limit: float):
+    def run(self, name: str, cases: list, time_limit: float, gradients: tuple[int, ...] = ()):
         child = self._ensure()
-        if not child.send(("run", name, cases)) or not isinstance(child.receive(LOAD_LIMIT_S), tuple):
+        if not child.send(("run", name, cases, gradients)) or not isinstance(child.receive(LOAD_LIMIT_S), tuple):
             self._child = None
             return [], Stopped("exited", code=child.close())
         outcomes, deadline = [], time.monotonic() + time_limit
@@ -297,6 +298,26 @@ def _snapshot(value):
     return encoded
 
 
+def with_gradients(function, names: tuple[int, ...]):
+    """``function`` graded with its gradients: (its value, then for each argument index in ``names`` the
+    gradient of its first output's sum with respect to that argument; zeros where the output does not
+    depend on it). What a loss teaches is often in its gradients (a stop-gradient, a balance of two
+    terms), which the value alone does not show."""
+    def graded(*args):
+        import torch
+        leaves = [a.detach().clone().requires_grad_(True) if k in names else a for k, a in enumerate(args)]
+        value = function(*leaves)
+        first = value[0] if isinstance(value, (tuple, list)) else value
+        inputs = [leaves[k] for k in names]
+        if torch.is_tensor(first) and first.requires_grad:
+            found = torch.autograd.grad(first.sum(), inputs, allow_unused=True)
+        else:
+            found = [None] * len(inputs)
+        gradients = tuple(torch.zeros_like(x) if g is None else g for x, g in zip(inputs, found))
+        return value, gradients
+    return graded
+
+
 def _run_cases(function, cases, send) -> None:
     send(("started",))
     for args in cases:
@@ -330,10 +351,10 @@ def main() -> None:
     functions = _load_functions(chapter, cells, send)
     while True:
         try:
-            _, name, cases = pickle.loads(from_parent.recv_bytes())
+            _, name, cases, gradients = pickle.loads(from_parent.recv_bytes())
         except EOFError:
             return
-        _run_cases(functions[name], cases, send)
+        _run_cases(with_gradients(functions[name], gradients) if gradients else functions[name], cases, send)
 
 
 if __name__ == "__main__":

@@ -54,12 +54,15 @@ def test_5_2_clipped_surrogate_loss(solution, rng):
     cases += [(torch.tensor([1.5, 0.5]), torch.tensor([1.0, -1.0]), 0.0), (torch.tensor([1.2, 0.8]), plus, 0.2),
               (torch.tensor([3.0, 0.1]), torch.zeros(2), 0.2), (torch.tensor([2.0]), torch.tensor([-3.0]), 0.1),
               (torch.tensor([0.5, 1.5, 0.5, 1.5]), torch.tensor([1.0, 1.0, -1.0, -1.0]), 0.3)]
+    edges = len(cases)
     for _ in range(60):
         n = int(rng.integers(1, 257))
         ratio = torch.as_tensor(np.exp(rng.normal(0.0, rng.choice([0.05, 0.3, 1.0]), n)), dtype=torch.float32)
         advantages = torch.as_tensor(rng.normal(0.0, rng.choice([0.1, 1.0, 10.0]), n), dtype=torch.float32)
         cases.append((ratio, advantages, float(rng.choice([0.0, 0.1, 0.2, 0.3, rng.uniform(0.0, 1.0)]))))
     check_cases(answer, cases, rtol=1e-5, atol=1e-6, time_limit=20.0)
+    # what the clip trains, on the random cases (at a ratio exactly on 1 ± ε, min and where differ in gradient)
+    check_cases(answer, cases[edges:], rtol=1e-5, atol=1e-6, time_limit=20.0, gradients=("ratio",))
 
 
 def test_5_3_stage_converged(solution, rng):

@@ -58,6 +58,7 @@ def test_7_2_kl_loss(solution, rng):
     cases += [(gaussian, apart, same, 0.5, 4.5), (gaussian, apart, same, 1.0, 1.0), (gaussian, apart, same, 0.0, 1.0),
               (gaussian, torch.cat([apart, same]), torch.cat([same, same]), 0.8, 3.0),
               (categorical, torch.tensor([[2.0, 0.0, -1.0, 0.5, 0.5, 0.5]]), torch.zeros(1, 6), 0.8, 0.1)]
+    edges = len(cases)
     for _ in range(40):
         if rng.random() < 0.6:
             stoch = int(rng.integers(1, 31))
@@ -72,6 +73,10 @@ def test_7_2_kl_loss(solution, rng):
         cases.append((latent, post, prior, float(rng.choice([0.5, 0.8, rng.uniform(0.0, 1.0)])),
                       float(rng.choice([0.0, 1.0, 3.0, rng.uniform(0.0, 10.0)]))))
     check_cases(answer, cases, rtol=1e-5, atol=1e-5, time_limit=20.0)
+    # The balance and the stop-gradients show only in the gradients (swapped weights give the same value).
+    # On the random cases only: at a hand-made KL exactly at the free nats, max and clamp differ in their
+    # gradient, and neither is wrong.
+    check_cases(answer, cases[edges:], rtol=1e-5, atol=1e-5, time_limit=20.0, gradients=("post", "prior"))
 
 
 def _rssm(rng, embed, act, deter, stoch, classes, hidden):
