@@ -342,3 +342,18 @@ def test_a_loss_with_the_right_value_and_wrong_gradients_fails_naming_the_input(
     ])
     row = {r["name"]: r for r in grade(7, str(path))}["kl_loss"]
     assert row["status"] == "FAILED" and "the gradient with respect to `post`" in row["message"], row["message"]
+
+
+def test_failing_inputs_print_as_calls_that_rebuild_them():
+    import torch
+
+    from racelab.agents.rssm import Latent
+    from racelab.course.grading import show
+    from racelab.course.notebook import rssm_with_seed
+
+    assert show(Latent(2, 3)) == "Latent(stoch=2, classes=3)"  # not an object address
+    rssm = rssm_with_seed(7, 4, 2, 8, 3, 0, 16)
+    rssm.rebuild = "racelab.course.notebook.rssm_with_seed(7, 4, 2, 8, 3, 0, 16)"
+    assert show(rssm) == rssm.rebuild
+    again = eval(rssm.rebuild, {"racelab": __import__("racelab.course.notebook")})
+    assert all(torch.equal(a, b) for a, b in zip(rssm.state_dict().values(), again.state_dict().values()))

@@ -133,7 +133,25 @@ def show(value, known: dict | None = None) -> str:
         return f"{type(value).__name__}({fields})"
     if isinstance(value, (float, np.floating)):
         return _float_text(float(value))
-    return repr(value)
+    if isinstance(getattr(value, "rebuild", None), str):  # a module the case gave its own rebuilding call
+        return value.rebuild
+    return _constructor_call(value) or repr(value)
+
+
+def _constructor_call(value) -> str | None:
+    """``Type(a=..., b=...)`` for an object whose constructor's arguments are all attributes of it (a
+    `Latent`, say), instead of its default repr's memory address; None for any other object."""
+    init = getattr(type(value), "__init__", None)
+    if init is object.__init__ or not hasattr(value, "__dict__"):
+        return None
+    try:
+        parameters = [p for p in inspect.signature(init).parameters.values() if p.name != "self"]
+    except (TypeError, ValueError):
+        return None
+    if not parameters or any(p.kind not in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) or p.name not in vars(value)
+                             for p in parameters):
+        return None
+    return f"{type(value).__name__}({', '.join(f'{p.name}={show(vars(value)[p.name])}' for p in parameters)})"
 
 
 def _float_text(value: float) -> str:

@@ -29,3 +29,14 @@ def use_exercise(student_function, number: str):
             state["function"] = reference
             return reference(*args, **kwargs)
     return call
+
+
+def rssm_with_seed(seed: int, embed_dim: int, act_dim: int, deter: int, stoch: int, classes: int, hidden: int):
+    """The RSSM a grading case used: its weights drawn after ``torch.manual_seed(seed)`` (a failing case
+    prints this call, so the same module can be rebuilt in the notebook)."""
+    import torch
+
+    from racelab.agents.rssm import RSSM
+
+    torch.manual_seed(seed)
+    return RSSM(embed_dim, act_dim, deter, stoch, classes, hidden)

@@ -80,8 +80,11 @@ def test_7_2_kl_loss(solution, rng):
 
 
 def _rssm(rng, embed, act, deter, stoch, classes, hidden):
-    torch.manual_seed(int(rng.integers(0, 2**31)))
-    return RSSM(embed, act, deter, stoch, classes, hidden)
+    seed = int(rng.integers(0, 2**31))
+    torch.manual_seed(seed)
+    rssm = RSSM(embed, act, deter, stoch, classes, hidden)
+    rssm.rebuild = f"racelab.course.notebook.rssm_with_seed({seed}, {embed}, {act}, {deter}, {stoch}, {classes}, {hidden})"  # how a failure prints it
+    return rssm
 
 
 def test_7_1_rssm_step(solution, rng):
