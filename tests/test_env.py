@@ -330,6 +330,8 @@ def test_tile_race_negative_reward_stop_truncates_a_run_of_negative_rewards():
     ends = [env.step(0)[2:] for _ in range(5)]  # standing still: only the -0.1 frame penalty
     assert [(terminated, truncated) for terminated, truncated, _ in ends] == [(False, False)] * 4 + [(False, True)]
     assert ends[-1][2]["negative_reward_stop"] is True
+    with pytest.raises(RuntimeError, match="the episode has ended"):  # as any ended episode, until reset()
+        env.step(0)
     env.reset(seed=0)  # the count starts again
     assert not env.step(0)[3]
     for bad in ({"frame_skip": 0}, {"max_negative_steps": -1}, {"frame_skip": 1.5}):

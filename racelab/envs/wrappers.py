@@ -76,17 +76,20 @@ class NegativeRewardStop(gym.Wrapper):
         super().__init__(env)
         if isinstance(patience, bool) or not isinstance(patience, int) or patience < 1:
             raise ValueError(f"the negative-reward patience must be an integer >= 1, got {patience!r}")
-        self.patience, self.run = patience, 0
+        self.patience, self.run, self.stopped = patience, 0, False
 
     def reset(self, **kwargs):
-        self.run = 0
+        self.run, self.stopped = 0, False
         return self.env.reset(**kwargs)
 
     def step(self, action):
+        if self.stopped:  # the env underneath has not ended, but the episode has
+            raise RuntimeError(f"the episode has ended (truncated after {self.patience} steps in a row with a negative "
+                               "reward); call reset() before stepping again")
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.run = self.run + 1 if reward < 0 else 0
         if self.run >= self.patience and not (terminated or truncated):
-            truncated, info = True, {**info, "negative_reward_stop": True}
+            truncated, info, self.stopped = True, {**info, "negative_reward_stop": True}, True
         return obs, reward, terminated, truncated, info
 
 

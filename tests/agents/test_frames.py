@@ -101,7 +101,7 @@ def test_sacs_encoder_learns_from_the_critic_loss_only_and_its_target_follows_by
         action = env.action_space.sample()
         next_obs, reward, terminated, truncated, _ = env.step(action)
         agent.buffer.add(obs, agent.normalize_action(action), reward, next_obs, terminated)
-        obs = next_obs
+        obs = env.reset()[0] if terminated or truncated else next_obs
     batch = agent.buffer.sample(8)
     loss_pi, _, _ = agent.actor_loss(batch["obs"])
     loss_pi.backward()
