@@ -137,6 +137,10 @@ def test_track_by_path_and_unknown_track_error(tmp_path):
     ({"physics_dt": 0.0}, "physics_dt"),
     ({"direction": "sideways"}, "direction"),
     ({"domain_randomization": {"wings": (0.9, 1.1)}}, "domain_randomization"),
+    # an episode that would never end, and factors that overflow the no-tunnelling bound
+    ({"max_time_s": 1e12}, "max_time_s=.* more than 1,000,000"),
+    ({"physics_dt": 1e-300}, "physics steps, more than 1,000,000"),
+    ({"domain_randomization": {"v_max": (1e300, 1e300)}, "rolling_start_mps": (1e4, 1e4)}, "low <= high <= 100"),
 ])
 def test_bad_configuration_names_the_field(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -210,7 +214,7 @@ def test_per_tire_off_track_detection():
 @pytest.mark.parametrize("track", track_names())
 def test_no_tunnelling_through_walls(track, policy):
     """10,000 steps, never stopping at contacts: the car's centre stays inside the walls."""
-    env = gym.make("racelab/Race-v0", track=track, sensors=("contact",), terminate_on=(), max_time_s=1e9,
+    env = gym.make("racelab/Race-v0", track=track, sensors=("contact",), terminate_on=(), max_time_s=1e4,
                    disable_env_checker=True)
     u = env.unwrapped
     t = u.track
@@ -408,7 +412,7 @@ def test_no_tunnelling_at_the_largest_accepted_physics_dt_and_spawn_speed(track,
     bound the docstring derives."""
     params = RaceEnv(car=car).car_params
     dt, v_top = max_physics_dt(params), top_speed(params)
-    env = RaceEnv(track=track, car=car, sensors=("contact",), terminate_on=(), max_time_s=1e9, physics_dt=dt)
+    env = RaceEnv(track=track, car=car, sensors=("contact",), terminate_on=(), max_time_s=1e4 * dt, physics_dt=dt)  # 10,000 steps
     t = env.track
     rng = np.random.default_rng(0)
     contacts, fastest = 0, 0.0

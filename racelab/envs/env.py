@@ -845,9 +845,18 @@ def convert_arguments(owner: str, rules: dict[str, _Rule], defaults: dict, kwarg
     return config
 
 
+MAX_RANDOMIZATION_FACTOR = 100.0  # a car parameter scaled beyond 100x is no car (and 1e300 overflows the bounds)
+MAX_EPISODE_PHYSICS_STEPS = 1_000_000  # max_time_s / physics_dt: an episode that ends (120 s at 0.01 s: 12,000)
+
+
 def _check_together(c: dict) -> None:
     def fail(name, message):
         raise ValueError(f"RaceEnv argument {name}={c[name]!r} is not allowed: {message}")
+
+    if c["max_time_s"] / c["physics_dt"] > MAX_EPISODE_PHYSICS_STEPS:
+        fail("max_time_s", f"with physics_dt={c['physics_dt']:g} s an episode would run "
+             f"{c['max_time_s'] / c['physics_dt']:.3g} physics steps, more than {MAX_EPISODE_PHYSICS_STEPS:,}: "
+             "give a shorter max_time_s or a longer physics_dt")
 
     low, high = c["lidar_range"]
     if not low < high:
@@ -863,12 +872,13 @@ def _check_together(c: dict) -> None:
         fail("sensors", "obs_format='flat' cannot join the camera image with other sensors; use obs_format='dict'")
     for key, factors in c["domain_randomization"].items():
         try:
-            low, high = (_real(0.0, low_open=True).convert(f) for f in factors)
+            low, high = (_real(0.0, MAX_RANDOMIZATION_FACTOR, low_open=True).convert(f) for f in factors)
         except (TypeError, ValueError):
             low = high = math.nan
         if key not in _CAR_FACTORS or not low <= high:
             fail("domain_randomization", f"entry {key!r}: {factors!r} must map a car parameter "
-                 f"({', '.join(_CAR_FACTORS)}) to (low, high) factors with 0 < low <= high")
+                 f"({', '.join(_CAR_FACTORS)}) to (low, high) factors with 0 < low <= high <= "
+                 f"{MAX_RANDOMIZATION_FACTOR:g}")
     c["domain_randomization"] = {k: tuple(float(f) for f in v) for k, v in c["domain_randomization"].items()}
     Reward(c["reward"], {"max_tires_off": c["max_tires_off"], **c["reward_params"]})  # raises naming a bad term
     car = car_params(c)
