@@ -1,5 +1,6 @@
 """train / evaluate as a user runs them, on tiny budgets (the real runs are in data/runs)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -294,3 +295,22 @@ def subprocess_result(stdout: str):
     import subprocess
 
     return subprocess.CompletedProcess([], 0, stdout=stdout, stderr="")
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"env_id": "this:Zen-v0"}, "env_id 'this:Zen-v0' is not a racelab env id"),  # gym.make would import `this`
+    ({"algorithm": "evil"}, "algorithm 'evil' is not one of"),
+    ({"config": {"hidden": [200000, 200000]}}, "config hidden = \\[200000, 200000\\] is not a valid"),
+    ({"steps": -5}, "steps -5 is not a whole number"),
+])
+def test_resuming_refuses_a_tampered_run_record_naming_the_file(tmp_path, capsys, change, message):
+    from racelab import cli
+    from racelab.experiments.training import IN_PROGRESS, RUN_FILE, run_config
+
+    record = {**run_config("td3", "racelab/F1Tenth-v0", "columbia", 1000, 0, hidden=[64, 64]), **change}
+    (tmp_path / IN_PROGRESS).mkdir()
+    (tmp_path / IN_PROGRESS / RUN_FILE).write_text(json.dumps(record))
+    assert cli.main(["train", "--resume", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert RUN_FILE in err and len(err.strip().splitlines()) == 1
+    assert re.search(message, err), err

@@ -65,6 +65,7 @@ ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple
 MAX_LINE_POINTS = 100_000
 # The ids whose track may be "generated", a new track every episode: the generator's, and CarRacing-v3's own.
 NEW_TRACK_IDS = (*generated_tracks.GENERATOR_IDS, carracing.ENV_ID)
+RUN_RECORD_BOUNDS = {"steps": 10**9, "seed": 2**32 - 1}  # of a resumed run's record (a seed NumPy takes)
 
 
 def env_arguments(algorithm: str, track: str, extra: dict | None = None) -> dict:
@@ -117,8 +118,38 @@ def recorded_config(directory: Path) -> dict | None:
 
 
 def in_progress_config(directory: Path) -> dict | None:
+    """The run in progress's record (``in_progress/run.json``), checked as a stranger's file (run
+    directories are copied between machines): a racelab env id and algorithm, whole numbers, and
+    hyper-parameters within the bounds `train`'s options have. None when there is no run in progress."""
     path = Path(directory) / IN_PROGRESS / RUN_FILE
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        wanted = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not a run record ({error}): remove {path.parent} to start the run again") from None
+    return _checked_run_record(path, wanted)
+
+
+def _checked_run_record(path: Path, wanted) -> dict:
+    from racelab.agents.common import config_from_checkpoint
+
+    if not isinstance(wanted, dict) or not isinstance(wanted.get("config", {}), dict):
+        raise ValueError(f"{path} is not a run record: a JSON object with a 'config' object")
+    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
+    if wanted.get("env_id") not in known:  # gym.make("module:Env-v0") would import module
+        raise ValueError(f"{path}: env_id {wanted.get('env_id')!r} is not a racelab env id (known: {', '.join(known)})")
+    if wanted.get("algorithm") not in ALGORITHMS:
+        raise ValueError(f"{path}: algorithm {wanted.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
+    for name, high in RUN_RECORD_BOUNDS.items():
+        value = wanted.get(name)
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= high:
+            raise ValueError(f"{path}: {name} {value!r} is not a whole number in [0, {high:,}]")
+    if wanted.get("env_kwargs") is not None and not isinstance(wanted["env_kwargs"], dict):
+        raise ValueError(f"{path}: env_kwargs {wanted['env_kwargs']!r} is not an object")
+    config = {k: v for k, v in wanted["config"].items()}
+    config_from_checkpoint(path, config, config_class(wanted["algorithm"]))  # types and bounds, naming the field
+    return wanted
 
 
 def has_progress(directory: Path) -> bool:
@@ -164,11 +195,8 @@ def commit(out: Path, extra_files: tuple[str, ...] = ()) -> dict:
     return record
 
 
-def agent_config(algorithm: str, config: dict):
-    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig, DQNConfig or DreamerConfig) from
-    ``config``; a field the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
-    from dataclasses import fields
-
+def config_class(algorithm: str):
+    """The agent's hyper-parameter dataclass for ``algorithm``."""
     from racelab.agents.dqn import DQNConfig
     from racelab.agents.dreamer import DreamerConfig
     from racelab.agents.ppo import PPOConfig
@@ -177,7 +205,17 @@ def agent_config(algorithm: str, config: dict):
 
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
-    cls = {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig, "dreamer": DreamerConfig}.get(algorithm, SACConfig)
+    return {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig, "dreamer": DreamerConfig}.get(algorithm, SACConfig)
+
+
+def agent_config(algorithm: str, config: dict):
+    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig, DQNConfig or DreamerConfig) from
+    ``config``; a field the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
+    from dataclasses import fields
+
+    from racelab.agents.sac import SACConfig
+
+    cls = config_class(algorithm)
     unknown = sorted(set(config) - {f.name for f in fields(cls)} | ({"variant"} & set(config)))
     if unknown:
         raise ValueError(f"{algorithm} has no option {', '.join('--' + k.replace('_', '-') for k in unknown)} "
