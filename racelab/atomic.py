@@ -59,6 +59,33 @@ def truncate(path, size: int) -> None:
         fh.truncate(size)
 
 
+@contextmanager
+def run_lock(directory):
+    """Hold ``directory``'s lock for the block: a second process that asks for it while the first holds it
+    gets a ValueError saying so, instead of writing into the same files. The lock is the file
+    ``.NAME.lock`` beside the directory, held with ``flock``: the system releases it when its process
+    ends, however it ends, so a killed run leaves no stale lock. (Where ``fcntl`` is missing, Windows,
+    there is no lock.)"""
+    directory = Path(directory)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    lock = directory.parent / f".{directory.name}.lock"
+    with open(lock, "a") as fh:
+        try:
+            import fcntl
+        except ImportError:
+            yield
+            return
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"{directory} is being written by another process (it holds {lock}): wait for it to "
+                             "finish, or give another --out") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def remove_temporaries(directory) -> list[Path]:
     """Delete the temporary files (``.NAME.*.tmp``) that writers killed mid-write left in ``directory``."""
     stale = sorted(Path(directory).glob(".*.tmp")) if Path(directory).is_dir() else []

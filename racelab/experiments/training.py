@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
-from racelab.atomic import remove_temporaries, write_json
+from racelab.atomic import remove_temporaries, run_lock, write_json
 from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
@@ -299,13 +299,14 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
             raise ValueError("--env-kwargs names the track; give it with --track instead")
         check_recorded_env_kwargs("--env-kwargs", {"track": track, **env_kwargs}, "--env-kwargs", env_id)
     out = Path(out)
-    wanted = run_config(algorithm, env_id, track, steps, seed, demos, env_kwargs, **config)
-    check_run_directory(out, wanted, replace)
-    partial = out / IN_PROGRESS
-    if in_progress_config(out) not in (None, wanted):  # replaced, or stopped before it saved anything
-        shutil.rmtree(partial)
-    if (partial / "model.json").exists():  # trained; the commit was cut short
-        return commit(out)
+    with run_lock(out):  # one process at a time writes a run directory
+        wanted = run_config(algorithm, env_id, track, steps, seed, demos, env_kwargs, **config)
+        check_run_directory(out, wanted, replace)
+        partial = out / IN_PROGRESS
+        if in_progress_config(out) not in (None, wanted):  # replaced, or stopped before it saved anything
+            shutil.rmtree(partial)
+        if (partial / "model.json").exists():  # trained; the commit was cut short
+            return commit(out)
     demonstrations = None
     if algorithm not in WITHOUT_DEMOS:
         demonstrations = load_demonstrations(demos or default_demos(track))
