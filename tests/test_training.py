@@ -314,3 +314,26 @@ def test_resuming_refuses_a_tampered_run_record_naming_the_file(tmp_path, capsys
     err = capsys.readouterr().err
     assert RUN_FILE in err and len(err.strip().splitlines()) == 1
     assert re.search(message, err), err
+
+
+def test_a_commit_cut_short_after_model_json_moved_finishes_on_resume_or_rerun(tmp_path, capsys):
+    import shutil
+
+    from racelab import cli
+    from racelab.experiments.training import IN_PROGRESS, RUN_FILE, run_config
+
+    kwargs = dict(steps=300, seed=1, progress=False, hidden=(32, 32), batch_size=32, learning_starts=100)
+    record = train_run("sac", "racelab/SparseRace-v0", "silverstone1967", out=tmp_path / "a", **kwargs)
+    wanted = run_config("sac", "racelab/SparseRace-v0", "silverstone1967", 300, 1, hidden=(32, 32), batch_size=32,
+                        learning_starts=100)
+    for how in ("resume", "again"):
+        run = tmp_path / how
+        shutil.copytree(tmp_path / "a", run)
+        (run / IN_PROGRESS).mkdir()  # what the kill left: the run recorded, its run.json and resume.pt not yet removed
+        (run / IN_PROGRESS / RUN_FILE).write_text(json.dumps(wanted))
+        (run / IN_PROGRESS / "resume.pt").write_bytes(b"partial")
+        if how == "resume":
+            assert cli.main(["train", "--resume", str(run)]) == 0
+        else:
+            assert train_run("sac", "racelab/SparseRace-v0", "silverstone1967", out=run, **kwargs) == record
+        assert not (run / IN_PROGRESS).exists() and json.loads((run / "model.json").read_text()) == record

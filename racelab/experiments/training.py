@@ -303,6 +303,10 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
         wanted = run_config(algorithm, env_id, track, steps, seed, demos, env_kwargs, **config)
         check_run_directory(out, wanted, replace)
         partial = out / IN_PROGRESS
+        if not replace and recorded_config(out) == wanted and not (partial / "model.json").exists():
+            # recorded: this very run; in_progress/ left over only if a commit was cut short after moving model.json
+            shutil.rmtree(partial, ignore_errors=True)
+            return json.loads((out / "model.json").read_text())
         if in_progress_config(out) not in (None, wanted):  # replaced, or stopped before it saved anything
             shutil.rmtree(partial)
         if (partial / "model.json").exists():  # trained; the commit was cut short
