@@ -352,6 +352,28 @@ def half_precision(state_dict: dict, what: str) -> dict:
     return {key: tensor.half() if tensor.is_floating_point() else tensor for key, tensor in state_dict.items()}
 
 
+MAX_WEIGHT = 1e6  # every shipped network's weights are below 11 in size; beyond 1e6 the run that wrote them diverged
+
+
+def check_weights(path, name: str, saved: dict, loaded: dict) -> None:
+    """A module's weights as its checkpoint stores them (``saved``) and as loaded into it (``loaded``):
+    floating point where the module's are (loading would cast int64 silently), finite, and within
+    ±`MAX_WEIGHT`; ValueError naming the file and the tensor."""
+    for key, tensor in loaded.items():
+        if not tensor.is_floating_point():
+            continue
+        stored = saved.get(key)
+        if torch.is_tensor(stored) and not stored.is_floating_point():
+            raise ValueError(f"checkpoint {path}: {name}.{key} is stored as {stored.dtype}, not floating point: "
+                             "the file is damaged or not racelab's")
+        if not torch.isfinite(tensor).all():
+            raise ValueError(f"checkpoint {path}: {name}.{key} holds NaN or infinite weights (the run that wrote it "
+                             "diverged); use an earlier checkpoint")
+        if tensor.numel() and tensor.abs().max().item() > MAX_WEIGHT:
+            raise ValueError(f"checkpoint {path}: {name}.{key} holds weights of size {tensor.abs().max().item():.3g}, "
+                             f"beyond {MAX_WEIGHT:g} (the run that wrote it diverged, or the file is damaged)")
+
+
 def read_tagged(path, tag: str, what: str) -> dict:
     """`torch.load` (tensors and plain data only, never code) of a dict whose 'format' entry is
     ``tag``; ValueError naming the file for a damaged file or another format."""

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, config_from_checkpoint,  # noqa: F401
+from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, check_weights, config_from_checkpoint,  # noqa: F401
                                    episode_row,
                                    first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint,
                                    seed_everything, space_from_checkpoint, space_spec)
@@ -189,10 +189,8 @@ class OffPolicyAgent:
             except (AttributeError, RuntimeError, ValueError, KeyError, TypeError) as err:
                 raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
         for name in self.NETWORKS:
-            for key, tensor in (getattr(self, name).state_dict().items() if getattr(self, name) is not None else ()):
-                if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-                    raise ValueError(f"checkpoint {path}: {name}.{key} holds NaN or infinite weights (the run that "
-                                     "wrote it diverged); use an earlier checkpoint")
+            if getattr(self, name) is not None:
+                check_weights(path, name, state["state_dicts"].get(name, {}), getattr(self, name).state_dict())
         self.load_scalars(state, path)
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])

@@ -71,7 +71,7 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (TrainingLogs, adam, config_from_checkpoint, episode_row, flat_dim, load_checkpoint,
+from racelab.agents.common import (TrainingLogs, adam, check_weights, config_from_checkpoint, episode_row, flat_dim, load_checkpoint,
                                    read_tagged, save_checkpoint, seed_everything, space_from_checkpoint, space_spec)
 from racelab.agents.frames import PaperCNN, is_image
 from racelab.atomic import atomic_write
@@ -423,10 +423,7 @@ class PPO:
                 module.load_state_dict(state["state_dicts"][name])
             except (AttributeError, RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
                 raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
-        for key, tensor in self.net.state_dict().items():
-            if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-                raise ValueError(f"checkpoint {path}: net.{key} holds NaN or infinite weights (the run that wrote it "
-                                 "diverged); use an earlier checkpoint")
+        check_weights(path, "net", state["state_dicts"]["net"], self.net.state_dict())
         n = state["n_updates"]
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ValueError(f"checkpoint {path}: n_updates must be a count, got {n!r}")

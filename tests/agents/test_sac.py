@@ -261,6 +261,15 @@ def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refuse
         agent.actor.mu.weight[0, 0] = float("nan")
     with pytest.raises(ValueError, match=r"nan.pt: actor.mu.weight holds NaN or infinite weights"):
         SAC.load(agent.save(tmp_path / "nan.pt"))
+    with torch.no_grad():
+        agent.actor.mu.weight[0, 0] = 3e38  # finite, but a diverged run's (it overflows at the first act)
+    with pytest.raises(ValueError, match=r"huge.pt: actor.mu.weight holds weights of size 3e\+38, beyond 1e\+06"):
+        SAC.load(agent.save(tmp_path / "huge.pt"))
+    data = torch.load(agent.save(tmp_path / "ints.pt"), weights_only=True)
+    data["state_dicts"]["actor"]["mu.weight"] = data["state_dicts"]["actor"]["mu.weight"].long()
+    torch.save(data, tmp_path / "ints.pt")
+    with pytest.raises(ValueError, match=r"ints.pt: actor.mu.weight is stored as torch.int64, not floating point"):
+        SAC.load(tmp_path / "ints.pt")
 
     good = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config()).save(tmp_path / "good.pt")
     for change, message in (({"config": {"hidden": [10**9]}}, r"wide.pt: config hidden = \[1000000000\]"),
