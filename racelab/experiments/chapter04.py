@@ -45,7 +45,7 @@ PUBLIC_CARRACING = (
 )
 FIGURES = {"table3": "chapter04_table3.png", "curves": "chapter04_learning_curves.png",
            "table3_v0": "chapter04_table3_v0.png", "curves_v0": "chapter04_learning_curves_v0.png",
-           "ablations": "chapter04_ablations.png"}
+           "ablations": "chapter04_ablations.png", "carracing": "chapter04_carracing_curves.png"}
 ENV_NAMES = {V1_TAG: "TileRace-v1", "": "TileRace-v0"}
 SEED_SPREAD = ("the IQM over the seeds [its 95 % stratified-bootstrap interval] (number of seeds), "
                "`racelab.experiments.stats`")
@@ -446,6 +446,8 @@ def figures(out: str | Path) -> dict[str, Path]:
         seeds = {r["record"]["seed"] for r in ablated}
         _plot_curves(ablated + [r for r in main if r["algorithm"] == "dqn" and r["record"]["seed"] in seeds],
                      paths["ablations"], "DQN and its ablations", by="tag")
+    _plot_curves([r for r in all_runs if r["tag"] == CARRACING_TAG], paths["carracing"],
+                 "DQN on Gymnasium's CarRacing-v3", by="tag")
     return {k: v for k, v in paths.items() if v.exists()}
 
 
