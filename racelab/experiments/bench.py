@@ -18,6 +18,8 @@ CASES = {
     "sparse_lidar21": ("racelab/SparseRace-v0", {}),
     "camera96": ("racelab/TileRace-v0", {}),
     "deepracer_camera_lidar64": ("racelab/DeepRacer-v0", {}),
+    # Gymnasium's CarRacing-v3 as chapter 04 trains on it (frame skip 3, paper 003's early stop): a step is a decision
+    "carracing_frames": ("racelab/CarRacingFrames-v0", {"max_negative_steps": 50}),
 }
 
 
