@@ -125,12 +125,18 @@ def report() -> str:
     missing = unrecorded_runs(EXPERIMENT, all_runs)
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
-    return "\n".join(lines + budget_lines(all_runs) + table3(all_runs, V1_TAG) + table3(all_runs)
+    return "\n".join(lines + budget_lines(all_runs) + EVALUATION_SEEDS + table3(all_runs, V1_TAG) + table3(all_runs)
                      + same_budget(all_runs) + _along(all_runs) + _solved(all_runs, V1_TAG) + _solved(all_runs)
                      + claims(all_runs) + _action_ablation(all_runs) + _endings(all_runs)
                      + _ablations(all_runs) + _q_along(all_runs) + _carracing(all_runs))
 
 
+EVALUATION_SEEDS = [
+    "Evaluation seeds, disjoint from training's: a training run resets once with its seed (0-2) and then continues "
+    "its env's generator; episode k of an evaluation resets with seed 10,000 + k. TileRace's held-out tracks are "
+    "track seeds 0-999, which training never draws (it draws 1,000-999,999), taken without replacement on "
+    "TileRace-v1; its training-range evaluation (eval.json) draws from training's range. CarRacing-v3's evaluation "
+    "tracks are its reset seeds 10,000-10,049.", ""]
 TABLE3_TITLES = {V1_TAG: "## Table III analog on TileRace-v1 (CarRacing-v3's rules, a new track every episode)",
                  "": "## Table III analog on TileRace-v0 (walls, not grass: why the env matters)"}
 
