@@ -113,7 +113,7 @@ def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(t
     assert f"FTG at {SLOW_LIMIT_MPS:g} m/s: completion / lap" in slow and f"{SPEED_LIMIT_MPS:g} m/s" not in slow
     assert next(line for line in slow.splitlines() if line.startswith("| austria |")).startswith("| austria | 1/1 | 100 %")
     own = next(line for line in text.splitlines() if line.startswith("| columbia |"))
-    assert own == "| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | 100 % / 15.00 | 0 % / - | TD3 |"
+    assert own == "| columbia | 1/2 | 50 % | 62 % | 10.00 ± 0.00 | 100 % / 100 % / 13.00 ± 0.00 (seeds: 1) | 100 % / 15.00 | 0 % / - | not TD3: it completes 50 % of its episodes, Follow the Gap 100 % |"
     row = next(line for line in text.splitlines() if line.startswith("| TD3 columbia |"))
     assert row == ("| TD3 columbia | 50 % / 62 % / 10.00 ± 0.00 | 0 % / 25 % / - | 0 % / 25 % / - "
                    "| 50 % / 62 % / 13.00 ± 0.00 |")
@@ -147,8 +147,17 @@ def test_evaluation_timeouts_count_the_episodes_that_neither_lapped_nor_crashed(
     assert chapter06.evaluation_timeouts({"track": "ciirc", "cross": {"ciirc": None}, "eval": None}) is None
 
 
-def test_faster_is_claimed_only_beyond_the_spread_of_td3s_laps():
-    assert chapter06._faster({"lap_time_s": 27.90, "lap_time_sd": 2.12}, [27.87, 30.0]).startswith("neither (+0.03 s")
-    assert chapter06._faster({"lap_time_s": 17.02, "lap_time_sd": 0.13}, [27.58]) == "TD3"
-    assert chapter06._faster({"lap_time_s": 20.59, "lap_time_sd": None}, [18.95]) == "FTG"  # one lap: no spread
-    assert chapter06._faster({"lap_time_s": None, "lap_time_sd": None}, [18.95]) == "-"
+def test_faster_weighs_completion_first_then_the_interval_of_the_seeds_mean_laps():
+    def seed(*laps):  # one seed's evaluation: a lap time per episode, None for an episode without a lap
+        return {"episodes": [{"completed": t is not None, "lap_time_s": t, "progress": 1.0 if t else 0.5,
+                              "crashed": t is None} for t in laps]}
+
+    ftg = [{"completion_rate": 1.0, "mean_lap_time_s": 27.58}, {"completion_rate": 1.0, "mean_lap_time_s": 30.0}, None]
+    assert chapter06._faster([seed(17.0, 17.1), seed(17.2, 17.0), seed(16.9, 17.0)], ftg).startswith("TD3 ([")
+    assert chapter06._faster([seed(29.0, 29.5), seed(28.8, 29.1)], ftg).startswith("FTG (27.58 s")
+    assert chapter06._faster([seed(25.0, 25.0), seed(30.0, 30.0)], ftg).startswith("neither (27.58 s within")
+    assert chapter06._faster([seed(17.0, None), seed(17.0, 17.0)], ftg) == (
+        "not TD3: it completes 75 % of its episodes, Follow the Gap 100 %")  # a faster lap, fewer of them
+    assert chapter06._faster([seed(17.0, 17.0), seed(None, None)], ftg).startswith("not TD3")
+    assert chapter06._faster([seed(17.0, 17.0)], ftg).startswith("neither: one seed laps")  # no interval
+    assert chapter06._faster([seed(None, None)], ftg) == "-" and chapter06._faster([seed(17.0)], [None]) == "-"

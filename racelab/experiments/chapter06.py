@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
+from racelab.experiments import stats
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, cross_track_lines
 from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cell, ftg_rows, plot_cross_track, plot_groups
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
@@ -141,8 +142,9 @@ def _own_track(main: list[dict], title: str, baselines: dict[str, dict]) -> list
     """Each track's runs on it against each Follow the Gap of ``baselines`` (`ftg_baselines`)."""
     lines = [f"## {title} (5 episodes per seed from random spawns)", "",
              "Final model; best model: the checkpoint of the fastest training lap (runs with one). "
-             "Faster: the final model's mean lap against every Follow the Gap that laps there, neither where "
-             "the gap is within the spread of TD3's laps.", "",
+             "Faster: the final model against the fastest Follow the Gap that laps there, by completion and "
+             "then by the 95 % interval of the seeds' mean laps (`racelab.experiments.stats`): TD3 only where it "
+             "completes as many episodes and its interval lies below.", "",
              "| track | seeds lapping | completion | progress | TD3 lap (s) | best model: completion / progress / lap | "
              + " | ".join(f"{label}: completion / lap" for label in baselines) + " | faster |",
              "| --- |" + " --- |" * (6 + len(baselines))]
@@ -153,23 +155,37 @@ def _own_track(main: list[dict], title: str, baselines: dict[str, dict]) -> list
         c = cell(evaluations)
         best = [r["eval_best"] for r in main if r["track"] == track and r["eval_best"]]
         ftg = [rows.get(track) for rows in baselines.values()]
-        ftg_laps = [f["mean_lap_time_s"] for f in ftg if f and f["mean_lap_time_s"] is not None]
-        faster = _faster(c, ftg_laps)
+        faster = _faster(evaluations, ftg)
         lines.append(f"| {track} | {c['seeds_lapping']}/{c['seeds']} | {_pct(c['completion'])} | {_pct(c['progress'])} | "
                      f"{_lap(c)} | {_summary(cell(best)) + f' (seeds: {len(best)})' if best else '-'} | "
                      + " | ".join(_ftg_cell(f) for f in ftg) + f" | {faster} |")
     return lines + [""]
 
 
-def _faster(c: dict, ftg_laps: list[float]) -> str:
-    """Which is faster, TD3's mean lap (``c``) or the fastest Follow the Gap's, "neither" where the gap
-    is within the spread of TD3's laps (over its seeds' episodes)."""
-    if c["lap_time_s"] is None or not ftg_laps:
+def _faster(evaluations: list[dict], ftg: list[dict | None]) -> str:
+    """TD3 against the fastest Follow the Gap that laps the track. TD3 is faster only where it completes at
+    least the share of episodes that Follow the Gap does and the 95 % interval of its seeds' mean laps
+    (`racelab.experiments.stats`) lies below Follow the Gap's lap; Follow the Gap where the interval lies
+    above; neither where it holds Follow the Gap's lap, or where only one seed laps (no interval)."""
+    ftg = [f for f in ftg if f and f["mean_lap_time_s"] is not None]
+    c = cell(evaluations)
+    if c["lap_time_s"] is None or not ftg:
         return "-"
-    gap = c["lap_time_s"] - min(ftg_laps)
-    if abs(gap) <= (c["lap_time_sd"] or 0.0):
-        return f"neither ({gap:+.2f} s, within TD3's ± {c['lap_time_sd']:.2f})"
-    return "TD3" if gap < 0 else "FTG"
+    rival = min(ftg, key=lambda f: f["mean_lap_time_s"])
+    lap = rival["mean_lap_time_s"]
+    if c["completion"] < rival["completion_rate"]:
+        return f"not TD3: it completes {_pct(c['completion'])} of its episodes, Follow the Gap {_pct(rival['completion_rate'])}"
+    seeds = [float(np.mean([e["lap_time_s"] for e in ev["episodes"] if e["completed"]]))
+             for ev in evaluations if any(e["completed"] for e in ev["episodes"])]
+    found = stats.estimate(seeds, "mean")
+    if found.runs < 2:
+        return f"neither: one seed laps ({found.value:.2f} s against {lap:.2f} s), no interval"
+    interval = f"[{found.low:.2f}, {found.high:.2f}] s over {found.runs} seeds"
+    if found.high < lap:
+        return f"TD3 ({interval}, below {lap:.2f} s)"
+    if found.low > lap:
+        return f"FTG ({lap:.2f} s, below TD3's {interval})"
+    return f"neither ({lap:.2f} s within TD3's {interval})"
 
 
 def _cross_table(main: list[dict], title: str, baselines: dict[str, dict]) -> list[str]:
