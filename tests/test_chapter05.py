@@ -83,8 +83,9 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
     assert "- `none`, laps new_york alone: no order to compare (centreline length over lap time: " \
            "new_york 0.63 m/s" in text
     assert "order the tracks reinvent2019_wide < reinvent2019_track < new_york and imply reinvent2019_wide 0.18 m/s" in text
-    # hazards (one seed, 4 of 5) against paper (10 ± 10 %) on obstacles/new_york: +70 points
-    assert "| obstacles | new_york | +70 points (spread 10) | +49 points (spread 15) |" in text
+    # hazards (one seed, 4 of 5) against paper (two seeds, 10 % on average) on obstacles/new_york: +70 points,
+    # one hazards seed: no interval to claim a difference with
+    assert "| obstacles | new_york | +70 points (one seed: no interval) | +49 points (one seed: no interval) |" in text
     assert "Not recorded yet:" in text and "ppo_hazards_s2 (not run)" in text
     assert "Not measured yet: python -m racelab report chapter05 --reward-hack" in text
     paths = chapter05.figures(tmp_path / "figures")  # no model.pt: no trajectories, no hack file: no hack figure
@@ -107,7 +108,7 @@ def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
     assert _row(short, "| time_trial | new_york |").startswith("| time_trial | new_york | 1 | 0 % |")  # not mixed
     # hazards against paper once per budget: 0 - 0 at 20k; at 60k 2/5 - 5/5, progress (2 + 3 * 0.5) / 5 - 1
     at_60k = text.split("future work), 60000 steps")[1].split("## ")[0]
-    assert "| time_trial | new_york | -60 points | -30 points |" in at_60k
+    assert "| time_trial | new_york | -60 points (one seed: no interval) | -30 points (one seed: no interval) |" in at_60k
     assert "future work), 20000 steps" in text
     assert chapter05._panels(chapter05.runs()).shape == (2, 2)
     assert set(chapter05.figures(tmp_path / "figures")) == {"grid", "curves"}
@@ -166,3 +167,11 @@ def test_the_stage_switch_rule():
 def test_the_reward_hack_option_is_chapter05s(capsys):
     assert main(["report", "chapter06", "--reward-hack"]) == 2
     assert "--reward-hack measures paper 002's reward (chapter05)" in capsys.readouterr().err
+
+
+def test_hazards_against_paper_says_whether_the_seeds_intervals_are_apart():
+    from racelab.experiments import chapter05
+
+    high, low = [{"progress": p} for p in (0.5, 0.6, 0.55)], [{"progress": p} for p in (0.1, 0.2, 0.15)]
+    assert chapter05._change(high, low, "progress") == "+40 points ([50, 60] against [10, 20]: apart)"
+    assert chapter05._change(high, high[::-1], "progress").endswith(": overlap)")

@@ -29,6 +29,7 @@ import numpy as np
 
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
+from racelab.experiments import stats
 from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, read_json, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
                                        PAPER002_MODES, PAPER002_TRACKS, recorded_runs, unrecorded_runs)
@@ -104,12 +105,12 @@ def seed_cells(members: list[dict], mode: str, track: str) -> list[dict]:
 def over_seeds(cells: list[dict]) -> dict:
     """Mean and standard deviation over seeds of each seed's completion, progress and lap time."""
     laps = [c["lap_time_s"] for c in cells if c["lap_time_s"] is not None]
-    stats = {"seeds": len(cells), "seeds_lapping": len(laps)}
+    summary = {"seeds": len(cells), "seeds_lapping": len(laps)}
     for key, values in (("completion", [c["completion"] for c in cells]), ("progress", [c["progress"] for c in cells]),
                         ("lap_time_s", laps)):
-        stats[key] = float(np.mean(values)) if values else None
-        stats[key + "_sd"] = float(np.std(values)) if len(values) > 1 else None
-    return stats
+        summary[key] = float(np.mean(values)) if values else None
+        summary[key + "_sd"] = float(np.std(values)) if len(values) > 1 else None
+    return summary
 
 
 def grid_table(members: list[dict]) -> dict[tuple[str, str], dict]:
@@ -230,26 +231,30 @@ def _hazards(all_runs: list[dict]) -> list[str]:
     both have, in every row of the grid."""
     lines = []
     for steps in sorted({r["record"]["steps"] for r in all_runs}):
-        tables = {c: grid_table(members(all_runs, group_name(c, steps))) for c in ("paper", "hazards")}
-        if not all(tables.values()):
+        groups = {c: members(all_runs, group_name(c, steps)) for c in ("hazards", "paper")}
+        if not all(groups.values()):
             continue
         lines += [f"## Obstacles and bots in the curriculum (paper 002's future work), {steps} steps", "",
-                  "Difference of the means, `hazards` minus `paper` (completion, progress), against the seeds' "
-                  "spread (the larger of the two std).", "", "| mode | track | completion | progress |",
+                  "Difference of the means over seeds, `hazards` minus `paper` (completion, progress, in points), "
+                  "and each curriculum's 95 % interval over its seeds (`racelab.experiments.stats`): apart, or "
+                  "overlapping (no difference shown).", "", "| mode | track | completion | progress |",
                   "| --- | --- | --- | --- |"]
         for mode in PAPER002_MODES:
             for track in PAPER002_TRACKS:
-                a, b = tables["hazards"].get((mode, track)), tables["paper"].get((mode, track))
+                a, b = (seed_cells(groups[c], mode, track) for c in ("hazards", "paper"))
                 if a and b:
                     lines.append(f"| {mode} | {track} | {_change(a, b, 'completion')} | {_change(a, b, 'progress')} |")
         lines.append("")
     return lines
 
 
-def _change(a: dict, b: dict, key: str) -> str:
-    spreads = [s for s in (a[key + "_sd"], b[key + "_sd"]) if s is not None]
-    spread = f" (spread {100 * max(spreads):.0f})" if spreads else ""
-    return f"{100 * (a[key] - b[key]):+.0f} points{spread}"
+def _change(a: list[dict], b: list[dict], key: str) -> str:
+    """hazards' seeds ``a`` against paper's ``b`` on ``key``: the difference of the means and both intervals."""
+    x, y = (stats.estimate([100 * c[key] for c in cells], "mean") for cells in (a, b))
+    if min(x.runs, y.runs) < 2:
+        return f"{x.value - y.value:+.0f} points (one seed: no interval)"
+    verdict = "apart" if x.low > y.high or y.low > x.high else "overlap"
+    return f"{x.value - y.value:+.0f} points ([{x.low:.0f}, {x.high:.0f}] against [{y.low:.0f}, {y.high:.0f}]: {verdict})"
 
 
 def reward_hack_table(result: dict | None, all_runs: list[dict]) -> list[str]:
