@@ -18,9 +18,11 @@ transition ``(o, a, r, o', d)``::
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
+import pickle
 from contextlib import contextmanager
 from dataclasses import fields
 from pathlib import Path
@@ -331,10 +333,23 @@ def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: 
         state_dicts = {name: sd for name, sd in state_dicts.items() if not is_optimizer_state(sd)}
     if half:
         state_dicts = {name: half_precision(sd, f"{path}: {name}") for name, sd in state_dicts.items()}
-    with atomic_write(path, "wb") as fh:
-        torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
-                    "metadata": metadata, "evaluation_only": evaluation_only or half, "half": half, **extra}, fh)
+    try:
+        with atomic_write(path, "wb") as fh:
+            torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
+                        "metadata": metadata, "evaluation_only": evaluation_only or half, "half": half, **extra}, fh)
+    except (OSError, RuntimeError) as err:
+        if not _disk_full(err):
+            raise
+        raise OSError(errno.ENOSPC, f"no space left on the device writing {path} (the previous file, if any, is "
+                      "intact): free some space and run again") from None
     return path
+
+
+def _disk_full(err: BaseException) -> bool:
+    """Whether a write failed for want of space: an ENOSPC, or torch's zip writer's own words for it
+    ("file write failed"), which name no file."""
+    return ((isinstance(err, OSError) and err.errno == errno.ENOSPC) or "No space left" in str(err)
+            or "file write failed" in str(err))
 
 
 def is_optimizer_state(state) -> bool:
@@ -377,10 +392,18 @@ def check_weights(path, name: str, saved: dict, loaded: dict) -> None:
 def read_tagged(path, tag: str, what: str) -> dict:
     """`torch.load` (tensors and plain data only, never code) of a dict whose 'format' entry is
     ``tag``; ValueError naming the file for a damaged file or another format."""
+    with open(path, "rb") as fh:
+        if fh.read(4) != b"PK\x03\x04":  # torch.save writes a zip archive
+            raise ValueError(f"{what} {path} cannot be read: it is not a file torch.save wrote (no zip archive "
+                             "header: a text file, or another format?)")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # torch's own message advises weights_only=False: never, for a stranger's file
+        raise ValueError(f"{what} {path} holds Python objects beyond tensors and plain data, which racelab never "
+                         "writes: refused, and nothing in it was run") from None
     except Exception as err:  # torch raises several types for a damaged file
-        raise ValueError(f"{what} {path} cannot be read (truncated or corrupt?): {err}") from err
+        raise ValueError(f"{what} {path} cannot be read (truncated or corrupt?): {type(err).__name__}: "
+                         f"{str(err).splitlines()[0] if str(err) else ''}") from None
     if not isinstance(data, dict) or data.get("format") != tag:
         raise ValueError(f"{path} is not a racelab {what} (no 'format': {tag!r} entry)")
     return data
@@ -396,6 +419,9 @@ def load_checkpoint(path, kind: str | None, keys=(), state_dicts=(), data: dict 
     """
     path = Path(path)
     if data is None and not path.is_file():
+        if path.exists():
+            raise ValueError(f"checkpoint {path} is not a file ({'a directory' if path.is_dir() else 'a device or pipe'}): "
+                             "give the path of a .pt file")
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     ckpt = read_tagged(path, FORMAT, "checkpoint") if data is None else data
     if kind is not None and ckpt.get("kind") != kind:

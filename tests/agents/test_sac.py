@@ -285,3 +285,42 @@ def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refuse
         torch.save(ckpt, tmp_path / "wide.pt")
         with pytest.raises(ValueError, match=message):
             SAC.load(tmp_path / "wide.pt")
+
+
+def test_a_pickle_a_directory_a_pipe_or_a_text_file_is_refused_saying_what_it_is(tmp_path):
+    import os
+
+    from racelab.agents.common import FORMAT, load_checkpoint
+
+    class Runs:
+        def __reduce__(self):
+            return (os.remove, (str(tmp_path / "canary"),))
+
+    (tmp_path / "canary").write_text("still here")
+    torch.save({"format": FORMAT, "payload": Runs()}, tmp_path / "pickle.pt")
+    with pytest.raises(ValueError, match="holds Python objects beyond tensors.*nothing in it was run") as refused:
+        load_checkpoint(tmp_path / "pickle.pt", None)
+    assert "weights_only=False" not in str(refused.value) and (tmp_path / "canary").exists()
+    with pytest.raises(ValueError, match="is not a file \\(a directory\\)"):
+        load_checkpoint(tmp_path, None)
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(ValueError, match="is not a file \\(a device or pipe\\)"):
+        load_checkpoint(tmp_path / "fifo", None)
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    os.symlink(tmp_path / "passwd", tmp_path / "link.pt")
+    with pytest.raises(ValueError, match="link.pt cannot be read: it is not a file torch.save wrote"):
+        load_checkpoint(tmp_path / "link.pt", None)
+
+
+def test_a_full_disk_is_named_as_such_and_the_previous_checkpoint_stays(tmp_path, monkeypatch, tiny_config):
+    agent = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config())
+    path = agent.save(tmp_path / "model.pt")
+    before = path.read_bytes()
+
+    def full(*args, **kwargs):  # what torch's zip writer raises when the disk fills
+        raise RuntimeError("[enforce fail at inline_container.cc:778] . PytorchStreamWriter failed writing file data/3: "
+                           "file write failed")
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(OSError, match="no space left on the device writing .*model.pt"):
+        agent.save(path)
+    assert path.read_bytes() == before
