@@ -46,6 +46,32 @@ AGENT, DEMO, PROMOTED = 0, 1, 2
 # ----------------------------------------------------------------------------------------------
 # Replay buffer
 # ----------------------------------------------------------------------------------------------
+MAX_REPLAY_BYTES = 16 * 2**30  # a 2-core laptop's memory, most of it: chapter 04's frame replay of 150,000 frames is 1.4 GB
+
+
+def check_replay_bytes(kind: str, capacity: int, bytes_per_slot: int) -> None:
+    """ValueError, before anything is allocated, for a replay larger than `MAX_REPLAY_BYTES`."""
+    size = capacity * bytes_per_slot
+    if size > MAX_REPLAY_BYTES:
+        raise ValueError(f"a {kind} of {capacity:,} slots needs {size / 2**30:.1f} GiB, more than "
+                         f"{MAX_REPLAY_BYTES / 2**30:.0f} GiB: give a smaller buffer_size")
+
+
+MAX_LAYER_WEIGHTS = 50_000_000  # 200 MB of float32 in one layer: a network beyond is no checkpoint of this kit's
+
+
+def check_network_size(path, observation_space: gym.Space, config) -> None:
+    """ValueError naming ``path``, before any network is built, when the first fully connected layer (the
+    observation's vector entries, images aside, times the widest hidden layer) would exceed
+    `MAX_LAYER_WEIGHTS`."""
+    spaces = observation_space.spaces.values() if isinstance(observation_space, gym.spaces.Dict) else [observation_space]
+    entries = sum(int(np.prod(s.shape)) for s in spaces if not (s.dtype == np.uint8 and len(s.shape) == 3))
+    width = max(getattr(config, "hidden", None) or (0,))
+    if entries * width > MAX_LAYER_WEIGHTS:
+        raise ValueError(f"checkpoint {path}: a first layer of {entries:,} inputs x {width:,} units is "
+                         f"{entries * width:,} weights, more than {MAX_LAYER_WEIGHTS:,}: not a checkpoint this kit writes")
+
+
 class ReplayBuffer:
     """Preallocated numpy store of transitions ``(o, a, r, o', d)`` with an episode id and a label.
 
@@ -64,6 +90,7 @@ class ReplayBuffer:
         if capacity < 1 or demo_capacity < 0:
             raise ValueError(f"capacity must be >= 1 and demo_capacity >= 0, got {capacity}, {demo_capacity}")
         n = demo_capacity + capacity
+        check_replay_bytes("replay buffer", n, 4 * (2 * obs_dim + act_dim + 2) + 9)
         self.obs = np.zeros((n, obs_dim), np.float32)
         self.action = np.zeros((n, act_dim), np.float32)
         self.reward = np.zeros(n, np.float32)

@@ -64,7 +64,7 @@ import torch
 from torch import nn
 
 from racelab.agents import off_policy
-from racelab.agents.common import adam, frozen, load_replay_state, polyak_update, replay_state
+from racelab.agents.common import adam, check_replay_bytes, frozen, load_replay_state, polyak_update, replay_state
 from racelab.agents.off_policy import OffPolicyAgent
 from racelab.agents.rssm import WorldModel, mlp_head
 from racelab.agents.td3 import exploration_action
@@ -222,6 +222,7 @@ class SequenceReplay:
     def __init__(self, obs_dim: int, act_dim: int, capacity: int, seed: int | None = None):
         if capacity < 2:
             raise ValueError(f"capacity must be >= 2 steps, got {capacity}")
+        check_replay_bytes("sequence replay", capacity, 4 * (obs_dim + act_dim + 3))
         self.obs = np.zeros((capacity, obs_dim), np.float32)
         self.prev_action = np.zeros((capacity, act_dim), np.float32)
         self.reward = np.zeros(capacity, np.float32)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from racelab.agents.common import fc_layers, load_replay_state, replay_state
+from racelab.agents.common import check_replay_bytes, fc_layers, load_replay_state, replay_state
 
 
 # ----------------------------------------------------------------------------------------------
@@ -73,6 +73,7 @@ class FrameReplayBuffer:
         if capacity <= self.k:
             raise ValueError(f"a frame buffer of {self.k}-frame observations needs a capacity above {self.k}, "
                              f"got {capacity}")
+        check_replay_bytes("frame replay", capacity, height * width + 8 * (act_dim or 1) + 18)
         self.frames = np.zeros((capacity, height, width), np.uint8)
         self.discrete = act_dim is None
         self.action = np.zeros(capacity, np.int64) if self.discrete else np.zeros((capacity, act_dim), np.float32)

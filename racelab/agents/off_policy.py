@@ -25,10 +25,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, check_weights, config_from_checkpoint,  # noqa: F401
-                                   episode_row,
-                                   first_lap_time, flat_dim, load_checkpoint, read_tagged, save_checkpoint,
-                                   seed_everything, space_from_checkpoint, space_spec)
+from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, check_network_size,  # noqa: F401
+                                   check_weights, config_from_checkpoint, episode_row, first_lap_time, flat_dim,
+                                   load_checkpoint, read_tagged, save_checkpoint, seed_everything,
+                                   space_from_checkpoint, space_spec)
 from racelab.atomic import atomic_write
 
 # ----------------------------------------------------------------------------------------------
@@ -157,7 +157,11 @@ class OffPolicyAgent:
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
         spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
-        agent = cls(spaces["observation"], spaces["action"], config)
+        check_network_size(path, spaces["observation"], config)
+        try:
+            agent = cls(spaces["observation"], spaces["action"], config)
+        except ValueError as err:  # a replay or a network too large for this machine: the file is the stranger
+            raise ValueError(f"checkpoint {path}: {err}") from None
         unknown = set(ckpt["state_dicts"]) - set(agent._modules())
         if unknown:
             raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that this {cls.kind} agent "

@@ -71,8 +71,9 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (TrainingLogs, adam, check_weights, config_from_checkpoint, episode_row, flat_dim, load_checkpoint,
-                                   read_tagged, save_checkpoint, seed_everything, space_from_checkpoint, space_spec)
+from racelab.agents.common import (TrainingLogs, adam, check_network_size, check_weights, config_from_checkpoint,
+                                   episode_row, flat_dim, load_checkpoint, read_tagged, save_checkpoint, seed_everything,
+                                   space_from_checkpoint, space_spec)
 from racelab.agents.frames import PaperCNN, is_image
 from racelab.atomic import atomic_write
 
@@ -447,6 +448,7 @@ class PPO:
         if not isinstance(ckpt["spaces"], dict):
             raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
         spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
+        check_network_size(path, spaces["observation"], config)
         try:
             agent = cls(spaces["observation"], spaces["action"], config)
         except ValueError as err:

@@ -324,3 +324,19 @@ def test_a_full_disk_is_named_as_such_and_the_previous_checkpoint_stays(tmp_path
     with pytest.raises(OSError, match="no space left on the device writing .*model.pt"):
         agent.save(path)
     assert path.read_bytes() == before
+
+
+def test_a_checkpoint_that_would_need_a_huge_network_or_replay_is_refused_before_allocating(tmp_path, tiny_config):
+    from racelab.agents.td3 import TD3, TD3Config
+
+    good = TD3(gym.spaces.Box(-1, 1, (100,)), gym.spaces.Box(-1, 1, (1,)), TD3Config(hidden=(8, 8), buffer_size=10))
+    data = torch.load(good.save(tmp_path / "good.pt"), weights_only=True)
+    wide = {**data, "spaces": {**data["spaces"], "observation": {"low": [-1.0] * 10**6, "high": [1.0] * 10**6,
+                                                                 "dtype": "float32"}},
+            "config": {**data["config"], "hidden": [4096, 8]}}
+    torch.save(wide, tmp_path / "wide.pt")
+    with pytest.raises(ValueError, match=r"wide.pt: a first layer of 1,000,000 inputs x 4,096 units"):
+        TD3.load(tmp_path / "wide.pt")
+    torch.save({**data, "config": {**data["config"], "buffer_size": 10**8}}, tmp_path / "replay.pt")
+    with pytest.raises(ValueError, match=r"replay.pt: a replay buffer of 100,000,000 slots needs .* GiB"):
+        TD3.load(tmp_path / "replay.pt")
