@@ -517,7 +517,8 @@ def build_parser() -> Parser:
     p.add_argument("--check", nargs="+", metavar="PATH", help="check track CSV files; exit 1 if any is broken")
     p.add_argument("--drive-all", metavar="DIR", help="lap every *_centerline.csv in DIR (racetrack-database layout) "
                                                       "with pure pursuit, Follow the Gap and MPC; a Markdown table")
-    p.add_argument("--out", metavar="TABLE.md", help="with --drive-all: write the table here as tracks finish")
+    p.add_argument("--out", metavar="TABLE.md", type=output_file,
+                   help="with --drive-all: write the table here as tracks finish")
     p.add_argument("--jobs", type=positive_int, default=1, help="with --drive-all: tracks driven at a time")
     p.set_defaults(func=cmd_tracks)
 

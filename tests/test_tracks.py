@@ -256,3 +256,34 @@ def test_missing_file(tmp_path):
         load_track(tmp_path / "missing.csv")
     assert "no such file" in str(caught.value)
     assert "cannot read file" in str(_error(tmp_path / "missing.csv"))
+
+
+def test_drive_alls_workers_end_with_a_killed_parent(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = ("import sys, time\nfrom concurrent.futures import ProcessPoolExecutor\n"
+              "from racelab.experiments.racetracks import _end_with_parent\n"
+              "def report(path):\n    import os\n    open(path, 'w').write(str(os.getpid()))\n    time.sleep(60)\n"
+              "with ProcessPoolExecutor(1, initializer=_end_with_parent) as pool:\n"
+              "    pool.submit(report, sys.argv[1]).result()\n")
+    pid_file = tmp_path / "worker.pid"
+    process = subprocess.Popen([sys.executable, "-c", parent, str(pid_file)])
+    for _ in range(200):
+        if pid_file.exists() and pid_file.read_text():
+            break
+        time.sleep(0.05)
+    worker = int(pid_file.read_text())
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    for _ in range(100):  # the worker gets SIGTERM as its parent dies
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    os.kill(worker, signal.SIGKILL)
+    raise AssertionError(f"worker {worker} outlived its killed parent")

@@ -18,6 +18,7 @@ what finished.
 """
 from __future__ import annotations
 
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -72,7 +73,7 @@ def drive_all(directory: str | Path, out: str | Path | None = None, jobs: int = 
     if not paths:
         raise ValueError(f"{directory}: no *_centerline.csv files (racetrack-database layout)")
     rows, start = {}, time.perf_counter()
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, initializer=_end_with_parent) as pool:
         futures = {pool.submit(tabulated_track, path): path for path in paths}
         for future in as_completed(futures):
             rows[futures[future]] = future.result()
@@ -83,6 +84,16 @@ def drive_all(directory: str | Path, out: str | Path | None = None, jobs: int = 
                                      f"--drive-all DIR --out {out} --jobs {jobs}`, DIR holding the database's "
                                      "centerline and raceline CSVs.*\n")
     return [rows[p] for p in paths]
+
+
+def _end_with_parent() -> None:
+    """A pool worker's first act: ask Linux to end it when its parent ends (``PR_SET_PDEATHSIG``), so a
+    killed `drive_all` leaves no worker driving on; elsewhere nothing is done."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def tabulated_track(path: Path) -> dict:
