@@ -271,8 +271,9 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
 # about 1.2 CPU-hours for DQN and 2.2 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
 # `--update-every 4`, resets of the generated tracks included); Table III's 9 runs about 12. CarRacing-v3 cost
 # about 3x TileRace's CPU per frame (Box2D and pygame), so its first DQN runs got half the env steps. Since
-# `UndrawnFrameSkip` draws only the frames the agent sees, a CarRacing decision costs ~4 ms instead of ~12, and
-# its DQN gets 4x that budget (paper 003's is 1.6 M timesteps): three seeds, run at once, in about 80 minutes.
+# `UndrawnFrameSkip` draws only the frames the agent sees, a CarRacing decision costs 4.6 ms (`racelab bench
+# carracing_frames`), and its DQN gets 4x that budget (paper 003's is 1.6 M timesteps): three seeds, run at
+# once on 2 cores, took 106-108 minutes.
 CHAPTER04_STEPS = 200_000
 CARRACING_STEPS = CHAPTER04_STEPS // 2
 CARRACING_LONG_STEPS = 4 * CARRACING_STEPS
