@@ -7,8 +7,10 @@ left behind.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import tempfile
 import threading
 from contextlib import contextmanager
 from pathlib import Path
@@ -62,13 +64,14 @@ def truncate(path, size: int) -> None:
 @contextmanager
 def run_lock(directory):
     """Hold ``directory``'s lock for the block: a second process that asks for it while the first holds it
-    gets a ValueError saying so, instead of writing into the same files. The lock is the file
-    ``.NAME.lock`` beside the directory, held with ``flock``: the system releases it when its process
-    ends, however it ends, so a killed run leaves no stale lock. (Where ``fcntl`` is missing, Windows,
-    there is no lock.)"""
-    directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    lock = directory.parent / f".{directory.name}.lock"
+    gets a ValueError saying so, instead of writing into the same files. The lock is a file named by the
+    directory's absolute path in the system's temporary folder (so nothing is added beside the runs),
+    held with ``flock``: the system releases it when its process ends, however it ends, so a killed run
+    leaves no stale lock. (Where ``fcntl`` is missing, Windows, there is no lock.)"""
+    directory = Path(directory).resolve()
+    folder = Path(tempfile.gettempdir()) / "racelab-locks"
+    folder.mkdir(exist_ok=True)
+    lock = folder / (hashlib.sha256(str(directory).encode()).hexdigest()[:24] + ".lock")
     with open(lock, "a") as fh:
         try:
             import fcntl
@@ -78,8 +81,8 @@ def run_lock(directory):
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise ValueError(f"{directory} is being written by another process (it holds {lock}): wait for it to "
-                             "finish, or give another --out") from None
+            raise ValueError(f"{directory} is being written by another process (it holds the lock {lock}): wait "
+                             "for it to finish, or give another --out") from None
         try:
             yield
         finally:

@@ -46,7 +46,11 @@ AGENT, DEMO, PROMOTED = 0, 1, 2
 # ----------------------------------------------------------------------------------------------
 # Replay buffer
 # ----------------------------------------------------------------------------------------------
-MAX_REPLAY_BYTES = 16 * 2**30  # a 2-core laptop's memory, most of it: chapter 04's frame replay of 150,000 frames is 1.4 GB
+# np.zeros reserves a replay's address space and the pages fill as the replay does, so the bound is what no machine
+# of this kit holds, not what one training touches: chapter 06's rawbeams ablation reserves 16.1 GiB (1,000,000
+# slots of two stacked 1,080-beam scans) and fills about 1 GiB in its 60,000 steps; buffer_size 1e8 of a 60-entry
+# observation would be 47 GiB.
+MAX_REPLAY_BYTES = 32 * 2**30
 
 
 def check_replay_bytes(kind: str, capacity: int, bytes_per_slot: int) -> None:
