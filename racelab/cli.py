@@ -253,9 +253,11 @@ def cmd_replay(args) -> int:
         else:
             found = replay.differences(replay.read_evaluation(path), replay.replay(path, args.episodes))
         stale += bool(found)
-        verdict = ("re-made: " if args.write else "differs: ") + "; ".join(found[:3]) + (
-            f" (and {len(found) - 3} more)" if len(found) > 3 else "") if found else "replays"
-        print(f"{path}: {verdict}")
+        if not found:
+            print(f"{path}: replays")
+            continue
+        more = f" (and {len(found) - 3} more)" if len(found) > 3 else ""
+        print(f"{path}: {'re-made' if args.write else 'differs'}: {'; '.join(found[:3])}{more}")
     if stale and not args.write:
         print(f"{stale} of {len(args.files)} evaluations differ from today's code (`racelab replay --write` re-makes them)")
     return 1 if stale and not args.write else 0

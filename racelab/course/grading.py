@@ -198,7 +198,7 @@ def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, n
     reference's too (`racelab.course.sandbox.with_gradients`): a loss is graded on what it trains.
     """
     cases = list(cases)
-    names = list(inspect.signature(answer.exercise.reference_function()).parameters)
+    names = _parameter_names(answer.exercise)
     wrt = tuple(names.index(n) for n in gradients)
     reference = answer.exercise.reference_function()
     labels = None
@@ -226,8 +226,12 @@ def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, n
                 f"{textwrap.indent(detail.rstrip(), '    ')}", pytrace=False)
 
 
+def _parameter_names(exercise: Exercise) -> list[str]:
+    return list(inspect.signature(exercise.reference_function()).parameters)
+
+
 def _changed_text(exercise: Exercise, indices) -> str:
-    names = list(inspect.signature(exercise.reference_function()).parameters)
+    names = _parameter_names(exercise)
     changed = ", ".join(f"`{names[k]}`" if k < len(names) else f"argument {k + 1}" for k in indices)
     return (f"it changed {changed}: the caller's values are not the function's to change. Compute into a new "
             "value (`x = x + y` rather than `x += y`; `clamp` rather than `clamp_`; `np.clip(a, lo, hi)` "
@@ -296,7 +300,7 @@ def _slice(value, part: slice):
 
 
 def _call(exercise: Exercise, args, known) -> str:
-    names = list(inspect.signature(exercise.reference_function()).parameters)
+    names = _parameter_names(exercise)
     text = f"{exercise.name}({', '.join(f'{n}={show(a, known)}' for n, a in zip(names, args))})"
     return textwrap.indent(textwrap.fill(text, 110, subsequent_indent="    ", break_long_words=False), "    ")
 

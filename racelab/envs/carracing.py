@@ -39,7 +39,7 @@ def box2d_available() -> bool:
 
 class UndrawnFrameSkip(FrameSkip):
     """`FrameSkip` on CarRacing-v3 that does not draw the frames it discards. CarRacing draws its
-    96x96 frame with pygame at every step, about 95 % of a step's CPU (`racelab bench carracing`),
+    96x96 frame with pygame at every step, about 95 % of a step's CPU,
     and the drawing only reads the car and the track: skipping it for the first n - 1 frames of
     each repeat leaves the physics, the rewards and the observations bit for bit as they were
     (tests/test_carracing.py), at about a third of the cost. A frame the episode ends on is drawn

@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 
 from racelab.atomic import write_text
-from racelab.paths import DATA_DIR
+from racelab.paths import REPO_DIR
 
 RETURN_TOLERANCE = 1.5e-3  # returns are recorded to 3 decimals
 LAP_TOLERANCE_S = 1e-3
@@ -38,7 +38,7 @@ def read_evaluation(path: str | Path) -> dict:
 def checkpoint_path(recorded: dict) -> Path:
     """The recorded checkpoint, relative to the repository (as `evaluate` records it)."""
     path = Path(recorded["checkpoint"])
-    return path if path.is_absolute() else DATA_DIR.parent / path
+    return path if path.is_absolute() else REPO_DIR / path
 
 
 def replay(path: str | Path, episodes: int | None = None) -> dict:

@@ -136,19 +136,14 @@ def _checked_run_record(path: Path, wanted) -> dict:
 
     if not isinstance(wanted, dict) or not isinstance(wanted.get("config", {}), dict):
         raise ValueError(f"{path} is not a run record: a JSON object with a 'config' object")
-    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
-    if wanted.get("env_id") not in known:  # gym.make("module:Env-v0") would import module
-        raise ValueError(f"{path}: env_id {wanted.get('env_id')!r} is not a racelab env id (known: {', '.join(known)})")
-    if wanted.get("algorithm") not in ALGORITHMS:
-        raise ValueError(f"{path}: algorithm {wanted.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
+    check_ids(path, wanted.get("env_id"), wanted.get("algorithm"))
     for name, high in RUN_RECORD_BOUNDS.items():
         value = wanted.get(name)
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= high:
             raise ValueError(f"{path}: {name} {value!r} is not a whole number in [0, {high:,}]")
     if wanted.get("env_kwargs") is not None and not isinstance(wanted["env_kwargs"], dict):
         raise ValueError(f"{path}: env_kwargs {wanted['env_kwargs']!r} is not an object")
-    config = {k: v for k, v in wanted["config"].items()}
-    config_from_checkpoint(path, config, config_class(wanted["algorithm"]))  # types and bounds, naming the field
+    config_from_checkpoint(path, wanted["config"], config_class(wanted["algorithm"]))  # types and bounds, naming the field
     return wanted
 
 
@@ -404,6 +399,16 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
         raise ValueError(f"{source}: {exc}") from None
 
 
+def check_ids(source, env_id, algorithm) -> None:
+    """A recorded env id must be a registered racelab id (``gym.make("module:Env-v0")`` would import
+    ``module``) and the algorithm one of `ALGORITHMS`; ValueError naming ``source`` otherwise."""
+    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
+    if not isinstance(env_id, str) or env_id not in known:
+        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(known)})")
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"{source}: algorithm {algorithm!r} is not one of {', '.join(ALGORITHMS)}")
+
+
 def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str, dict]:
     """The (env id, keyword arguments) a checkpoint's metadata (or a run's model.json) names, every
     field checked before anything is built; ``source`` names the file in errors.
@@ -415,11 +420,7 @@ def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str
     if not isinstance(meta, dict):
         raise ValueError(f"{source}: its metadata is not a dict")
     env_id, kwargs = meta.get("env_id"), meta.get("env_kwargs")
-    known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
-    if not isinstance(env_id, str) or env_id not in known:
-        raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(known)})")
-    if meta.get("algorithm") not in ALGORITHMS:
-        raise ValueError(f"{source}: algorithm {meta.get('algorithm')!r} is not one of {', '.join(ALGORITHMS)}")
+    check_ids(source, env_id, meta.get("algorithm"))
     if not isinstance(kwargs, dict) or not set(kwargs) <= set(ENV_KWARGS):
         raise ValueError(f"{source}: env_kwargs must be a dict with keys among {ENV_KWARGS} (what racelab train "
                          f"records), got {sorted(kwargs) if isinstance(kwargs, dict) else kwargs!r}")
