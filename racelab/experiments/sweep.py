@@ -112,6 +112,9 @@ def chapter08(steps: int = CHAPTER08_STEPS) -> list[Run]:
     return runs
 
 
+# The seeds of a headline result: a row of a chapter's main table rests on
+# `racelab.experiments.stats.MIN_SEEDS_HEADLINE` runs (not imported here: rliable takes a second to load).
+HEADLINE_SEEDS = (0, 1, 2, 3, 4)
 CHAPTER06_STEPS = 150_000
 COLLAPSE_STEPS = 40_000
 ABLATION_STEPS = 60_000
@@ -163,7 +166,7 @@ CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normaliz
 
 
 def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
-    """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x three seeds at 3 m/s
+    """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x five seeds at 3 m/s
     (`SLOW_ENV`), each evaluated on all four (5 episodes); the same at 5 m/s (`CHAPTER06_ENV`, two seeds:
     a third was dropped for CPU time once seeds 0 and 1 showed the limit's effect) and without the
     speed limit (seed 0); one TD3 on a new generated
@@ -185,7 +188,7 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
                options=TD3_OPTIONS, default_steps=GENERATED_STEPS, cross_tracks=PAPER001_TRACKS, eval_episodes=5,
                other_settings=(("heldout", HELD_OUT_TRACKS),))
     slow = [Run("td3", t, s, SLOW_STEPS, env_kwargs=json.dumps(SLOW_ENV), options=TD3_OPTIONS, tag=SLOW_TAG,
-                default_steps=SLOW_STEPS, **common) for s in (0, 1, 2) for t in PAPER001_TRACKS]
+                default_steps=SLOW_STEPS, **common) for s in HEADLINE_SEEDS for t in PAPER001_TRACKS]
     # In the order they were recorded or are to run: seed 0 of every track, the collapse study, seed 1,
     # the many-track agent, the 3 m/s runs seed by seed and the ablations (the unlimited runs were
     # recorded first, before the limit).
@@ -242,7 +245,7 @@ DOMAIN_RANDOMIZED_TAG = f"{SLOW_TAG}dr"
 
 
 def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
-    """Paper 001's Dreamer study on a CPU: Dreamer on two of the four tracks x two seeds at 3 m/s,
+    """Paper 001's Dreamer study on a CPU: Dreamer on two of the four tracks x five seeds at 3 m/s,
     ``steps`` env steps each, evaluated on all four tracks in the nominal sim and in the real-car
     variant (`racelab.envs.setups.REAL_CAR`, 5 episodes each); then Dreamer and TD3 trained with domain
     randomisation (`racelab.envs.setups.DOMAIN_RANDOMIZED`) on CIIRC, evaluated the same way, TD3 with
@@ -253,13 +256,13 @@ def chapter07(steps: int = CHAPTER07_STEPS) -> list[Run]:
     common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5, cross_settings=real,
                   default_steps=CHAPTER07_STEPS)
     dreamer = [Run("dreamer", t, s, steps, env_kwargs=json.dumps(DREAMER_ENV), options=DREAMER_OPTIONS, tag=SLOW_TAG,
-                   **common) for s in (0, 1) for t in CHAPTER07_TRACKS]
+                   **common) for s in HEADLINE_SEEDS for t in CHAPTER07_TRACKS]
     randomized = [Run("dreamer", "ciirc", 0, steps, env_kwargs=json.dumps({**DREAMER_ENV, **DOMAIN_RANDOMIZED}),
                       options=DREAMER_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **common),
                   Run("td3", "ciirc", 0, SLOW_STEPS, env_kwargs=json.dumps({**SLOW_ENV, **DOMAIN_RANDOMIZED}),
                       options=TD3_OPTIONS, tag=DOMAIN_RANDOMIZED_TAG, **{**common, "default_steps": SLOW_STEPS})]
     # Seed 0 of both tracks first, so a sweep cut short has both; then the randomised runs (TD3's, an
-    # hour of CPU, before Dreamer's, about two), then seed 1.
+    # hour of CPU, before Dreamer's, about two), then seeds 1-4.
     return dreamer[:2] + randomized[::-1] + dreamer[2:]
 
 
