@@ -248,10 +248,7 @@ def cmd_replay(args) -> int:
 
     stale = 0
     for path in args.files:
-        if args.write:
-            found = replay.remake(path)
-        else:
-            found = replay.differences(replay.read_evaluation(path), replay.replay(path, args.episodes))
+        found = replay.check(path, episodes=args.episodes, rows=args.rows, write=args.write)
         stale += bool(found)
         if not found:
             print(f"{path}: replays")
@@ -425,6 +422,18 @@ def driver_checkpoint(text: str) -> tuple[str, str]:
     return name, input_file(path)
 
 
+def cmd_stress(args) -> int:
+    from racelab.experiments import stress
+
+    result = stress.stress(args.checkpoints, ftg=args.ftg, episodes=args.episodes, seed=args.seed)
+    if args.out:
+        from racelab.atomic import write_text
+
+        write_text(Path(args.out), json.dumps(result, indent=2) + "\n")
+    print(stress.markdown(result))
+    return 0
+
+
 def cmd_sim2real(args) -> int:
     from racelab.experiments import sim_to_real
 
@@ -560,10 +569,11 @@ def build_parser() -> Parser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("replay", help="replay recorded evaluations (eval*.json) on today's code, episode by episode "
-                       "(exit 1 where one differs)")
+    p = sub.add_parser("replay", help="replay recorded evaluations (eval*.json) on today's code, episode by episode, "
+                       "and sim2real or stress tables row by row (exit 1 where one differs)")
     p.add_argument("files", nargs="+", metavar="EVAL.json")
-    p.add_argument("--episodes", type=positive_int, help="replay only each file's first N episodes")
+    p.add_argument("--episodes", type=positive_int, help="replay only each evaluation's first N episodes")
+    p.add_argument("--rows", type=positive_int, help="replay only each table's first N rows")
     p.add_argument("--write", action="store_true", help="re-make each file that differs, from today's code")
     p.set_defaults(func=cmd_replay)
 
@@ -640,6 +650,15 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=output_file, help="write both tables and their provenance to this JSON file")
     p.add_argument("--figure", type=figure_file, metavar="OUT.png", help="draw the degradation sweep")
     p.set_defaults(func=cmd_sim2real)
+
+    p = sub.add_parser("stress", help="each checkpoint's breaking points on its own track: the lidar noise, action "
+                       "delay and friction at which it stops lapping")
+    p.add_argument("checkpoints", nargs="+", type=input_file, metavar="CHECKPOINT", help="e.g. DIR/model.pt")
+    p.add_argument("--ftg", action="store_true", help="also Follow the Gap at 3 m/s on each of their tracks")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per point (default: 10)")
+    p.add_argument("--seed", type=nonnegative_int, default=30_000, help="reset seed of each point's first episode (default: 30000)")
+    p.add_argument("--out", type=output_file, help="write the points and breaking points to this JSON file")
+    p.set_defaults(func=cmd_stress)
 
     p = sub.add_parser("sweep", help="run an experiment's training runs, skipping those already recorded")
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")

@@ -8,7 +8,7 @@ import pytest
 
 import racelab.experiments.sweep as sweep_module
 from racelab.experiments import chapter06
-from racelab.experiments.sweep import (CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
+from racelab.experiments.sweep import (HEADLINE_SEEDS, CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
                                        PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, UNLIMITED_ENV,
                                        chapter06 as grid, train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
@@ -23,7 +23,7 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
     assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1))
     assert {r.tag for r in runs} == {"", "nolimit", SLOW_TAG, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
     slow = [r for r in runs if r.tag == SLOW_TAG]  # the same grid at the slower limit
-    assert sorted((r.track, r.seed) for r in slow) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1, 2))
+    assert sorted((r.track, r.seed) for r in slow) == sorted((t, s) for t in PAPER001_TRACKS for s in HEADLINE_SEEDS)
     assert all(r.identity["env_kwargs"] == {**CHAPTER06_ENV, "speed_limit_mps": SLOW_LIMIT_MPS} for r in slow)
     assert len({r.name for r in runs}) == len(runs)
     unlimited = [r for r in runs if r.tag == "nolimit"]
@@ -153,7 +153,10 @@ def test_faster_weighs_completion_first_then_the_interval_of_the_seeds_mean_laps
                               "crashed": t is None} for t in laps]}
 
     ftg = [{"completion_rate": 1.0, "mean_lap_time_s": 27.58}, {"completion_rate": 1.0, "mean_lap_time_s": 30.0}, None]
-    assert chapter06._faster([seed(17.0, 17.1), seed(17.2, 17.0), seed(16.9, 17.0)], ftg).startswith("TD3 ([")
+    three = chapter06._faster([seed(17.0, 17.1), seed(17.2, 17.0), seed(16.9, 17.0)], ftg)
+    assert three.startswith("TD3 ([") and three.endswith("an observation: a claim needs 5 seeds)")
+    five = chapter06._faster([seed(17.0, 17.1), seed(17.2, 17.0), seed(16.9, 17.0), seed(17.0), seed(17.1)], ftg)
+    assert five.startswith("TD3 ([") and five.endswith("over 5 seeds, below 27.58 s)")
     assert chapter06._faster([seed(29.0, 29.5), seed(28.8, 29.1)], ftg).startswith("FTG (27.58 s")
     assert chapter06._faster([seed(25.0, 25.0), seed(30.0, 30.0)], ftg).startswith("neither (27.58 s within")
     assert chapter06._faster([seed(17.0, None), seed(17.0, 17.0)], ftg) == (

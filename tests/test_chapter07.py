@@ -12,7 +12,7 @@ from racelab.agents.dreamer import Dreamer, DreamerConfig
 from racelab.cli import main
 from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
 from racelab.experiments import chapter06, chapter07, imagination, sim_to_real
-from racelab.experiments.sweep import (CHAPTER07_TRACKS, DREAMER_ENV, PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_TAG,
+from racelab.experiments.sweep import (HEADLINE_SEEDS, CHAPTER07_TRACKS, DREAMER_ENV, PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_TAG,
                                        chapter07 as chapter07_grid, train_command)
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
@@ -23,7 +23,7 @@ TINY = dict(deter=8, stoch=4, units=8, batch_size=2, batch_length=8, horizon=4, 
 def test_the_grid_trains_dreamer_at_3mps_on_two_tracks_and_evaluates_everywhere_and_in_the_real_car():
     runs = chapter07_grid()
     dreamer = [r for r in runs if r.algorithm == "dreamer" and r.tag == SLOW_TAG]
-    assert sorted((r.track, r.seed) for r in dreamer) == sorted((t, s) for t in CHAPTER07_TRACKS for s in (0, 1))
+    assert sorted((r.track, r.seed) for r in dreamer) == sorted((t, s) for t in CHAPTER07_TRACKS for s in HEADLINE_SEEDS)
     assert all(r.identity["env_kwargs"] == DREAMER_ENV for r in dreamer)
     assert DREAMER_ENV == {k: v for k, v in SLOW_ENV.items() if k != "frame_stack"} and "frame_stack" not in DREAMER_ENV
     files = [e[1] for e in dreamer[0].evaluations]
@@ -45,7 +45,7 @@ def test_the_sweep_lists_chapter07(capsys, tmp_path, monkeypatch):
     monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)  # none recorded
     assert main(["sweep", "chapter07", "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "chapter07: 6 runs, 0 already recorded" in out and "dreamer_3mps_treitlstrasse_s0" in out
+    assert "chapter07: 12 runs, 0 already recorded" in out and "dreamer_3mps_treitlstrasse_s0" in out
 
 
 # --- the world model's diagnostics -------------------------------------------------------------

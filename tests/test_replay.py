@@ -4,8 +4,9 @@ shipped checkpoint, its first episode, against its file.
 "Bit for bit" holds on one kind of CPU with the pinned libraries: the same code and weights on another CPU
 can drive another episode (oneDNN's and NumPy's kernels differ by instruction set; measured: chapter 04's
 `sac_generated_s2`, recorded at 234.2 on its first held-out episode, drives 633.3 here with the code of the
-commit that recorded it). Every shipped evaluation is checked to replay on the machine that
-data/results/determinism_traces.json names; on another kind of CPU a difference is reported, not failed."""
+commit that recorded it). Every shipped evaluation is checked to replay on the machine it names (or, for a
+file older than that field, the one data/results/determinism_traces.json names); on another kind of CPU a
+difference is reported, not failed."""
 import json
 import shutil
 import subprocess
@@ -51,10 +52,31 @@ def test_the_shipped_checkpoints_have_evaluations_to_replay():
 def test_a_shipped_checkpoint_replays_its_recorded_evaluation(path):
     recorded = replay.read_evaluation(DATA_DIR.parent / path)
     found = replay.differences(recorded, replay.replay(DATA_DIR.parent / path, episodes=1))
-    reference = determinism.recorded()["machine"]
+    reference = recorded.get("machine", determinism.recorded()["machine"])  # files before 2026-12-24 name none
     if found and machine() != reference:
         pytest.skip(f"{path} differs here ({'; '.join(found)}); shipped evaluations replay on {reference}, "
                     f"this is {machine()}")
+    assert not found, f"{path} went stale ({'; '.join(found)}): `python -m racelab replay --write {path}` re-makes it"
+
+
+TABLES = sorted(str(p.relative_to(DATA_DIR.parent)) for p in (DATA_DIR / "results").glob("*.json")
+                if replay.is_table(json.loads(p.read_text())))
+
+
+def test_the_sim_to_real_table_is_among_the_tables_to_replay():
+    assert "data/results/sim_to_real.json" in TABLES
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("path", TABLES)
+def test_a_shipped_table_replays_its_first_rows_of_follow_the_gap_and_an_agent(path):
+    recorded = replay.read_record(DATA_DIR.parent / path)
+    entries = replay.table_rows(recorded)
+    chosen = [next(e for e in entries if e[1] is None), next(e for e in entries if e[1] is not None)]
+    found = [f for e in chosen for f in replay.row_differences(e[0], replay.replay_row(e))]
+    reference = recorded["provenance"].get("machine")
+    if found and machine() != reference:
+        pytest.skip(f"{path} differs here ({'; '.join(found)}); it replays on {reference}, this is {machine()}")
     assert not found, f"{path} went stale ({'; '.join(found)}): `python -m racelab replay --write {path}` re-makes it"
 
 
@@ -71,8 +93,23 @@ def test_replay_names_what_differs_and_write_remakes_the_file(tmp_path, capsys):
     assert cli.main(["replay", str(path)]) == 0 and "replays" in capsys.readouterr().out
 
 
+def test_a_table_row_that_differs_is_named_and_write_remakes_it(tmp_path, capsys):
+    recorded = json.loads((DATA_DIR / "results" / "sim_to_real.json").read_text())
+    recorded["table71"] = recorded["table71"][:1]  # Follow the Gap on CIIRC, nominal
+    recorded.pop("degradation")
+    truth = dict(recorded["table71"][0])
+    recorded["table71"][0]["mean_lap_time_s"] += 0.5
+    path = tmp_path / "sim_to_real.json"
+    path.write_text(json.dumps(recorded))
+    assert cli.main(["replay", str(path)]) == 1
+    assert "ftg on ciirc, sim: mean lap" in capsys.readouterr().out
+    assert cli.main(["replay", str(path), "--write"]) == 0
+    assert json.loads(path.read_text())["table71"][0] == truth
+    assert cli.main(["replay", str(path)]) == 0
+
+
 def test_a_file_that_is_not_an_evaluation_is_refused_by_what_it_lacks(tmp_path):
     path = tmp_path / "eval.json"
     shutil.copy(DATA_DIR / "runs" / "chapter07" / "dreamer_3mps_ciirc_s1" / "model.json", path)
-    with pytest.raises(ValueError, match="is not a checkpoint's evaluation: it has no"):
+    with pytest.raises(ValueError, match=r"is not a checkpoint's evaluation \(nor a sim2real or stress table\): it has no"):
         replay.read_evaluation(path)

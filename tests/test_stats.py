@@ -60,3 +60,9 @@ def test_the_probability_of_improvement_is_rliables():
     rng = np.random.default_rng(0)
     x, y = rng.integers(0, 4, size=(5, 3)).astype(float), rng.integers(0, 4, size=(4, 3)).astype(float)  # ties too
     assert stats.probability_of_improvement(x, y).value == pytest.approx(metrics.probability_of_improvement(x, y))
+
+
+def test_a_headline_grid_has_the_seeds_a_headline_claim_needs():
+    from racelab.experiments.sweep import HEADLINE_SEEDS
+
+    assert len(HEADLINE_SEEDS) == stats.MIN_SEEDS_HEADLINE

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from racelab.paths import DATA_DIR
-from racelab.experiments import stats
+from racelab.experiments import stats, stress
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, cross_track_lines
 from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cell, ftg_rows, plot_cross_track, plot_groups
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
@@ -25,6 +25,9 @@ from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAP
                                        SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
 
 EXPERIMENT = "chapter06"
+STRESS_FILE = DATA_DIR / "results" / "chapter06_stress.json"
+STRESS_COMMAND = ("python -m racelab stress data/runs/chapter06/td3_3mps_*_s[0-4]/model.pt --ftg "
+                  "--out data/results/chapter06_stress.json")
 RESULTS_DIR = DATA_DIR / "results"  # Follow the Gap's baseline tables (`baseline_file`)
 # Each speed limit's grid of runs: the tag its run names carry ("" for chapter 06's own) -> the limit.
 GRIDS = {"": SPEED_LIMIT_MPS, SLOW_TAG: SLOW_LIMIT_MPS}
@@ -130,6 +133,7 @@ def report() -> str:
         if grid or not tag:
             lines += (_own_track(grid, f"On the training track at {limit:g} m/s", baselines)
                       + _cross_table(grid, f"Cross-track at {limit:g} m/s", baselines))
+    lines += stress.report_lines(_read(STRESS_FILE), STRESS_COMMAND)
     lines += (_many_tracks(all_runs)
               + (_own_track(unlimited, "Without the speed limit (paper 001's car)", ftg_baselines(None))
                  if unlimited else [])
@@ -166,7 +170,8 @@ def _faster(evaluations: list[dict], ftg: list[dict | None]) -> str:
     """TD3 against the fastest Follow the Gap that laps the track. TD3 is faster only where it completes at
     least the share of episodes that Follow the Gap does and the 95 % interval of its seeds' mean laps
     (`racelab.experiments.stats`) lies below Follow the Gap's lap; Follow the Gap where the interval lies
-    above; neither where it holds Follow the Gap's lap, or where only one seed laps (no interval)."""
+    above; neither where it holds Follow the Gap's lap, or where only one seed laps (no interval). On fewer
+    than `stats.MIN_SEEDS_HEADLINE` lapping seeds the verdict is worded as an observation."""
     ftg = [f for f in ftg if f and f["mean_lap_time_s"] is not None]
     c = cell(evaluations)
     if c["lap_time_s"] is None or not ftg:
@@ -181,10 +186,12 @@ def _faster(evaluations: list[dict], ftg: list[dict | None]) -> str:
     if found.runs < 2:
         return f"neither: one seed laps ({found.value:.2f} s against {lap:.2f} s), no interval"
     interval = f"[{found.low:.2f}, {found.high:.2f}] s over {found.runs} seeds"
+    few = (f"; an observation: a claim needs {stats.MIN_SEEDS_HEADLINE} seeds"
+           if found.runs < stats.MIN_SEEDS_HEADLINE else "")
     if found.high < lap:
-        return f"TD3 ({interval}, below {lap:.2f} s)"
+        return f"TD3 ({interval}, below {lap:.2f} s{few})"
     if found.low > lap:
-        return f"FTG ({lap:.2f} s, below TD3's {interval})"
+        return f"FTG ({lap:.2f} s, below TD3's {interval}{few})"
     return f"neither ({lap:.2f} s within TD3's {interval})"
 
 

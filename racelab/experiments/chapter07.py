@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments import chapter06
+from racelab.experiments import chapter06, stress
 from racelab.experiments.reporting import (budget_lines, cell, cross_track_lines, cross_track_rows, plot_cross_track,
                                            percent, read_json, read_runs, save_figure, smoothed, summary)
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
@@ -29,6 +29,9 @@ EXPERIMENT = "chapter07"
 REAL = "real"  # the evaluation setting name of the real-car variant (eval_real_on_TRACK.json)
 TAGS = (DOMAIN_RANDOMIZED_TAG, SLOW_TAG)
 SIM_TO_REAL = DATA_DIR / "results" / "sim_to_real.json"
+STRESS_FILE = DATA_DIR / "results" / "chapter07_stress.json"
+STRESS_COMMAND = ("python -m racelab stress data/runs/chapter07/dreamer_3mps_*_s[0-4]/model.pt "
+                  "data/runs/chapter07/*_3mpsdr_ciirc_s0/model.pt --ftg --out data/results/chapter07_stress.json")
 FIGURES = {"curves": "chapter07_learning_curves.png", "cross_track": "chapter07_cross_track.png",
            "sim_to_real": "chapter07_sim_to_real.png", "degradation": "chapter07_degradation.png",
            "imagination": "chapter07_imagination.png"}
@@ -78,6 +81,7 @@ def report(diagnostics: bool = True) -> str:
     lines += budget_lines(all_runs, {"best.pt on its own track": best_on_own_track})
     lines += cross_table(dreamer, td3) + real_car_table(dreamer + randomized)
     lines += table71_lines(sim_to_real_result())
+    lines += stress.report_lines(read_json(STRESS_FILE), STRESS_COMMAND)
     if diagnostics:
         lines += diagnostics_lines(dreamer)
     lines += ["## Paper 001's findings", ""] + [f"- {finding}" for finding in PAPER_FINDINGS]

@@ -34,15 +34,17 @@ PAPER001_TABLE71 = {"ftg": 23.95, "td3": 22.54, "dreamer": 22.35}  # s, CIIRC, t
 
 
 def evaluate_driver(driver: str, checkpoint: str | None, track: str, env_kwargs: dict, episodes: int,
-                    seed: int = 0) -> dict:
+                    seed: int | None = None) -> dict:
     """One driver's evaluation summary (completion, lap times, progress, episodes) on `track` with
-    `env_kwargs`: Follow the Gap when `checkpoint` is None, else the checkpoint's agent."""
+    `env_kwargs`: Follow the Gap when `checkpoint` is None, else the checkpoint's agent. ``seed``: the
+    first episode's (None: `drive`'s 0 for Follow the Gap, `evaluate`'s 10,000 for an agent)."""
     if checkpoint is None:
-        runs = drive(FTG, track, episodes=episodes, seed=seed, spawn="random", env_kwargs=env_kwargs)
+        runs = drive(FTG, track, episodes=episodes, seed=seed or 0, spawn="random", env_kwargs=env_kwargs)
         return summarise(load_track(track).name, FTG, None, runs)
     from racelab.experiments.training import evaluate_checkpoint
 
-    return evaluate_checkpoint(checkpoint, episodes=episodes, track=track, env_kwargs=env_kwargs)
+    return evaluate_checkpoint(checkpoint, episodes=episodes, track=track, env_kwargs=env_kwargs,
+                               **({} if seed is None else {"seed": seed}))
 
 
 def row(driver: str, track: str, setting: str, result: dict, **extra) -> dict:
@@ -58,12 +60,18 @@ def table71(drivers: dict[str, str | None], tracks=TRACKS, episodes: int = 5) ->
             for name, checkpoint in drivers.items() for track in tracks for setting, kwargs in SETTINGS.items()]
 
 
+def effect_points(name: str, checkpoint: str | None, track: str, episodes: int, sweeps: dict,
+                  base: dict = NOMINAL, seed: int | None = None) -> list[dict]:
+    """One driver on `track` as each effect of `sweeps` alone, over ``base``, takes each of its values."""
+    return [row(name, track, effect, evaluate_driver(name, checkpoint, track, {**base, effect: value}, episodes, seed),
+                value=value)
+            for effect, values in sweeps.items() for value in values]
+
+
 def degradation(drivers: dict[str, str | None], track: str = TRACKS[0], episodes: int = 3,
                 sweeps: dict = DEGRADATION) -> list[dict]:
     """Every driver on `track` as each effect of `sweeps` alone takes each of its values."""
-    return [row(name, track, effect, evaluate_driver(name, checkpoint, track, {**NOMINAL, effect: value}, episodes),
-                value=value)
-            for name, checkpoint in drivers.items() for effect, values in sweeps.items() for value in values]
+    return [p for name, checkpoint in drivers.items() for p in effect_points(name, checkpoint, track, episodes, sweeps)]
 
 
 def sim_to_real(drivers: dict[str, str | None], tracks=TRACKS, episodes: int = 5, sweep_episodes: int = 3,

@@ -40,7 +40,7 @@ from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
 from racelab.paths import DATA_DIR, repo_relative
-from racelab.experiments.provenance import git_commit, provenance
+from racelab.experiments.provenance import git_commit, machine, provenance
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
@@ -521,6 +521,7 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
         result["track_seeds"] = [r.info.get("track_seed") for r in runs]  # None: CarRacing's own tracks
     result["checkpoint"] = repo_relative(checkpoint)
     result["seed"] = seed  # episode k is reset with seed + k
+    result["machine"] = machine()  # a continuous policy's episodes replay on this kind of CPU (`replay`)
     if env_kwargs:
         result["env_kwargs"] = dict(env_kwargs)
     if sampled:
