@@ -14,6 +14,12 @@ def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
             assert {f"{algorithm}_{track}_s{s}" for s in (0, 1, 2)} <= names
     assert {r.lam for r in runs if r.lam is not None} == {0.0, 0.01, 1.0, 20.0}
     assert len(names) == len(runs)
+    for algorithm in ("sac_lambda", "sacfd"):  # the must-show's pair: a headline's five seeds
+        assert {f"{algorithm}_{t}_s{s}" for t in ("silverstone1967", "monza") for s in range(5)} <= names
+    ablations = [r for r in runs if r.tag]
+    assert {r.tag for r in ablations} == set(sweep_module.CHAPTER08_ABLATIONS)
+    assert all(r.algorithm == "sac_lambda" and r.track == "silverstone1967" and r.options[:5] == sweep_module.NETWORK
+               for r in ablations) and len(ablations) == 3 * len(sweep_module.CHAPTER08_ABLATIONS)
 
 
 def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3_table():

@@ -127,6 +127,12 @@ class SACConfig:
         "min": 1, "max": 4096})
     pu_nonnegative: bool = field(default=False, metadata={
         "help": "Kiryo et al.'s clamp of the negative-class risk; NOT in eq. (5)"})
+    disc_normalize: bool = field(default=False, metadata={
+        "help": "sac_lambda: the discriminator reads observations standardised by the demonstrations' mean and "
+                "std; NOT in the paper"})
+    disc_logp: str = field(default="raw", metadata={
+        "help": "sac_lambda: the discriminator's log π input, raw (eq. (5)) or bounded, "
+                "LOGP_BOUND·tanh(log π / LOGP_BOUND) (NOT in the paper)", "choices": ("raw", "bounded")})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -167,14 +173,36 @@ class Actor(nn.Module):
         return tanh_gaussian_log_prob(mu, log_std, torch.atanh(action.clamp(-1 + ATANH_EPS, 1 - ATANH_EPS)))
 
 
-class Discriminator(nn.Module):
-    """The logit U_w(o, a, log π(a|o)); D_w = sigmoid(U_w) (paper 000, eq. (3) and (5))."""
+LOGP_BOUND = 10.0  # disc_logp="bounded": log π squashed into (-10, 10); a 2-D tanh-Gaussian's is mostly within [-8, 4]
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden):
+
+class Discriminator(nn.Module):
+    """The logit U_w(o, a, log π(a|o)); D_w = sigmoid(U_w) (paper 000, eq. (3) and (5)).
+
+    Two options outside the paper, for chapter 08's ablations: ``normalize`` reads (o − m)/s, m and s
+    the demonstrations' per-feature mean and std (`set_normalization`; saved with the weights), and
+    ``logp="bounded"`` reads LOGP_BOUND·tanh(log π / LOGP_BOUND): log π of a saturated action with a
+    narrow policy reaches −1e6 and would swamp every other input."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden, normalize: bool = False, logp: str = "raw"):
         super().__init__()
         self.net = mlp([obs_dim + act_dim + 1, *hidden, 1])
+        self.logp = logp
+        if normalize:
+            self.register_buffer("obs_mean", torch.zeros(obs_dim))
+            self.register_buffer("obs_std", torch.ones(obs_dim))
+
+    def set_normalization(self, obs: np.ndarray) -> None:
+        """m and s from the observations ``obs`` (N, obs_dim); s at least 1e-3 (a constant feature)."""
+        with torch.no_grad():
+            self.obs_mean.copy_(torch.as_tensor(obs.mean(0), dtype=torch.float32))
+            self.obs_std.copy_(torch.as_tensor(obs.std(0), dtype=torch.float32).clamp(min=1e-3))
 
     def forward(self, obs, action, logp):
+        if hasattr(self, "obs_mean"):
+            obs = (obs - self.obs_mean) / self.obs_std
+        if self.logp == "bounded":
+            logp = LOGP_BOUND * torch.tanh(logp / LOGP_BOUND)
         return self.net(torch.cat([obs, action, logp.unsqueeze(-1)], -1)).squeeze(-1)
 
 
@@ -294,8 +322,10 @@ class SAC(OffPolicyAgent):
         self.target_entropy = -float(act_dim)
         self.disc = self.disc_opt = None
         if c.variant == "sac_lambda":
-            self.disc = Discriminator(obs_dim, act_dim, c.disc_hidden)
+            self.disc = Discriminator(obs_dim, act_dim, c.disc_hidden, c.disc_normalize, c.disc_logp)
             self.disc_opt = adam(self.disc.parameters(), c.lr_disc)
+            if c.disc_normalize and demonstrations is not None:
+                self.disc.set_normalization(np.asarray(demonstrations["obs"], np.float32).reshape(len(demonstrations["obs"]), -1))
         self.eta = c.eta
 
         # Paper 000 (Table II) initialises the replay buffer with the demonstrations for every method,

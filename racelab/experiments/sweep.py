@@ -100,21 +100,40 @@ class Run:
                 + [("model.pt", EVALUATION_FILES["model.pt"], None, None)])
 
 
+# The seeds of a headline result: a row of a chapter's main table rests on
+# `racelab.experiments.stats.MIN_SEEDS_HEADLINE` runs (not imported here: rliable takes a second to load).
+HEADLINE_SEEDS = (0, 1, 2, 3, 4)
 CHAPTER08_STEPS = 100_000
+PAPER000_TRACKS = ("silverstone1967", "monza")
+CHAPTER08_HEADLINE = ("sac_lambda", "sacfd")  # the must-show's pair: five seeds each
+CHAPTER08_OTHERS = ("sac", "sacbc", "sac_d")  # three seeds each
+# SAC(λ)'s suspected causes (issue 32), one change each over chapter 08's set-up, on Silverstone 1967
+# with seeds 0-2: the discriminator's observations standardised, its log π input bounded, the
+# non-negative PU risk (Kiryo et al.), a discriminator the actor's size, paper 000's update schedule
+# (300 updates every 2,000 env steps, a discriminator step every third) and a discount that keeps
+# the lap's reward (γ^500 = 0.0066 at 0.99 over a 20 s lap at 25 Hz, 0.61 at 0.999; paper 000: 1.0).
+CHAPTER08_ABLATIONS = {"discnorm": ("--disc-normalize",), "logpbound": ("--disc-logp", "bounded"),
+                       "nnpu": ("--pu-nonnegative",), "disc64": ("--disc-hidden", "64", "64"),
+                       "schedule": ("--update-every", "2000", "--gradient-steps", "300", "--disc-every", "3"),
+                       "gamma999": ("--gamma", "0.999")}
+ABLATION_SEEDS = (0, 1, 2)
 
 
 def chapter08(steps: int = CHAPTER08_STEPS) -> list[Run]:
-    """Paper 000's comparison scaled to a CPU: five algorithms x two tracks x three seeds, and a λ sweep."""
-    # Seed by seed, so a sweep cut short still has every algorithm on both tracks.
-    runs = [Run(a, t, s, steps, default_steps=CHAPTER08_STEPS) for s in (0, 1, 2) for t in ("silverstone1967", "monza")
-            for a in ("sac_lambda", "sacfd", "sac", "sacbc", "sac_d")]
+    """Paper 000's comparison scaled to a CPU: SAC(λ) and SACfD x two tracks x five seeds, SAC, SACBC and
+    SAC-d x three seeds, SAC(λ)'s ablations (`CHAPTER08_ABLATIONS`, Silverstone 1967, three seeds) and
+    a λ sweep (seed 0)."""
+    # Seed by seed, so a sweep cut short still has the headline pair on both tracks; then the ablations.
+    def run(algorithm, track, seed, **extra):
+        return Run(algorithm, track, seed, steps, default_steps=CHAPTER08_STEPS, **extra)
+    runs = [run(a, t, s) for s in HEADLINE_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_HEADLINE]
+    runs += [run("sac_lambda", "silverstone1967", s, tag=tag, options=NETWORK + change)
+             for s in ABLATION_SEEDS for tag, change in CHAPTER08_ABLATIONS.items()]
+    runs += [run(a, t, s) for s in ABLATION_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_OTHERS]
     runs += [Run("sac_lambda", "silverstone1967", 0, steps, lam, CHAPTER08_STEPS) for lam in (0.0, 0.01, 1.0, 20.0)]
     return runs
 
 
-# The seeds of a headline result: a row of a chapter's main table rests on
-# `racelab.experiments.stats.MIN_SEEDS_HEADLINE` runs (not imported here: rliable takes a second to load).
-HEADLINE_SEEDS = (0, 1, 2, 3, 4)
 CHAPTER06_STEPS = 150_000
 COLLAPSE_STEPS = 40_000
 ABLATION_STEPS = 60_000

@@ -214,3 +214,33 @@ def test_augmented_target_stays_finite_where_log_of_one_minus_d_overflows():
     assert torch.isinf(torch.log(1 - torch.sigmoid(torch.tensor(200.0))))
     y = augmented_critic_target(0 * one, 0 * one, one, 2 * one, 200 * one, 0 * one, gamma=0.5, alpha=0.0, lam=0.1)
     assert y.item() == pytest.approx(0.5 * (1.0 + 0.1 * 200.0))
+
+
+def test_normalized_discriminator_reads_observations_standardised_by_the_demonstrations(demos, tiny_config, tmp_path):
+    agent = make(demos, tiny_config, disc_normalize=True)
+    obs = np.asarray(demos["obs"], np.float32)
+    torch.testing.assert_close(agent.disc.obs_mean, torch.as_tensor(obs.mean(0)))
+    x, a, logp = random_obs(8), torch.zeros(8, 1), torch.zeros(8)
+    standardised = (x - agent.disc.obs_mean) / agent.disc.obs_std
+    with torch.no_grad():
+        expected = agent.disc.net(torch.cat([standardised, a, logp.unsqueeze(-1)], -1)).squeeze(-1)
+        torch.testing.assert_close(agent.disc(x, a, logp), expected)
+    agent.save(tmp_path / "m.pt")
+    loaded = SAC.load(tmp_path / "m.pt")  # the statistics travel with the weights
+    torch.testing.assert_close(loaded.disc.obs_std, agent.disc.obs_std)
+    assert not hasattr(make(demos, tiny_config).disc, "obs_mean")  # eq. (5) as written reads raw observations
+
+
+def test_bounded_log_pi_input_stays_within_the_bound_and_keeps_its_order(demos, tiny_config):
+    from racelab.agents.sac import LOGP_BOUND
+
+    agent = make(demos, tiny_config, disc_logp="bounded")
+    raw = make(demos, tiny_config)
+    x, a = random_obs(3), torch.zeros(3, 1)
+    logp = torch.tensor([-6e6, -3.0, 2.0])
+    with torch.no_grad():
+        squashed = LOGP_BOUND * torch.tanh(logp / LOGP_BOUND)
+        assert squashed.abs().max() <= LOGP_BOUND and squashed[0] < squashed[1] < squashed[2]
+        expected = agent.disc.net(torch.cat([x, a, squashed.unsqueeze(-1)], -1)).squeeze(-1)
+        torch.testing.assert_close(agent.disc(x, a, logp), expected)
+        assert raw.disc(x, a, logp)[0].abs() > 1e3  # the raw input swamps the logit
