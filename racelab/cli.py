@@ -459,7 +459,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from racelab.experiments.sweep import RUNS_DIR, recorded_runs, report
+    from racelab.experiments.records import RUNS_DIR, recorded_runs
 
     if args.reward_hack:
         if args.experiment != "chapter05":
@@ -471,14 +471,11 @@ def cmd_report(args) -> int:
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    if args.experiment in ("chapter04", "chapter05", "chapter06", "chapter07"):  # chapters with their own report module
-        chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")
-        print(chapter.report())
-        if args.figures:
-            for path in chapter.figures(args.figures).values():
-                print(f"wrote {path}")
-        return 0
-    print(report(args.experiment, figures=args.figures))
+    chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")  # each experiment's report module
+    print(chapter.report())
+    if args.figures:
+        for path in chapter.figures(args.figures).values():
+            print(f"wrote {path}")
     return 0
 
 

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+import racelab.experiments.records as records_module
 import racelab.experiments.sweep as sweep_module
 from racelab import cli
 from racelab.experiments import chapter04
@@ -34,7 +35,7 @@ def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None
 
 @pytest.fixture
 def runs_dir(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     # dqn seeds reach 500 in training after 150 and 120 episodes, seed 2 never
     write_run(tmp_path, "dqn_generated_s0", "dqn", 0, [0.0] * 100 + [1000.0] * 100, heldout=[910.0, 890.0],
               carracing=[905.0])

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import racelab.experiments.records as records_module
 import racelab.experiments.sweep as sweep_module
 from racelab.cli import main
 from racelab.envs.wrappers import TermTotals
@@ -52,7 +53,7 @@ def _row(text, start):
 
 
 def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setattr(chapter05, "REWARD_HACK", tmp_path / "missing.json")
     root = tmp_path / "chapter05"
     wide, ny = ("time_trial", "reinvent2019_wide"), ("time_trial", "new_york")
@@ -93,7 +94,7 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
 
 
 def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setattr(chapter05, "REWARD_HACK", tmp_path / "missing.json")
     root, ny = tmp_path / "chapter05", ("time_trial", "new_york")
     fake_run(root, "ppo_paper_s0", "paper", 0, {})
@@ -115,7 +116,7 @@ def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
 
 
 def test_the_reward_hack_section_reads_the_measurement(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     fake_run(tmp_path / "chapter05", "ppo_paper_s0", "paper", 0, {})
     rows = [{"track": "new_york", "driver": f"pure pursuit at {v:g} m/s", "completed": True, "lap_time_s": 22.0 / v,
              "steps": int(22.0 / v / 0.06), "return": 10.0 / v, "per_step_terms": 10.0 / v - 20.0, "lap_terms": 20.0,

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+import racelab.experiments.records as records_module
 import racelab.experiments.sweep as sweep_module
 from racelab.experiments import chapter06
 from racelab.experiments.sweep import (HEADLINE_SEEDS, CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
@@ -87,7 +88,7 @@ def fake_run(root, name, track, laps_on, seed=0, steps=1000, length=(40, 40, 600
 
 
 def test_the_report_tabulates_own_track_and_cross_track_results_and_standstill(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setattr(chapter06, "RESULTS_DIR", tmp_path)
     def write_ftg(limit, lap_on, progress=0.5):  # a baseline table, Follow the Gap lapping in lap_on(index, track)
         rows = [{"track": t, "controller": "ftg", "completion_rate": float(lap_on(i, t) is not None),

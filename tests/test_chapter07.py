@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+import racelab.experiments.records as records_module
 import racelab.experiments.sweep as sweep_module
 from racelab.agents.dreamer import Dreamer, DreamerConfig
 from racelab.cli import main
@@ -42,7 +43,7 @@ def test_the_grid_trains_dreamer_at_3mps_on_two_tracks_and_evaluates_everywhere_
 
 
 def test_the_sweep_lists_chapter07(capsys, tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)  # none recorded
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)  # none recorded
     assert main(["sweep", "chapter07", "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "chapter07: 12 runs, 0 already recorded" in out and "dreamer_3mps_treitlstrasse_s0" in out
@@ -157,7 +158,7 @@ def fake_run(root, name, algorithm, track, laps_on, real_laps_on=(), seed=0):
 
 
 def test_the_report_sets_dreamer_beside_td3_and_ftg_nominal_and_in_the_real_car(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     fake_run(tmp_path / "chapter07", "dreamer_3mps_ciirc_s0", "dreamer", "ciirc", {"ciirc", "columbia"}, {"ciirc"})
     best = tmp_path / "chapter07" / "dreamer_3mps_ciirc_s0" / "eval_best.json"
     best.write_text((best.parent / "eval_on_ciirc.json").read_text())  # best.pt laps its own track

@@ -90,7 +90,7 @@ WORK = {  # the function each command's work starts with
     "racelab.experiments.drive": "drive", "racelab.experiments.baseline": "baseline_table",
     "racelab.experiments.demos": "collect_mpc_demonstrations", "racelab.experiments.training": "train_run",
     "racelab.experiments.bench": "run", "racelab.experiments.quickstart": "quickstart",
-    "racelab.experiments.sweep": "report",
+    "racelab.experiments.sweep": "sweep",
 }
 
 

@@ -22,9 +22,10 @@ DRIVER = f"""
 import sys
 from pathlib import Path
 
+import racelab.experiments.records as records
 import racelab.experiments.sweep as s
 
-s.RUNS_DIR = Path(sys.argv[1])
+records.RUNS_DIR = Path(sys.argv[1])
 s.TRAIN_OPTIONS = ("--learning-starts", "700", "--checkpoint-every", "100")
 s.EVAL_EPISODES = 1
 s.EXPERIMENTS["faults"] = lambda steps=800: [s.Run("sac", "reinvent2019_wide", seed, steps,

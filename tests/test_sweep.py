@@ -2,8 +2,10 @@ import json
 
 import pytest
 
+import racelab.experiments.records as records_module
 import racelab.experiments.sweep as sweep_module
-from racelab.experiments.sweep import Run, chapter08, pending, report, sweep
+from racelab.experiments.chapter08 import figures, report
+from racelab.experiments.sweep import Run, chapter08, pending, sweep
 
 
 def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
@@ -108,7 +110,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
 
 @pytest.mark.timeout(300)
 def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
     assert sweep("tiny", jobs=1) == ["sacfd_silverstone1967_s0"]
     run_dir = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
@@ -118,7 +120,8 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
     assert sweep("tiny", jobs=1) == []  # recorded: not trained again, but its best.pt is evaluated
     assert json.loads((run_dir / "eval_best.json").read_text())["checkpoint"].endswith("best.pt")
     assert pending("tiny", sweep_module.EXPERIMENTS["tiny"]()) == []
-    table = report("tiny", figures=tmp_path / "figures")
+    table = report("tiny")
+    figures(tmp_path / "figures", "tiny")
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
     assert len(rows) == 1 and "99.17 ± 1.69" in rows[0] and "| 0.847 |" in rows[0]  # paper 000's entry and ratio
     assert "| silverstone1967 | demos (MPC) | - | 20 episodes |" in table
@@ -130,7 +133,7 @@ def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatc
 
 def test_report_takes_the_best_model_of_the_best_seed(tmp_path, monkeypatch):
     """Table I reports the best.pt evaluation (not the final model's) of the seed that laps most often."""
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
 
     def record(name, seed, best_laps, final_laps, lam=None):
         directory = tmp_path / "fake" / name
@@ -152,7 +155,7 @@ def test_report_takes_the_best_model_of_the_best_seed(tmp_path, monkeypatch):
     table = report("fake")
     row = next(line for line in table.splitlines() if line.startswith("| silverstone1967 | sac_lambda |"))
     assert "| 2/20, 18.00 ± 0.00 |" in row and "| 1, 2 |" in row  # seed 1's best model; per-seed lap counts
-    lambda_rows = [line for line in table.split("### λ sweep")[1].splitlines() if line.startswith("| 0.1 |")
+    lambda_rows = [line for line in table.split("## λ sweep")[1].splitlines() if line.startswith("| 0.1 |")
                    or line.startswith("| 1 |")]
     assert len(lambda_rows) == 2  # the default λ = 0.1 run and the λ = 1 run
 
@@ -188,7 +191,7 @@ def record_run(root, name, seed, steps, best_laps=(20.0,), final_laps=(None,)):
 
 
 def test_report_states_each_rows_budget_and_marks_missing_seeds(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "grid", lambda steps=1000: [
         Run("sacfd", "silverstone1967", s, steps, default_steps=1000) for s in (0, 1, 2)])
     record_run(tmp_path / "grid", "sacfd_silverstone1967_s0", 0, 1000)
@@ -200,12 +203,12 @@ def test_report_states_each_rows_budget_and_marks_missing_seeds(tmp_path, monkey
     assert len(rows) == 2  # one row per budget, never mixed
     assert rows[0].startswith("| silverstone1967 | sacfd | 1000 | 2 of 3 (missing: s2 in progress) |")
     assert rows[1].startswith("| silverstone1967 | sacfd | 300 | 1 |") and "| fail |" in rows[1]
-    assert "Not recorded (no eval.json), so in no table: sacfd_silverstone1967_s2 (in progress)." in table
+    assert "Not recorded yet (no eval.json), so in no table: sacfd_silverstone1967_s2 (in progress)." in table
     assert "| sacfd_silverstone1967_s0_300steps | 300 |" in table
 
 
 def test_a_recorded_directory_of_another_configuration_is_refused(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "one", lambda steps=500: [Run("sacfd", "silverstone1967", 0, steps)])
     record_run(tmp_path / "one", "sacfd_silverstone1967_s0", 0, 1000)
     with pytest.raises(ValueError, match=r"record another configuration: .*\(steps 1000 != 500\); pass --replace"):
@@ -217,7 +220,7 @@ def test_a_failed_run_is_one_clear_error_and_deletes_nothing(tmp_path, monkeypat
     """Issue 11, finding 2: a failing train child used to delete eval_best.json, then raise CalledProcessError."""
     import sys
 
-    monkeypatch.setattr(sweep_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
     monkeypatch.setattr(sweep_module, "train_command", lambda experiment, run, replace=False: [
         sys.executable, "-c", "import sys; print('error: no such demonstration file'); sys.exit(2)"])
@@ -240,8 +243,8 @@ def test_the_sweeps_children_die_with_it_even_on_sigkill(tmp_path):
 
     pid_file = tmp_path / "child.pid"
     code = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
-    driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.sweep as s",
-                        f"s.RUNS_DIR = Path({str(tmp_path)!r})",
+    driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.sweep as s", "import racelab.experiments.records as records",
+                        f"records.RUNS_DIR = Path({str(tmp_path)!r})",
                         "s.EXPERIMENTS['slow'] = lambda steps=1: [s.Run('sac', 'monza', 0, steps)]",
                         f"s.train_command = lambda e, r, replace=False: [sys.executable, '-c', {code!r}]",
                         "s.sweep('slow', jobs=1)"])

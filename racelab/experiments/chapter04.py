@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import stats
-from racelab.experiments.reporting import budget_lines, plot_groups, read_csv, read_json, save_figure
+from racelab.experiments.records import read_csv, read_json, recorded_runs, unrecorded_runs
+from racelab.experiments.reporting import budget_lines, plot_groups, save_figure
 from racelab.experiments.sweep import (CARRACING_EVAL_EPISODES, CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_ACTION_TAG,
-                                      V1_TAG, recorded_runs, unrecorded_runs)
+                                      V1_TAG, chapter04 as grid_runs)
 
 EXPERIMENT = "chapter04"
 ALGORITHMS = ("dqn", "ppo", "sac")
@@ -122,7 +123,7 @@ def _reach_text(members: list[dict], score: float) -> str:
 def report() -> str:
     all_runs = runs()
     lines = [f"# Chapter 04: DQN, PPO and SAC from pixels ({len(all_runs)} recorded runs)", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + EVALUATION_SEEDS + table3(all_runs, V1_TAG) + table3(all_runs)

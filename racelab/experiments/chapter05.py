@@ -30,9 +30,10 @@ import numpy as np
 from racelab.atomic import write_json
 from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
 from racelab.experiments import stats
-from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, read_json, save_figure, smoothed
+from racelab.experiments.records import read_json, recorded_runs, unrecorded_runs
+from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
-                                       PAPER002_MODES, PAPER002_TRACKS, recorded_runs, unrecorded_runs)
+                                       PAPER002_MODES, PAPER002_TRACKS, chapter05 as grid_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
@@ -146,7 +147,7 @@ def report() -> str:
              "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
              "each seed's completion rate, mean progress (share of a lap) and mean lap time (s; over the seeds that "
              "lapped).", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += budget_lines(all_runs, {"curriculum": lambda r: r["curriculum"], "seed": lambda r: r["record"]["seed"]})

@@ -19,10 +19,11 @@ from racelab.paths import DATA_DIR
 from racelab.experiments import stats, stress
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, cross_track_lines
 from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cell, ftg_rows, plot_cross_track, plot_groups
-from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_json as _read, read_runs
+from racelab.experiments.records import read_json as _read, unrecorded_runs
+from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
 from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
-                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, unrecorded_runs)
+                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, chapter06 as grid_runs)
 
 EXPERIMENT = "chapter06"
 STRESS_FILE = DATA_DIR / "results" / "chapter06_stress.json"
@@ -124,7 +125,7 @@ def report() -> str:
              f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
              f"tagged {SLOW_TAG} are limited to {SLOW_LIMIT_MPS:g} m/s, those tagged {UNLIMITED} drive paper 001's "
              "unlimited car.", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += _budget(all_runs)

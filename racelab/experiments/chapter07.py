@@ -18,11 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import chapter06, stress
+from racelab.experiments.records import read_json, unrecorded_runs
 from racelab.experiments.reporting import (budget_lines, cell, cross_track_lines, cross_track_rows, plot_cross_track,
-                                           percent, read_json, read_runs, save_figure, smoothed, summary)
+                                           percent, read_runs, save_figure, smoothed, summary)
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
 from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
-                                       SLOW_TAG, unrecorded_runs)
+                                       SLOW_TAG, chapter07 as grid_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter07"
@@ -75,7 +76,7 @@ def report(diagnostics: bool = True) -> str:
     td3 = td3_runs()
     lines = [f"# Chapter 07: Dreamer on lidar ({len(all_runs)} recorded runs)", "",
              f"Every car is limited to {SLOW_LIMIT_MPS:g} m/s, as chapter 06's 3 m/s grid and paper 001's real car.", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs)
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += budget_lines(all_runs, {"best.pt on its own track": best_on_own_track})

@@ -1,27 +1,15 @@
-"""What the chapters' reports share (`racelab.experiments.chapter04`, `chapter05`, `chapter06`, `chapter07`
-and the chapter 08 report in `racelab.experiments.sweep`): reading a sweep's run directories and their
-evaluations, the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
+"""What the chapters' reports share (`racelab.experiments.chapter04` to `chapter08`): a sweep's runs with
+their evaluations on every track (`read_runs`, over `racelab.experiments.records`), the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
 baseline table, percentages and lap times as text, learning curves, heat maps and saving figures."""
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
+from racelab.experiments.records import read_json, recorded_runs
 from racelab.experiments.training import first_lap_step, prefill_steps
-
-
-def read_json(path: Path) -> dict | None:
-    """The JSON document at `path`, None if there is none (an evaluation not made yet)."""
-    return json.loads(path.read_text()) if path.exists() else None
-
-
-def read_csv(path: Path) -> list[dict]:
-    """The rows of the CSV file at `path` (a run's log.csv or losses.csv), each a dict by column."""
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:
@@ -29,8 +17,6 @@ def read_runs(experiment: str, tags, tracks, settings=()) -> list[dict]:
     carries after the algorithm, "" for none), its final model's evaluation on each of `tracks`,
     ``cross[track]``, and in each other setting of `settings`, ``settings[name][track]`` (from
     ``eval_on_TRACK.json`` and ``eval_NAME_on_TRACK.json``; None where missing)."""
-    from racelab.experiments.sweep import recorded_runs  # sweep's own report uses this module
-
     found = []
     for run in recorded_runs(experiment):
         directory = run["directory"]

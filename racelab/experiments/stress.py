@@ -96,25 +96,30 @@ def breaking_points(points: list[dict]) -> list[dict]:
 
 def _cell(found: list[dict], harshest: float) -> str:
     """The seeds' breaking points of one effect: their median and range, how many never broke and how
-    many do not lap at all, e.g. "0.15 (0.1-0.2) in 4; holds to 0.5 in 1 (5 seeds)"."""
+    many do not lap at all, e.g. "0.15 (0.1-0.2) in 4; holds to 0.5 in 1 (5 seeds)" (no counts for one
+    driver, such as Follow the Gap)."""
     broke = [b["breaks"] for b in found if b["breaks"] is not None and b["holds"] is not None]
     never = sum(b["breaks"] is None for b in found)
     none = sum(b["holds"] is None for b in found)
+    many = len(found) > 1
+
+    def of(n: int) -> str:
+        return f" in {n}" if many and n < len(found) else ""
     parts = []
     if broke:
         low, high = min(broke), max(broke)
-        spread = f" ({low:g}-{high:g})" if len(broke) > 1 and low != high else ""
-        parts.append(f"{float(np.median(broke)):g}{spread}" + (f" in {len(broke)}" if len(broke) < len(found) else ""))
+        spread = f" ({low:g}-{high:g})" if low != high else ""
+        parts.append(f"{float(np.median(broke)):g}{spread}{of(len(broke))}")
     if never:
-        parts.append(f"holds to {harshest:g} in {never}")
+        parts.append(f"holds to {harshest:g}{of(never)}")
     if none:
-        parts.append(f"no lap in {none}")
-    return "; ".join(parts) + f" ({len(found)} seed{'s' if len(found) > 1 else ''})"
+        parts.append(f"no lap{of(none)}")
+    return "; ".join(parts) + (f" ({len(found)} seeds)" if many else "")
 
 
 def markdown(result: dict) -> str:
     """Breaking points per driver group (the seeds of one run name) and track: the median of the seeds'
-    breaking points and their range, and the seed count in brackets."""
+    breaking points and their range, and the seed count."""
     found = result["breaking_points"]
     effects = list(result["sweeps"])
     groups = list(dict.fromkeys((group_name(b["driver"]), b["track"]) for b in found))
@@ -140,6 +145,6 @@ def report_lines(result: dict | None, command: str) -> list[str]:
         f"a point from random spawns, reset seeds {result['seed']:,}-{result['seed'] + result['episodes'] - 1:,} "
         "(disjoint from training's and from eval.json's). A cell: the median over seeds of the first value at which "
         f"the driver laps fewer than {100 * result['holds']:.0f} % of the episodes, the seeds' range, the seeds that "
-        "hold at every value and those that do not lap at all; the seed count in brackets. Values tried: "
+        "hold at every value and those that do not lap at all, and the seed count. Values tried: "
         + "; ".join(f"{e} {', '.join(f'{v:g}' for v in vs)}" for e, vs in result["sweeps"].items()) + ".", "",
         markdown(result), ""]
