@@ -118,12 +118,15 @@ def chapter08(steps: int = CHAPTER08_STEPS) -> list[Run]:
     """Paper 000's comparison scaled to a CPU: SAC(λ) and SACfD x two tracks x five seeds, SAC, SACBC and
     SAC-d x three seeds, SAC(λ)'s ablations (`CHAPTER08_ABLATIONS`, Silverstone 1967, three seeds) and
     a λ sweep (seed 0)."""
-    # Seed by seed, so a sweep cut short still has the headline pair on both tracks; then the ablations.
+    # Seed by seed, so a sweep cut short still has the headline pair on both tracks: its seeds 0-2, the
+    # ablations on the same seeds (the comparison they make), the pair's seeds 3 and 4, the others.
     def run(algorithm, track, seed, **extra):
         return Run(algorithm, track, seed, steps, default_steps=CHAPTER08_STEPS, **extra)
-    runs = [run(a, t, s) for s in HEADLINE_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_HEADLINE]
-    runs += [run("sac_lambda", "silverstone1967", s, tag=tag, options=NETWORK + change)
-             for s in ABLATION_SEEDS for tag, change in CHAPTER08_ABLATIONS.items()]
+    headline = [run(a, t, s) for s in HEADLINE_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_HEADLINE]
+    first = [r for r in headline if r.seed in ABLATION_SEEDS]
+    runs = first + [run("sac_lambda", "silverstone1967", s, tag=tag, options=NETWORK + change)
+                    for s in ABLATION_SEEDS for tag, change in CHAPTER08_ABLATIONS.items()]
+    runs += [r for r in headline if r not in first]
     runs += [run(a, t, s) for s in ABLATION_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_OTHERS]
     runs += [Run("sac_lambda", "silverstone1967", 0, steps, lam, CHAPTER08_STEPS) for lam in (0.0, 0.01, 1.0, 20.0)]
     return runs
