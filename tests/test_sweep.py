@@ -222,7 +222,7 @@ def test_a_failed_run_is_one_clear_error_and_deletes_nothing(tmp_path, monkeypat
 
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
-    monkeypatch.setattr(sweep_module, "train_command", lambda experiment, run, replace=False: [
+    monkeypatch.setattr(sweep_module, "train_command", lambda experiment, run, replace=False, root=None: [
         sys.executable, "-c", "import sys; print('error: no such demonstration file'); sys.exit(2)"])
     out = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
     out.mkdir(parents=True)
@@ -246,7 +246,7 @@ def test_the_sweeps_children_die_with_it_even_on_sigkill(tmp_path):
     driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.sweep as s", "import racelab.experiments.records as records",
                         f"records.RUNS_DIR = Path({str(tmp_path)!r})",
                         "s.EXPERIMENTS['slow'] = lambda steps=1: [s.Run('sac', 'monza', 0, steps)]",
-                        f"s.train_command = lambda e, r, replace=False: [sys.executable, '-c', {code!r}]",
+                        f"s.train_command = lambda e, r, replace=False, root=None: [sys.executable, '-c', {code!r}]",
                         "s.sweep('slow', jobs=1)"])
     sweep_process = subprocess.Popen([sys.executable, "-c", driver])
     deadline = time.time() + 120

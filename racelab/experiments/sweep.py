@@ -6,8 +6,8 @@ checkpoint at its fastest training lap, into ``eval_best.json``; paper 000 repor
 best model) and its final model (``model.pt``, into ``eval.json``, written last). A run whose
 directory under ``data/runs/EXPERIMENT/`` already holds ``eval.json`` is skipped, so a sweep can
 be stopped, resumed, or split over machines (give each machine ``--only`` a part of the grid and
-copy the run directories back). With ``--backend ray`` the runs go to a Ray cluster instead
-(Ray is optional: ``pip install ray``; it is not in requirements.txt).
+copy the run directories back). With ``--backend ray`` the runs go to a Ray cluster instead, one task
+of one CPU each: the cluster ``ray.init`` finds (``RAY_ADDRESS``), else a local one on this machine.
 
 Crash safety: a run cut short (even by ``kill -9`` of the sweep) continues from its last resume
 checkpoint when the sweep is started again (`racelab.experiments.training`), and every file is
@@ -392,14 +392,15 @@ EXPERIMENTS = {"chapter08": chapter08, "chapter06": chapter06, "chapter05": chap
                "chapter07": chapter07}
 
 
-def run_directory(experiment: str, run: Run) -> Path:
-    return records.RUNS_DIR / experiment / run.name
+def run_directory(experiment: str, run: Run, root: Path | None = None) -> Path:
+    """Where the run's files go: ``root`` (default `records.RUNS_DIR`) / experiment / the run's name."""
+    return (records.RUNS_DIR if root is None else root) / experiment / run.name
 
 
-def train_command(experiment: str, run: Run, replace: bool = False) -> list[str]:
+def train_command(experiment: str, run: Run, replace: bool = False, root: Path | None = None) -> list[str]:
     where = ("--curriculum", run.curriculum) if run.curriculum else ("--track", run.track)
     return [sys.executable, "-m", "racelab", "train", run.algorithm, "--env", run.env_id, *where,
-            "--steps", str(run.steps), "--seed", str(run.seed), "--out", str(run_directory(experiment, run)),
+            "--steps", str(run.steps), "--seed", str(run.seed), "--out", str(run_directory(experiment, run, root)),
             *(("--env-kwargs", run.env_kwargs) if run.env_kwargs else ()), *run.options,
             *(() if run.lam is None else ("--lam", str(run.lam))), *TRAIN_OPTIONS, *(("--replace",) if replace else ())]
 
@@ -492,12 +493,14 @@ def _differences(recorded: dict, run: Run) -> list[str]:
     return differences({k: recorded.get(k) for k in run.identity}, run.identity)
 
 
-def _execute(experiment: str, run: Run, replace: bool = False) -> str:
-    out = run_directory(experiment, run)
+def _execute(experiment: str, run: Run, replace: bool = False, root: Path | None = None) -> str:
+    """Train the run (unless recorded) and evaluate what it lacks; ``root`` is passed explicitly so that a
+    Ray worker, another process, writes where the sweep's caller reads."""
+    out = run_directory(experiment, run, root)
     out.mkdir(parents=True, exist_ok=True)
     if not _trained(out, run):
         with open(out / "train.log", "a") as log:
-            code, _, _ = run_child(train_command(experiment, run, replace), stdout=log, stderr=subprocess.STDOUT)
+            code, _, _ = run_child(train_command(experiment, run, replace, root), stdout=log, stderr=subprocess.STDOUT)
         if code != 0:
             log_text = (out / "train.log").read_text().strip().splitlines() or ["no output"]
             raise ValueError(f"run {run.name} failed (train exited with {code}): {log_text[-1]} (see {out / 'train.log'})")
@@ -547,7 +550,7 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
             if run not in todo:
                 _evaluate_missing(run_directory(experiment, run), run)
         if backend == "ray":
-            return _sweep_ray(experiment, todo, replace)
+            return _sweep_ray(experiment, todo, replace, records.RUNS_DIR)
         return _sweep_local(experiment, todo, jobs, replace)
     finally:
         kill_children()  # nothing the sweep started outlives it
@@ -576,11 +579,27 @@ def _sweep_local(experiment: str, todo: list[Run], jobs: int, replace: bool) -> 
     return names
 
 
-def _sweep_ray(experiment: str, todo: list[Run], replace: bool) -> list[str]:
+def _sweep_ray(experiment: str, todo: list[Run], replace: bool, root: Path) -> list[str]:
+    """Every run as one Ray task of one CPU on the cluster `ray.init` finds (``RAY_ADDRESS``, else a local
+    one on this machine's cores). Each task runs `_execute` in a worker process, writing under ``root``:
+    give the workers a shared file system, or copy the run directories back. A failed run does not stop
+    the others and is reported at the end, as with the local backend."""
+    import ray
+
+    ray.init(ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(num_cpus=1, max_retries=0)(_execute)
+    tasks = [remote.remote(experiment, r, replace, root) for r in todo]
+    names, errors = [], []
     try:
-        import ray
-    except ImportError as exc:
-        raise ValueError("backend 'ray' needs Ray: pip install ray (it is optional, not in requirements.txt)") from exc
-    ray.init(ignore_reinit_error=True)
-    remote = ray.remote(num_cpus=1)(_execute)
-    return ray.get([remote.remote(experiment, r, replace) for r in todo])
+        for task in tasks:
+            try:
+                names.append(ray.get(task))
+            except ray.exceptions.RayTaskError as err:
+                errors.append(str(err.cause) if isinstance(err.cause, ValueError) else str(err).splitlines()[0])
+    except BaseException:
+        for task in tasks:
+            ray.cancel(task, force=True)
+        raise
+    if errors:
+        raise ValueError(f"{len(errors)} of {len(todo)} runs failed: " + " | ".join(errors))
+    return names
