@@ -385,3 +385,16 @@ def test_recorded_commands_name_paths_inside_the_repo_relative_to_it(monkeypatch
     monkeypatch.setattr("sys.argv", ["racelab", "train", "dqn", "--out", str(REPO_DIR / "data" / "runs" / "x"),
                                      "--track", "/tmp/mine.csv"])
     assert command_line() == "python -m racelab train dqn --out data/runs/x --track /tmp/mine.csv"
+
+
+def test_a_recorded_command_runs_as_printed_in_a_shell(monkeypatch):
+    """A JSON argument keeps its quotes: the recorded command parses back into the same arguments."""
+    import shlex
+
+    from racelab.experiments.provenance import command_line
+
+    argv = ["racelab", "train", "td3", "--env-kwargs", '{"lidar_pool": 10, "spawn": "random"}', "--hidden", "64", "64"]
+    monkeypatch.setattr("sys.argv", argv)
+    recorded = command_line()
+    assert recorded.startswith("python -m racelab train td3 --env-kwargs '{")
+    assert shlex.split(recorded)[3:] == argv[1:]

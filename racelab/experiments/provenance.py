@@ -4,6 +4,7 @@ from __future__ import annotations
 import datetime
 import functools
 import platform
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -33,8 +34,9 @@ def command_line(call: str | None = None) -> str:
     """The `python -m racelab ...` command that is running; from anywhere else (a notebook, a
     script), `call`, the Python call that made the result, since sys.argv then says nothing useful."""
     if Path(sys.argv[0]).resolve() == _MAIN_MODULE or Path(sys.argv[0]).name == "racelab" or call is None:
-        # a path inside the repository recorded relative to it, so the command runs as printed from a clone
-        return " ".join(["python -m racelab", *(repo_relative(a) if Path(a).is_absolute() else a for a in sys.argv[1:])])
+        # a path inside the repository recorded relative to it, and each argument quoted for the shell (a JSON
+        # --env-kwargs), so the command runs as printed from a clone
+        return "python -m racelab " + shlex.join(repo_relative(a) if Path(a).is_absolute() else a for a in sys.argv[1:])
     return call
 
 
