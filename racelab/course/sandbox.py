@@ -21,8 +21,11 @@ import linecache
 import os
 import pickle
 import re
+import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 import types
@@ -31,6 +34,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
+from racelab.course.confinement import confine
 from racelab.course.exercises import NotebookCells, exercises
 
 LOAD_LIMIT_S = 60.0  # for one cell to run (an import of torch on a busy machine takes a while)
@@ -113,10 +117,16 @@ def _receive(connection: Connection):
 
 
 class _Child:
-    """One child process and its two ends of the channel."""
+    """One child process and its two ends of the channel. It runs in a temporary folder of its own, the
+    only place it may write (`racelab.course.confinement`), in a session of its own, whose whole process
+    group is killed when it closes."""
 
     def __init__(self):
-        self.process = subprocess.Popen([sys.executable, "-m", "racelab.course.sandbox"],
+        self.workdir = tempfile.mkdtemp(prefix="racelab-grading-")
+        scratch = {"TMPDIR": self.workdir, "MPLCONFIGDIR": self.workdir, "NUMBA_CACHE_DIR": self.workdir,
+                   "HOME": self.workdir}
+        self.process = subprocess.Popen([sys.executable, "-m", "racelab.course.sandbox"], cwd=self.workdir,
+                                        env={**os.environ, **scratch}, start_new_session=True,
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self.to_child = Connection(os.dup(self.process.stdin.fileno()), readable=False)
         self.from_child = Connection(os.dup(self.process.stdout.fileno()), writable=False)
@@ -143,11 +153,15 @@ class _Child:
         return Stopped("timeout", seconds=seconds)
 
     def close(self) -> int | None:
-        if self.process.poll() is None:
-            self.process.kill()
+        try:
+            os.killpg(self.process.pid, signal.SIGKILL)  # the child and whatever it started
+        except ProcessLookupError:
+            pass
         self.to_child.close()
         self.from_child.close()
-        return self.process.wait()
+        code = self.process.wait()
+        shutil.rmtree(self.workdir, ignore_errors=True)
+        return code
 
 
 class AnswerProcess:
@@ -347,6 +361,7 @@ def main() -> None:
     def send(message):
         to_parent.send_bytes(pickle.dumps(message))
 
+    confine(os.getcwd())  # the temporary folder the parent started it in
     _, chapter, cells = pickle.loads(from_parent.recv_bytes())
     functions = _load_functions(chapter, cells, send)
     while True:
