@@ -64,3 +64,15 @@ def test_a_grandchild_left_behind_neither_outlives_grading_nor_writes(tmp_path):
 def test_a_cell_that_takes_too_much_memory_fails_and_grading_goes_on(tmp_path):
     row = graded(tmp_path, f"hog = bytearray({2 * confinement.MEMORY_BYTES})")
     assert row["status"] == "FAILED" and "MemoryError" in row["message"], row
+
+
+@pytest.mark.timeout(120)
+def test_an_answer_that_calls_racelabs_own_function_is_reported_as_such(tmp_path):
+    wrapper = ("import racelab.sim.laps\ndef progress_delta(a, b, c):\n"
+               "    return racelab.sim.laps.progress_delta(a, b, c)")
+    assert graded(tmp_path, wrapper.replace("def progress_delta", "def unused_helper"))["status"] == "PASSED"
+    path = tmp_path / "copied.ipynb"
+    cells = [{"cell_type": "code", "source": wrapper, "metadata": {}, "outputs": [], "execution_count": None}]
+    path.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))
+    row = {r["name"]: r for r in grade(1, path)}["progress_delta"]
+    assert row["status"] == "FAILED" and "calls racelab's own `racelab.sim.laps:progress_delta`" in row["message"], row

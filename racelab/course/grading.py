@@ -215,6 +215,9 @@ def check_cases(answer: Answer, cases, rtol: float = 1e-6, atol: float = 1e-9, n
     index, kind, detail = failure
     if kind == "unfinished":
         pytest.skip(f"{UNFINISHED}: {answer.label} still raises NotImplementedError")
+    if kind == "copied":
+        pytest.fail(f"{answer.label} calls racelab's own `{answer.exercise.reference}` instead of computing the "
+                    "answer: write it in the notebook", pytrace=False)
     shrunk_args, detail = _shrink(answer, cases[index], kind, detail, reference, rtol, atol, normalise, wrt, labels)
     where = f"case {index + 1} of {len(cases)}" + (", shrunk to a smaller input that fails the same way"
                                                    if shrunk_args is not cases[index] else "")

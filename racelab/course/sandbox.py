@@ -332,12 +332,32 @@ def with_gradients(function, names: tuple[int, ...]):
     return graded
 
 
-def _run_cases(function, cases, send) -> None:
+def _calls(code: types.CodeType | None, function, args):
+    """``function(*args)`` and whether it ran ``code`` (racelab's own implementation of the exercise) on
+    the way, directly or through a wrapper."""
+    called = []
+
+    def watch(frame, event, _):
+        if event == "call" and frame.f_code is code:
+            called.append(True)
+    sys.setprofile(watch if code is not None else None)
+    try:
+        return function(*args), bool(called)
+    finally:
+        sys.setprofile(None)
+
+
+def _run_cases(function, cases, send, reference_code: types.CodeType | None = None) -> None:
+    """Each case's outcome, sent as it comes; the first case is watched for a call of ``reference_code``
+    (an answer that hands the work to racelab's own function is reported as such)."""
     send(("started",))
-    for args in cases:
+    for k, args in enumerate(cases):
         given = copy.deepcopy(args)  # a copy per call: an answer that edits its input spoils nothing
         try:
-            value = function(*given)
+            value, copied = _calls(reference_code if k == 0 else None, function, given)
+            if copied:
+                send(("copied", None))
+                return
         except NotImplementedError as exc:
             send(("unfinished", str(exc)))
             return
@@ -363,13 +383,18 @@ def main() -> None:
 
     confine(os.getcwd())  # the temporary folder the parent started it in
     _, chapter, cells = pickle.loads(from_parent.recv_bytes())
+    # A student's answer may not call racelab's own function (the references themselves may): their code,
+    # taken before the notebook's cells can rebind the names
+    references = {} if cells is None else {e.name: getattr(e.reference_function(), "__code__", None)
+                                            for e in exercises(chapter)}
     functions = _load_functions(chapter, cells, send)
     while True:
         try:
             _, name, cases, gradients = pickle.loads(from_parent.recv_bytes())
         except EOFError:
             return
-        _run_cases(with_gradients(functions[name], gradients) if gradients else functions[name], cases, send)
+        _run_cases(with_gradients(functions[name], gradients) if gradients else functions[name], cases, send,
+                   references.get(name))
 
 
 if __name__ == "__main__":
