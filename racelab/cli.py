@@ -718,5 +718,6 @@ def main(argv: list[str] | None = None) -> int:
     except (Exception, KeyboardInterrupt) as exc:
         if args.debug:
             raise
-        print(f"error: {'interrupted' if isinstance(exc, KeyboardInterrupt) else one_line(exc)}", file=sys.stderr)
+        interrupted = isinstance(exc, KeyboardInterrupt)
+        print(f"error: {(str(exc) or 'interrupted') if interrupted else one_line(exc)}", file=sys.stderr)
         return 2

@@ -23,6 +23,8 @@ import io
 import json
 import math
 import pickle
+import signal
+import threading
 from contextlib import contextmanager
 from dataclasses import fields
 from pathlib import Path
@@ -597,3 +599,35 @@ class TrainingLogs:
                 raise ValueError(f"{path} is shorter than resume checkpoint {resume_file} recorded ({size} bytes): "
                                  "the log was edited or replaced; start the run again")
             truncate(path, size)
+
+
+class Interruption:
+    """Ctrl-C (SIGINT) as a flag the training loop checks at each env step (`check`), rather than an
+    exception raised wherever the signal lands: inside pymunk's C collision callbacks an exception is
+    lost, and the episode would go on. `check` then raises KeyboardInterrupt from the loop itself; the
+    run's last resume checkpoint (an episode boundary) is what `train --resume` continues from. A
+    second Ctrl-C before the loop gets there interrupts at once. Outside the main thread (where signals
+    cannot be handled) it does nothing."""
+
+    def __init__(self):
+        self.requested, self._previous = False, None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._request)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def _request(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self, step: int) -> None:
+        if self.requested:
+            raise KeyboardInterrupt(f"interrupted at env step {step} (train --resume continues from the last "
+                                    "resume checkpoint)")
+

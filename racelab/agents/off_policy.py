@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (CSV_COLUMNS, TrainingLogs, box_from_checkpoint, check_network_size,  # noqa: F401
-                                   check_weights, config_from_checkpoint, episode_row, first_lap_time, flat_dim,
+from racelab.agents.common import (CSV_COLUMNS, Interruption, TrainingLogs, box_from_checkpoint,  # noqa: F401
+                                   check_network_size, check_weights, config_from_checkpoint, episode_row, first_lap_time, flat_dim,
                                    load_checkpoint, read_tagged, save_checkpoint, seed_everything,
                                    space_from_checkpoint, space_spec)
 from racelab.atomic import atomic_write
@@ -283,50 +283,53 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
     previous_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
-    try:
-        rng = seed_everything(seed)
-        agent = make_agent()
-        config = agent.config
-        logs = TrainingLogs(log_csv, agent.LOSS_COLUMNS)
-        if resume_file is not None and Path(resume_file).exists():
-            loop = load_resume(resume_file, agent, rng, env, logs, seed, resume_extra)
-            obs, info = env.reset()  # the env's np_random is where it was at the saved episode's end
-        else:
-            loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0}
-            logs.start()
-            obs, info = env.reset(seed=seed)
-        history, episode, saved_at = loop["history"], loop["episode"], loop["step"]
-        ep_return, ep_length, losses, start = 0.0, 0, {}, time.perf_counter() - loop["wall_s"]
-        bar = tqdm(range(loop["step"] + 1, total_steps + 1), disable=not progress, desc=f"{label} seed {seed}",
-                   initial=loop["step"], total=total_steps)
-        for step in bar:
-            if step <= config.learning_starts:
-                action = agent.warmup_action(obs, info, rng)
+    with Interruption() as interruption:
+        try:
+            rng = seed_everything(seed)
+            agent = make_agent()
+            config = agent.config
+            logs = TrainingLogs(log_csv, agent.LOSS_COLUMNS)
+            if resume_file is not None and Path(resume_file).exists():
+                loop = load_resume(resume_file, agent, rng, env, logs, seed, resume_extra)
+                obs, info = env.reset()  # the env's np_random is where it was at the saved episode's end
             else:
-                action = agent.explore(obs, rng)
-            next_obs, reward, terminated, truncated, info = env.step(action)
-            agent.buffer.add(obs, agent.normalize_action(np.ravel(action)), reward, next_obs, terminated, episode)
-            obs, ep_return, ep_length = next_obs, ep_return + float(reward), ep_length + 1
+                loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0}
+                logs.start()
+                obs, info = env.reset(seed=seed)
+            history, episode, saved_at = loop["history"], loop["episode"], loop["step"]
+            ep_return, ep_length, losses, start = 0.0, 0, {}, time.perf_counter() - loop["wall_s"]
+            bar = tqdm(range(loop["step"] + 1, total_steps + 1), disable=not progress, desc=f"{label} seed {seed}",
+                       initial=loop["step"], total=total_steps)
+            for step in bar:
+                interruption.check(step)
+                if step <= config.learning_starts:
+                    action = agent.warmup_action(obs, info, rng)
+                else:
+                    action = agent.explore(obs, rng)
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                agent.buffer.add(obs, agent.normalize_action(np.ravel(action)), reward, next_obs, terminated, episode)
+                obs, ep_return, ep_length = next_obs, ep_return + float(reward), ep_length + 1
 
-            if step > config.learning_starts and step % config.update_every == 0:
-                for _ in range(config.gradient_steps):
-                    for key, value in agent.update(*agent.sample_batches()).items():
-                        losses.setdefault(key, []).append(value)
+                if step > config.learning_starts and step % config.update_every == 0:
+                    for _ in range(config.gradient_steps):
+                        for key, value in agent.update(*agent.sample_batches()).items():
+                            losses.setdefault(key, []).append(value)
 
-            if terminated or truncated:
-                row = episode_row(step, episode, ep_return, ep_length, info, time.perf_counter() - start)
-                agent.end_episode(episode, first_lap_time(info))
-                history.append(row)
-                logs.write(row, loss_row(step, episode, losses, agent.LOSS_COLUMNS))
-                bar.set_postfix(episode=episode, ret=f"{ep_return:.1f}")
-                if callback is not None and callback(agent, row):
-                    break
-                episode, ep_return, ep_length, losses = episode + 1, 0.0, 0, {}
-                if resume_file is not None and resume_every and step - saved_at >= resume_every and step < total_steps:
-                    save_resume(resume_file, agent, rng, env, logs, {"seed": seed, "step": step, "episode": episode,
-                                "history": history, "wall_s": time.perf_counter() - start}, resume_extra)
-                    saved_at = step
-                obs, info = env.reset()
-        return agent, history
-    finally:
-        torch.set_num_threads(previous_threads)
+                if terminated or truncated:
+                    row = episode_row(step, episode, ep_return, ep_length, info, time.perf_counter() - start)
+                    agent.end_episode(episode, first_lap_time(info))
+                    history.append(row)
+                    logs.write(row, loss_row(step, episode, losses, agent.LOSS_COLUMNS))
+                    bar.set_postfix(episode=episode, ret=f"{ep_return:.1f}")
+                    if callback is not None and callback(agent, row):
+                        break
+                    episode, ep_return, ep_length, losses = episode + 1, 0.0, 0, {}
+                    due = resume_file is not None and resume_every and step - saved_at >= resume_every
+                    if due and step < total_steps:
+                        save_resume(resume_file, agent, rng, env, logs, {"seed": seed, "step": step, "episode": episode,
+                                    "history": history, "wall_s": time.perf_counter() - start}, resume_extra)
+                        saved_at = step
+                    obs, info = env.reset()
+            return agent, history
+        finally:
+            torch.set_num_threads(previous_threads)

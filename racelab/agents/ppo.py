@@ -71,7 +71,7 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (TrainingLogs, adam, check_network_size, check_weights, config_from_checkpoint,
+from racelab.agents.common import (Interruption, TrainingLogs, adam, check_network_size, check_weights, config_from_checkpoint,
                                    episode_row, flat_dim, load_checkpoint, read_tagged, save_checkpoint, seed_everything,
                                    space_from_checkpoint, space_spec)
 from racelab.agents.frames import PaperCNN, is_image
@@ -637,70 +637,72 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
     if threads:
         torch.set_num_threads(threads)
     envs = make_vector_env(make_env, config)
-    try:
-        rng = seed_everything(seed)
-        spaces = (envs.single_observation_space, envs.single_action_space)
-        if agent is None:
-            agent = PPO(*spaces, config)
-        elif (agent.observation_space, agent.action_space) != spaces:
-            raise ValueError(f"the agent's spaces {agent.observation_space}, {agent.action_space} are not the env's "
-                             f"{spaces[0]}, {spaces[1]}")
-        logs = TrainingLogs(log_csv, LOSS_COLUMNS)
-        n = config.num_envs
-        if resume_file is not None and Path(resume_file).exists():
-            loop, obs = load_resume(resume_file, agent, rng, envs, logs, seed, resume_extra)
-        else:
-            logs.start()
-            obs, _ = envs.reset(seed=episode_seeds(rng, np.ones(n, bool)))
-            loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0,
-                    "returns": [0.0] * n, "lengths": [0] * n}
-        step, saved_at, history = loop["step"], loop["step"], loop["history"]
-        start = time.perf_counter() - loop["wall_s"]
-        bar = tqdm(total=total_steps, initial=step, disable=not progress, desc=f"ppo seed {seed}")
-        while step < total_steps:
-            horizon = min(config.rollout_steps // n, math.ceil((total_steps - step) / n))
-            # --- collect a rollout with π_θold -----------------------------------------------------
-            rows = {k: [] for k in ("obs", "actions", "logprobs", "values", "rewards", "next_values", "terminated",
-                                    "truncated")}
-            for _ in range(horizon):
-                actions, logprobs, values = agent.step(obs)
-                next_obs, rewards, terminated, truncated, infos = envs.step(agent.to_env_action(actions))
-                done = terminated | truncated
-                # V(s'_t) of an episode that was truncated here: its final observation is next_obs.
-                final_values = agent.value(next_obs) if truncated.any() else torch.zeros(n)
-                for key, value in (("obs", obs), ("actions", actions), ("logprobs", logprobs), ("values", values),
-                                   ("rewards", rewards), ("next_values", final_values),
-                                   ("terminated", terminated), ("truncated", truncated)):
-                    rows[key].append(value)
-                step += n
-                bar.update(n)
-                for i in range(n):
-                    loop["returns"][i] += float(rewards[i])
-                    loop["lengths"][i] += 1
-                stop = False
-                for i in np.flatnonzero(done):
-                    row = episode_row(step, loop["episode"], loop["returns"][i], loop["lengths"][i],
-                                      env_info(infos, i), time.perf_counter() - start)
-                    history.append(row)
-                    logs.write(row, None)
-                    bar.set_postfix(episode=loop["episode"], ret=f"{loop['returns'][i]:.1f}")
-                    loop["episode"] += 1
-                    loop["returns"][i], loop["lengths"][i] = 0.0, 0
-                    stop = stop or (callback is not None and bool(callback(agent, row)))
-                if stop:
-                    return agent, history
-                if done.any():
-                    next_obs, _ = envs.reset(seed=episode_seeds(rng, done), options={"reset_mask": done})
-                obs = next_obs
-            # --- advantages, then K epochs of minibatch steps on the flattened rollout -------------
-            losses = agent.update(rollout_batch(rows, agent.value(obs).numpy(), config), rng)
-            logs.write(None, {"env_step": step, "update": agent.n_updates, **losses})
-            if resume_file is not None and resume_every and step - saved_at >= resume_every and step < total_steps:
-                loop.update(step=step, wall_s=time.perf_counter() - start)
-                save_resume(resume_file, agent, rng, envs, obs, logs, loop, resume_extra)
-                saved_at = step
-        bar.close()
-        return agent, history
-    finally:
-        envs.close()
-        torch.set_num_threads(previous_threads)
+    with Interruption() as interruption:
+        try:
+            rng = seed_everything(seed)
+            spaces = (envs.single_observation_space, envs.single_action_space)
+            if agent is None:
+                agent = PPO(*spaces, config)
+            elif (agent.observation_space, agent.action_space) != spaces:
+                raise ValueError(f"the agent's spaces {agent.observation_space}, {agent.action_space} are not the env's "
+                                 f"{spaces[0]}, {spaces[1]}")
+            logs = TrainingLogs(log_csv, LOSS_COLUMNS)
+            n = config.num_envs
+            if resume_file is not None and Path(resume_file).exists():
+                loop, obs = load_resume(resume_file, agent, rng, envs, logs, seed, resume_extra)
+            else:
+                logs.start()
+                obs, _ = envs.reset(seed=episode_seeds(rng, np.ones(n, bool)))
+                loop = {"seed": seed, "step": 0, "episode": 0, "history": [], "wall_s": 0.0,
+                        "returns": [0.0] * n, "lengths": [0] * n}
+            step, saved_at, history = loop["step"], loop["step"], loop["history"]
+            start = time.perf_counter() - loop["wall_s"]
+            bar = tqdm(total=total_steps, initial=step, disable=not progress, desc=f"ppo seed {seed}")
+            while step < total_steps:
+                horizon = min(config.rollout_steps // n, math.ceil((total_steps - step) / n))
+                # --- collect a rollout with π_θold -----------------------------------------------------
+                rows = {k: [] for k in ("obs", "actions", "logprobs", "values", "rewards", "next_values", "terminated",
+                                        "truncated")}
+                for _ in range(horizon):
+                    interruption.check(step)
+                    actions, logprobs, values = agent.step(obs)
+                    next_obs, rewards, terminated, truncated, infos = envs.step(agent.to_env_action(actions))
+                    done = terminated | truncated
+                    # V(s'_t) of an episode that was truncated here: its final observation is next_obs.
+                    final_values = agent.value(next_obs) if truncated.any() else torch.zeros(n)
+                    for key, value in (("obs", obs), ("actions", actions), ("logprobs", logprobs), ("values", values),
+                                       ("rewards", rewards), ("next_values", final_values),
+                                       ("terminated", terminated), ("truncated", truncated)):
+                        rows[key].append(value)
+                    step += n
+                    bar.update(n)
+                    for i in range(n):
+                        loop["returns"][i] += float(rewards[i])
+                        loop["lengths"][i] += 1
+                    stop = False
+                    for i in np.flatnonzero(done):
+                        row = episode_row(step, loop["episode"], loop["returns"][i], loop["lengths"][i],
+                                          env_info(infos, i), time.perf_counter() - start)
+                        history.append(row)
+                        logs.write(row, None)
+                        bar.set_postfix(episode=loop["episode"], ret=f"{loop['returns'][i]:.1f}")
+                        loop["episode"] += 1
+                        loop["returns"][i], loop["lengths"][i] = 0.0, 0
+                        stop = stop or (callback is not None and bool(callback(agent, row)))
+                    if stop:
+                        return agent, history
+                    if done.any():
+                        next_obs, _ = envs.reset(seed=episode_seeds(rng, done), options={"reset_mask": done})
+                    obs = next_obs
+                # --- advantages, then K epochs of minibatch steps on the flattened rollout -------------
+                losses = agent.update(rollout_batch(rows, agent.value(obs).numpy(), config), rng)
+                logs.write(None, {"env_step": step, "update": agent.n_updates, **losses})
+                if resume_file is not None and resume_every and step - saved_at >= resume_every and step < total_steps:
+                    loop.update(step=step, wall_s=time.perf_counter() - start)
+                    save_resume(resume_file, agent, rng, envs, obs, logs, loop, resume_extra)
+                    saved_at = step
+            bar.close()
+            return agent, history
+        finally:
+            envs.close()
+            torch.set_num_threads(previous_threads)
