@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import hashlib
 import io
 import json
 import math
@@ -366,16 +367,44 @@ def save_checkpoint(path, kind: str, config: dict, state_dicts: dict, metadata: 
         state_dicts = {name: sd for name, sd in state_dicts.items() if not is_optimizer_state(sd)}
     if half:
         state_dicts = {name: half_precision(sd, f"{path}: {name}") for name, sd in state_dicts.items()}
+    content = {"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts, "metadata": metadata,
+               "evaluation_only": evaluation_only or half, "half": half, **extra}
     try:
         with atomic_write(path, "wb") as fh:
-            torch.save({"format": FORMAT, "kind": kind, "config": config, "state_dicts": state_dicts,
-                        "metadata": metadata, "evaluation_only": evaluation_only or half, "half": half, **extra}, fh)
+            torch.save({**content, "checksum": content_digest(content)}, fh)
     except (OSError, RuntimeError) as err:
         if not _disk_full(err):
             raise
         raise OSError(errno.ENOSPC, f"no space left on the device writing {path} (the previous file, if any, is "
                       "intact): free some space and run again") from None
     return path
+
+
+def content_digest(value) -> str:
+    """sha256 of a checkpoint's content: every tensor's dtype, shape and bytes and every plain value, in
+    a fixed order (dict keys sorted). `save_checkpoint` records it as ``checksum``; `load_checkpoint`
+    recomputes it, so a flipped byte anywhere in the weights is refused (torch's zip reader does not
+    check its records' CRCs)."""
+    digest = hashlib.sha256()
+
+    def feed(item):
+        if torch.is_tensor(item):
+            flat = item.detach().cpu().contiguous().reshape(-1)
+            digest.update(f"tensor {item.dtype} {tuple(item.shape)};".encode())
+            digest.update(flat.view(torch.uint8).numpy().tobytes() if flat.numel() else b"")
+        elif isinstance(item, dict):
+            digest.update(f"dict {len(item)};".encode())
+            for key in sorted(item, key=repr):
+                feed(key)
+                feed(item[key])
+        elif isinstance(item, (list, tuple)):
+            digest.update(f"{type(item).__name__} {len(item)};".encode())
+            for element in item:
+                feed(element)
+        else:
+            digest.update(f"{type(item).__name__} {item!r};".encode())
+    feed(value)
+    return digest.hexdigest()
 
 
 def _disk_full(err: BaseException) -> bool:
@@ -447,7 +476,8 @@ def load_checkpoint(path, kind: str | None, keys=(), state_dicts=(), data: dict 
     what an earlier call returned for ``path``, checked again without reading the file twice).
 
     Raises FileNotFoundError for a missing file, and ValueError naming the file for an unreadable
-    (truncated, corrupt) file, a file that is not a racelab checkpoint, a checkpoint of another
+    (truncated, corrupt) file, one whose content no longer matches its recorded checksum, a file that
+    is not a racelab checkpoint, a checkpoint of another
     ``kind`` (None: any kind), or one that lacks a top-level key in ``keys`` or a state dict named in ``state_dicts``.
     """
     path = Path(path)
@@ -457,6 +487,11 @@ def load_checkpoint(path, kind: str | None, keys=(), state_dicts=(), data: dict 
                              "give the path of a .pt file")
         raise FileNotFoundError(f"checkpoint {path} does not exist")
     ckpt = read_tagged(path, FORMAT, "checkpoint") if data is None else data
+    if "checksum" in ckpt:  # files written before 2026-12-24 have none
+        content = {k: v for k, v in ckpt.items() if k != "checksum"}
+        if content_digest(content) != ckpt["checksum"]:
+            raise ValueError(f"checkpoint {path} does not match the checksum it was saved with: the file was changed "
+                             "or damaged after racelab wrote it (a flipped byte?)")
     if kind is not None and ckpt.get("kind") != kind:
         raise ValueError(f"{path} holds a {ckpt.get('kind')!r} checkpoint, expected {kind!r}")
     for key in ("config", "state_dicts", "metadata", *keys):

@@ -45,3 +45,18 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def save_tampered():
+    """``torch.save`` a checkpoint dict edited in a test as a stranger's file would be: with a checksum
+    that matches its edited content (`racelab.agents.common.content_digest`), so the test reaches the
+    check it is about rather than the checksum's."""
+    from racelab.agents.common import FORMAT, content_digest
+
+    def save(data, path):
+        if isinstance(data, dict) and data.get("format") == FORMAT:
+            data = {**{k: v for k, v in data.items() if k != "checksum"}}
+            data["checksum"] = content_digest(data)
+        torch.save(data, path)
+    return save

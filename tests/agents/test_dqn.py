@@ -208,7 +208,7 @@ def test_a_short_tile_race_run_is_the_same_run_for_the_same_seed_and_resumes_bit
 
 # ---------------------------------------------------------------------- checkpoints
 
-def test_checkpoint_round_trip_and_refusals(tmp_path):
+def test_checkpoint_round_trip_and_refusals(tmp_path, save_tampered):
     env = tile_env()
     agent = DQN(env.observation_space, env.action_space, DQNConfig(buffer_size=100, double_dqn=True), seed=0)
     agent.n_updates, agent.n_episodes = 7, 3
@@ -223,7 +223,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
     def broken(change):
         data = torch.load(path, weights_only=True)
         change(data)
-        torch.save(data, tmp_path / "bad.pt")
+        save_tampered(data, tmp_path / "bad.pt")
         return tmp_path / "bad.pt"
     cases = [(lambda d: d["config"].update(gamma=2.0), "config gamma = 2.0"),
              (lambda d: d["config"].update(loss="l1"), "config loss = 'l1'"),

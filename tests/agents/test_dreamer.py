@@ -239,7 +239,7 @@ def test_checkpoint_round_trip_acts_the_same(trained):
     assert not np.array_equal(first[0], first[-1])  # the latent state moves along the episode
 
 
-def test_bad_checkpoints_are_refused_with_the_reason(trained, tmp_path):
+def test_bad_checkpoints_are_refused_with_the_reason(trained, tmp_path, save_tampered):
     _, path = trained
     data = torch.load(path, weights_only=True)
     broken = tmp_path / "broken.pt"
@@ -249,7 +249,7 @@ def test_bad_checkpoints_are_refused_with_the_reason(trained, tmp_path):
 
     def save(change, name="bad.pt"):
         bad = {**data, **change(data)}
-        torch.save(bad, tmp_path / name)
+        save_tampered(bad, tmp_path / name)
         return tmp_path / name
     with pytest.raises(ValueError, match="holds a 'td3' checkpoint, expected 'dreamer'"):
         Dreamer.load(save(lambda d: {"kind": "td3"}))

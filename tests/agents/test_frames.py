@@ -135,7 +135,7 @@ def log_rows(path):
 
 
 @pytest.mark.timeout(240)
-def test_sac_on_frames_is_the_same_run_for_a_seed_and_resumes_bit_for_bit(tmp_path):
+def test_sac_on_frames_is_the_same_run_for_a_seed_and_resumes_bit_for_bit(tmp_path, save_tampered):
     # Seed 2's episodes end at steps 11, 27, 38, 78, ...: a resume checkpoint at 38, the crash at 78.
     common = dict(config=SACConfig(**SMALL_SAC), total_steps=120, seed=2, progress=False, resume_every=30)
     whole, history = sac.train(tile_env(False), log_csv=tmp_path / "whole" / "log.csv", **common)
@@ -157,7 +157,7 @@ def test_sac_on_frames_is_the_same_run_for_a_seed_and_resumes_bit_for_bit(tmp_pa
     assert np.array_equal(back.act(obs, deterministic=True), whole.act(obs, deterministic=True))
     data = torch.load(path, weights_only=True)
     del data["state_dicts"]["encoder_target"]
-    torch.save(data, tmp_path / "bad.pt")
+    save_tampered(data, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="missing the key.*state_dicts.encoder_target"):
         SAC.load(tmp_path / "bad.pt")
     # The file to ship (`racelab slim`) leaves out the optimisers and the targets; it acts the same.

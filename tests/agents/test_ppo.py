@@ -203,7 +203,7 @@ def test_a_checkpoint_round_trips_and_bad_or_foreign_ones_are_refused(tmp_path):
         PPO.load(tmp_path / "missing.pt")
 
 
-def test_a_half_precision_copy_holds_the_rounded_weights_and_no_optimiser(tmp_path):
+def test_a_half_precision_copy_holds_the_rounded_weights_and_no_optimiser(tmp_path, save_tampered):
     from racelab.experiments.training import slim_checkpoint
 
     agent, _ = ppo.train(cartpole, PPOConfig(rollout_steps=128, hidden=(16,)), total_steps=256, seed=0,
@@ -220,14 +220,14 @@ def test_a_half_precision_copy_holds_the_rounded_weights_and_no_optimiser(tmp_pa
     # A weight float16 cannot hold is refused, not written as infinity.
     big = torch.load(full, weights_only=True)
     big["state_dicts"]["net"]["actor_head.bias"][0] = 1e6
-    torch.save(big, tmp_path / "big.pt")
+    save_tampered(big, tmp_path / "big.pt")
     with pytest.raises(ValueError, match="net.actor_head.bias holds values beyond float16's range"):
         slim_checkpoint(tmp_path / "big.pt", tmp_path / "big_half.pt", half=True)
     assert not (tmp_path / "big_half.pt").exists()
     # A training checkpoint must keep its optimiser.
     no_opt = torch.load(full, weights_only=True)
     del no_opt["state_dicts"]["optimizer"]
-    torch.save(no_opt, tmp_path / "no_opt.pt")
+    save_tampered(no_opt, tmp_path / "no_opt.pt")
     with pytest.raises(ValueError, match="no_opt.pt is missing the key 'state_dicts.optimizer'"):
         PPO.load(tmp_path / "no_opt.pt")
 

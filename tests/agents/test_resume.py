@@ -61,3 +61,24 @@ def test_a_resume_checkpoint_of_another_seed_or_a_broken_file_is_refused(tmp_pat
     with pytest.raises(ValueError, match="resume.pt cannot be read"):
         train(gym.make("Pendulum-v1"), tiny_config(learning_starts=100), total_steps=400, seed=0, progress=False,
               resume_file=resume)
+
+
+def test_a_flipped_byte_in_a_saved_checkpoints_weights_is_refused_by_name(tmp_path):
+    """save_checkpoint records a checksum of the content; a byte changed in a tensor's record is refused."""
+    import zipfile
+
+    from racelab.agents.common import load_checkpoint, save_checkpoint
+
+    path = save_checkpoint(tmp_path / "m.pt", "sac", {}, {"actor": {"w": torch.arange(64, dtype=torch.float32)}})
+    assert torch.equal(load_checkpoint(path, "sac")["state_dicts"]["actor"]["w"], torch.arange(64, dtype=torch.float32))
+    with zipfile.ZipFile(path) as archive:
+        record = next(i for i in archive.infolist() if i.filename.endswith("/data/0"))
+    raw = bytearray(path.read_bytes())
+    with open(path, "rb") as fh:  # the record's data starts after its local header (stored, not compressed)
+        fh.seek(record.header_offset + 26)
+        name_length, extra_length = int.from_bytes(fh.read(2), "little"), int.from_bytes(fh.read(2), "little")
+    start = record.header_offset + 30 + name_length + extra_length
+    raw[start + 9] ^= 0x01
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=r"m\.pt does not match the checksum it was saved with"):
+        load_checkpoint(path, "sac")

@@ -180,7 +180,7 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path, variant, demos, 
         assert torch.equal(agent.disc(o, a, lp), loaded.disc(o, a, lp))
 
 
-def test_loading_bad_checkpoints_raises_clear_errors(tmp_path, tiny_config):
+def test_loading_bad_checkpoints_raises_clear_errors(tmp_path, tiny_config, save_tampered):
     missing = tmp_path / "nope.pt"
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         SAC.load(missing)
@@ -196,19 +196,19 @@ def test_loading_bad_checkpoints_raises_clear_errors(tmp_path, tiny_config):
         SAC.load(other)
 
     foreign = tmp_path / "foreign.pt"
-    torch.save({"weights": torch.zeros(3)}, foreign)
+    save_tampered({"weights": torch.zeros(3)}, foreign)
     with pytest.raises(ValueError, match="foreign.pt is not a racelab checkpoint"):
         SAC.load(foreign)
 
     ckpt = torch.load(good, weights_only=True)
     del ckpt["state_dicts"]["actor"]
-    torch.save(ckpt, tmp_path / "no_actor.pt")
+    save_tampered(ckpt, tmp_path / "no_actor.pt")
     with pytest.raises(ValueError, match=r"no_actor.pt is missing the key 'state_dicts.actor'"):
         SAC.load(tmp_path / "no_actor.pt")
 
     ckpt = torch.load(good, weights_only=True)
     del ckpt["spaces"]
-    torch.save(ckpt, tmp_path / "no_spaces.pt")
+    save_tampered(ckpt, tmp_path / "no_spaces.pt")
     with pytest.raises(ValueError, match=r"no_spaces.pt is missing the key 'spaces'"):
         SAC.load(tmp_path / "no_spaces.pt")
 
@@ -255,7 +255,8 @@ def test_the_actor_step_writes_no_gradient_into_the_critics_or_discriminator(var
     assert all(p.requires_grad for p in agent.q1.parameters())  # unfrozen again for the next critic step
 
 
-def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refused_by_name(tmp_path, tiny_config):
+def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refused_by_name(tmp_path, tiny_config,
+                                                                                        save_tampered):
     agent = SAC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (1,)), tiny_config())
     with torch.no_grad():
         agent.actor.mu.weight[0, 0] = float("nan")
@@ -267,7 +268,7 @@ def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refuse
         SAC.load(agent.save(tmp_path / "huge.pt"))
     data = torch.load(agent.save(tmp_path / "ints.pt"), weights_only=True)
     data["state_dicts"]["actor"]["mu.weight"] = data["state_dicts"]["actor"]["mu.weight"].long()
-    torch.save(data, tmp_path / "ints.pt")
+    save_tampered(data, tmp_path / "ints.pt")
     with pytest.raises(ValueError, match=r"ints.pt: actor.mu.weight is stored as torch.int64, not floating point"):
         SAC.load(tmp_path / "ints.pt")
 
@@ -282,12 +283,12 @@ def test_checkpoints_with_non_finite_weights_or_out_of_bounds_configs_are_refuse
             ckpt["spaces"]["observation"] = value
         else:
             ckpt[key].update(value)
-        torch.save(ckpt, tmp_path / "wide.pt")
+        save_tampered(ckpt, tmp_path / "wide.pt")
         with pytest.raises(ValueError, match=message):
             SAC.load(tmp_path / "wide.pt")
 
 
-def test_a_pickle_a_directory_a_pipe_or_a_text_file_is_refused_saying_what_it_is(tmp_path):
+def test_a_pickle_a_directory_a_pipe_or_a_text_file_is_refused_saying_what_it_is(tmp_path, save_tampered):
     import os
 
     from racelab.agents.common import FORMAT, load_checkpoint
@@ -297,7 +298,7 @@ def test_a_pickle_a_directory_a_pipe_or_a_text_file_is_refused_saying_what_it_is
             return (os.remove, (str(tmp_path / "canary"),))
 
     (tmp_path / "canary").write_text("still here")
-    torch.save({"format": FORMAT, "payload": Runs()}, tmp_path / "pickle.pt")
+    save_tampered({"format": FORMAT, "payload": Runs()}, tmp_path / "pickle.pt")
     with pytest.raises(ValueError, match="holds Python objects beyond tensors.*nothing in it was run") as refused:
         load_checkpoint(tmp_path / "pickle.pt", None)
     assert "weights_only=False" not in str(refused.value) and (tmp_path / "canary").exists()
@@ -326,7 +327,8 @@ def test_a_full_disk_is_named_as_such_and_the_previous_checkpoint_stays(tmp_path
     assert path.read_bytes() == before
 
 
-def test_a_checkpoint_that_would_need_a_huge_network_or_replay_is_refused_before_allocating(tmp_path, tiny_config):
+def test_a_checkpoint_that_would_need_a_huge_network_or_replay_is_refused_before_allocating(tmp_path, tiny_config,
+                                                                                            save_tampered):
     from racelab.agents.td3 import TD3, TD3Config
 
     good = TD3(gym.spaces.Box(-1, 1, (100,)), gym.spaces.Box(-1, 1, (1,)), TD3Config(hidden=(8, 8), buffer_size=10))
@@ -334,9 +336,9 @@ def test_a_checkpoint_that_would_need_a_huge_network_or_replay_is_refused_before
     wide = {**data, "spaces": {**data["spaces"], "observation": {"low": [-1.0] * 10**6, "high": [1.0] * 10**6,
                                                                  "dtype": "float32"}},
             "config": {**data["config"], "hidden": [4096, 8]}}
-    torch.save(wide, tmp_path / "wide.pt")
+    save_tampered(wide, tmp_path / "wide.pt")
     with pytest.raises(ValueError, match=r"wide.pt: a first layer of 1,000,000 inputs x 4,096 units"):
         TD3.load(tmp_path / "wide.pt")
-    torch.save({**data, "config": {**data["config"], "buffer_size": 10**8}}, tmp_path / "replay.pt")
+    save_tampered({**data, "config": {**data["config"], "buffer_size": 10**8}}, tmp_path / "replay.pt")
     with pytest.raises(ValueError, match=r"replay.pt: a replay buffer of 100,000,000 slots needs .* GiB"):
         TD3.load(tmp_path / "replay.pt")

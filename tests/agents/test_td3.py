@@ -142,7 +142,7 @@ def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_pat
     assert whole.n_updates == resumed.n_updates == 650
 
 
-def test_an_evaluation_only_checkpoint_acts_the_same_without_the_optimisers_and_targets(tmp_path):
+def test_an_evaluation_only_checkpoint_acts_the_same_without_the_optimisers_and_targets(tmp_path, save_tampered):
     agent = filled(TD3(OBS, ACT, TD3Config(**TINY), seed=0))
     for _ in range(4):
         agent.update(*agent.sample_batches())
@@ -160,18 +160,18 @@ def test_an_evaluation_only_checkpoint_acts_the_same_without_the_optimisers_and_
         assert same(parameters(getattr(loaded, online)), parameters(getattr(agent, online)))
     # Only the optimisers and targets may be left out, and only by an evaluation-only checkpoint.
     del ckpt["state_dicts"]["q2"]
-    torch.save(ckpt, tmp_path / "no_q2.pt")
+    save_tampered(ckpt, tmp_path / "no_q2.pt")
     with pytest.raises(ValueError, match="no_q2.pt is missing the key 'state_dicts.q2'"):
         TD3.load(tmp_path / "no_q2.pt")
     for left_out in ("critic_opt", "q1_target"):
         ckpt = torch.load(full, weights_only=True)
         del ckpt["state_dicts"][left_out]
-        torch.save(ckpt, tmp_path / "partial.pt")
+        save_tampered(ckpt, tmp_path / "partial.pt")
         with pytest.raises(ValueError, match=f"partial.pt is missing the key 'state_dicts.{left_out}'"):
             TD3.load(tmp_path / "partial.pt")
 
 
-def test_save_load_round_trip_and_bad_checkpoints(tmp_path):
+def test_save_load_round_trip_and_bad_checkpoints(tmp_path, save_tampered):
     agent = filled(TD3(OBS, ACT, TD3Config(**TINY), seed=0))
     for _ in range(4):
         agent.update(*agent.sample_batches())
@@ -183,12 +183,12 @@ def test_save_load_round_trip_and_bad_checkpoints(tmp_path):
 
     ckpt = torch.load(path, weights_only=True)
     ckpt["config"]["policy_delay"] = 0
-    torch.save(ckpt, tmp_path / "delay.pt")
+    save_tampered(ckpt, tmp_path / "delay.pt")
     with pytest.raises(ValueError, match=r"delay.pt: config policy_delay = 0 is not a valid int within \[1, 10000\]"):
         TD3.load(tmp_path / "delay.pt")
     ckpt = torch.load(path, weights_only=True)
     ckpt["state_dicts"]["actor_target"]["net.0.weight"][0, 0] = float("nan")
-    torch.save(ckpt, tmp_path / "nan.pt")
+    save_tampered(ckpt, tmp_path / "nan.pt")
     with pytest.raises(ValueError, match="nan.pt: actor_target.net.0.weight holds NaN"):
         TD3.load(tmp_path / "nan.pt")
     from racelab.agents.sac import SAC
