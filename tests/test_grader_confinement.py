@@ -8,6 +8,7 @@ import time
 import pytest
 
 from racelab.course import confinement
+from racelab.course.exercises import EXERCISES, exercises
 from racelab.course.report import grade
 from racelab.paths import REPO_DIR
 
@@ -76,3 +77,20 @@ def test_an_answer_that_calls_racelabs_own_function_is_reported_as_such(tmp_path
     path.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))
     row = {r["name"]: r for r in grade(1, path)}["progress_delta"]
     assert row["status"] == "FAILED" and "calls racelab's own `racelab.sim.laps:progress_delta`" in row["message"], row
+
+
+@pytest.mark.skipif(not CONFINED, reason="this kernel has no Landlock: writes are not restricted")
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("chapter", sorted(EXERCISES))
+def test_every_chapters_grader_runs_the_notebook_confined(tmp_path, chapter):
+    """The first exercise of each chapter, defined after a line that writes outside the child's folder:
+    the cell fails there, and the file is untouched."""
+    target = tmp_path / "outside.txt"
+    target.write_text("before")
+    first = exercises(chapter)[0]
+    path = tmp_path / "student.ipynb"
+    source = f"open({str(target)!r}, 'w').write('after')\ndef {first.name}(*args):\n    return 0.0\n"
+    cells = [{"cell_type": "code", "source": source, "metadata": {}, "outputs": [], "execution_count": None}]
+    path.write_text(json.dumps({"cells": cells, "metadata": {}, "nbformat": 4, "nbformat_minor": 5}))
+    row = {r["name"]: r for r in grade(chapter, path)}[first.name]
+    assert row["status"] == "FAILED" and "PermissionError" in row["message"] and target.read_text() == "before", row
