@@ -337,3 +337,58 @@ def test_a_commit_cut_short_after_model_json_moved_finishes_on_resume_or_rerun(t
         else:
             assert train_run("sac", "racelab/SparseRace-v0", "silverstone1967", out=run, **kwargs) == record
         assert not (run / IN_PROGRESS).exists() and json.loads((run / "model.json").read_text()) == record
+
+
+class Killed(BaseException):
+    """A stand-in for SIGKILL at one filesystem operation: nothing after it runs."""
+
+
+def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_result(tmp_path, monkeypatch):
+    """Issue 34: the trained run is committed (moved out of in_progress/) one operation at a time; a kill
+    before any of them, then `train --resume` (odd cuts) or the same command again (even cuts), ends with
+    the files and record of a commit never cut short."""
+    import os
+    import shutil
+
+    from racelab import cli
+    from racelab.experiments import training
+
+    kwargs = dict(steps=300, seed=2, progress=False, hidden=(16, 16), batch_size=16, learning_starts=100)
+    args = ("sac", "racelab/SparseRace-v0", "silverstone1967")
+    ready = tmp_path / "ready"
+    with monkeypatch.context() as m:  # train, and stop just before the commit: in_progress/ holds everything
+        m.setattr(training, "commit", lambda out, extra_files=(): (_ for _ in ()).throw(Killed()))
+        with pytest.raises(Killed):
+            train_run(*args, out=ready, **kwargs)
+    operations = []
+
+    def counting(name, real):
+        def operation(*a, **k):
+            if len(operations) == operations_allowed[0]:
+                raise Killed()
+            operations.append(name)
+            return real(*a, **k)
+        return operation
+    operations_allowed = [10**9]
+    originals = {"replace": os.replace, "unlink": training.Path.unlink, "rmtree": shutil.rmtree}
+    monkeypatch.setattr(training.os, "replace", counting("replace", originals["replace"]))
+    monkeypatch.setattr(training.Path, "unlink", counting("unlink", originals["unlink"]))
+    monkeypatch.setattr(training.shutil, "rmtree", counting("rmtree", originals["rmtree"]))
+    whole = tmp_path / "whole"
+    shutil.copytree(ready, whole)
+    record = training.commit(whole)
+    steps, expected = len(operations), {p.name: p.read_bytes() for p in whole.iterdir()}
+    assert steps >= 8 and "in_progress" not in expected, steps
+    for cut in range(steps):
+        run = tmp_path / f"cut{cut}"
+        shutil.copytree(ready, run)
+        operations.clear()
+        operations_allowed[0] = cut
+        with pytest.raises(Killed):
+            training.commit(run)
+        operations_allowed[0] = 10**9
+        if cut % 2:
+            assert cli.main(["train", "--resume", str(run)]) == 0
+        else:
+            assert train_run(*args, out=run, **kwargs) == record
+        assert {p.name: p.read_bytes() for p in run.iterdir()} == expected, f"cut before operation {cut}"
