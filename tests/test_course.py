@@ -357,3 +357,21 @@ def test_failing_inputs_print_as_calls_that_rebuild_them():
     assert show(rssm) == rssm.rebuild
     again = eval(rssm.rebuild, {"racelab": __import__("racelab.course.notebook")})
     assert all(torch.equal(a, b) for a, b in zip(rssm.state_dict().values(), again.state_dict().values()))
+
+
+@pytest.mark.timeout(120)
+def test_a_failing_case_too_large_to_print_is_named_so_its_call_runs_as_printed(tmp_path):
+    """Issue 33: a failing input of more than 12 elements was printed as "an array of shape ..."."""
+    import re as regex
+
+    from racelab.agents.frames import stack_frames
+    from racelab.course.notebook import failing_arrays
+
+    rows = {r["name"]: r for r in grade(4, _notebook_with(tmp_path, [PLANTED_BUGS[4]["stack_frames"]]))}
+    message = rows["stack_frames"]["message"]
+    call = regex.search(r"stack_frames\(frames=failing_arrays\(\"stack_frames\"\)\[\"frames\"\], k=(\d+)\)", message)
+    assert call and "from racelab.course.notebook import failing_arrays" in message, message
+    frames = failing_arrays("stack_frames")["frames"]
+    assert frames.size > 12  # too large to print, and the very input that failed:
+    expected = regex.search(r"expected (\S+), returned (\S+)", message)
+    assert str(np.asarray(stack_frames(frames, int(call.group(1)))).flat[0]) == expected.group(1)

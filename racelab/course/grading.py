@@ -303,9 +303,46 @@ def _slice(value, part: slice):
 
 
 def _call(exercise: Exercise, args, known) -> str:
+    """The failing call as Python that runs: an array or tensor too large to print is saved by the grader
+    and named as ``failing_arrays("EXERCISE")["ARGUMENT"]`` (`racelab.course.notebook.failing_arrays`)."""
     names = _parameter_names(exercise)
-    text = f"{exercise.name}({', '.join(f'{n}={show(a, known)}' for n, a in zip(names, args))})"
-    return textwrap.indent(textwrap.fill(text, 110, subsequent_indent="    ", break_long_words=False), "    ")
+    large = {n: a for n, a in zip(names, args) if _array_size(a) > MAX_PRINTED}
+    if large:
+        _save_failing_arrays(exercise.name, large)
+    text = f"{exercise.name}({', '.join(f'{n}={_argument(exercise, n, a, large, known)}' for n, a in zip(names, args))})"
+    call = textwrap.indent(textwrap.fill(text, 110, subsequent_indent="    ", break_long_words=False), "    ")
+    if large:
+        call += "\n    (after `from racelab.course.notebook import failing_arrays`)"
+    return call
+
+
+MAX_PRINTED = 12  # array elements printed in full; larger ones are saved (`_save_failing_arrays`)
+
+
+def _array_size(value) -> int:
+    if isinstance(value, np.ndarray) or (hasattr(value, "detach") and hasattr(value, "dtype")):
+        return int(np.prod(value.shape))
+    return 0
+
+
+def _argument(exercise: Exercise, name: str, value, large: dict, known) -> str:
+    return f'failing_arrays("{exercise.name}")["{name}"]' if name in large else show(value, known)
+
+
+def _save_failing_arrays(exercise: str, large: dict) -> None:
+    """The case's large arrays (tensors marked as such) where `failing_arrays` reads them."""
+    from racelab.course.notebook import failing_arrays_file
+
+    path = failing_arrays_file(exercise)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for name, value in large.items():
+        if hasattr(value, "detach"):
+            arrays[name], arrays[f"{name}.torch"] = np.asarray(value.detach().cpu()), np.ones(1)
+        else:
+            arrays[name] = np.asarray(value)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
 
 
 def _stopped_message(answer: Answer, args, stopped: Stopped, known) -> str:
