@@ -1,5 +1,5 @@
-"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sim2real,sweep,report,grade,
-bench}`` (``--help`` on each); ``python -m racelab ...`` is the same."""
+"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sim2real,stress,sweep,report,
+replay,trace,grade,site,bench}`` (``--help`` on each); ``python -m racelab ...`` is the same."""
 from __future__ import annotations
 
 import argparse
@@ -422,6 +422,13 @@ def driver_checkpoint(text: str) -> tuple[str, str]:
     return name, input_file(path)
 
 
+def cmd_site(args) -> int:
+    from racelab.course.site import build
+
+    print(f"built {build(args.out)}")
+    return 0
+
+
 def cmd_stress(args) -> int:
     from racelab.experiments import stress
 
@@ -647,6 +654,11 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=output_file, help="write both tables and their provenance to this JSON file")
     p.add_argument("--figure", type=figure_file, metavar="OUT.png", help="draw the degradation sweep")
     p.set_defaults(func=cmd_sim2real)
+
+    p = sub.add_parser("site", help="build the course site (the README, the notebooks as committed, the results and "
+                       "reference pages) with MkDocs into a folder; open its index.html")
+    p.add_argument("--out", type=output_dir, default="site", help="the folder to build into (default: site)")
+    p.set_defaults(func=cmd_site)
 
     p = sub.add_parser("stress", help="each checkpoint's breaking points on its own track: the lidar noise, action "
                        "delay and friction at which it stops lapping")
