@@ -72,7 +72,7 @@ def run_lock(directory):
     folder = Path(tempfile.gettempdir()) / "racelab-locks"
     folder.mkdir(exist_ok=True)
     lock = folder / (hashlib.sha256(str(directory).encode()).hexdigest()[:24] + ".lock")
-    with open(lock, "a") as fh:
+    with open(lock, "a+") as fh:
         try:
             import fcntl
         except ImportError:
@@ -81,8 +81,14 @@ def run_lock(directory):
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise ValueError(f"{directory} is being written by another process (it holds the lock {lock}): wait "
-                             "for it to finish, or give another --out") from None
+            fh.seek(0)
+            holder = fh.read().strip() or "unknown"
+            raise ValueError(f"{directory} is being written by another process (pid {holder}, which holds the lock "
+                             f"{lock}): wait for it to finish, or give another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))  # the holder, named to whoever is refused
+        fh.flush()
         try:
             yield
         finally:

@@ -41,7 +41,7 @@ def test_a_run_directory_held_by_one_process_is_refused_to_another(tmp_path, cap
         assert other.stdout.readline().strip() == "held"
         code = cli.main(["train", "td3", "--env", "racelab/F1Tenth-v0", "--track", "columbia", "--steps", "10",
                          "--seed", "0", "--out", str(out)])
-        assert code == 2 and "is being written by another process" in capsys.readouterr().err
+        assert code == 2 and f"is being written by another process (pid {other.pid}," in capsys.readouterr().err
         assert not out.exists()  # nothing written
     finally:
         other.kill()

@@ -345,7 +345,7 @@ class Killed(BaseException):
 
 def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_result(tmp_path, monkeypatch):
     """Issue 34: the trained run is committed (moved out of in_progress/) one operation at a time; a kill
-    before any of them, then `train --resume` (odd cuts) or the same command again (even cuts), ends with
+    before each of them (10 here), then `train --resume` or the same command again (20 kills), ends with
     the files and record of a commit never cut short."""
     import os
     import shutil
@@ -379,16 +379,20 @@ def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_r
     record = training.commit(whole)
     steps, expected = len(operations), {p.name: p.read_bytes() for p in whole.iterdir()}
     assert steps >= 8 and "in_progress" not in expected, steps
+    kills = 0
     for cut in range(steps):
-        run = tmp_path / f"cut{cut}"
-        shutil.copytree(ready, run)
-        operations.clear()
-        operations_allowed[0] = cut
-        with pytest.raises(Killed):
-            training.commit(run)
-        operations_allowed[0] = 10**9
-        if cut % 2:
-            assert cli.main(["train", "--resume", str(run)]) == 0
-        else:
-            assert train_run(*args, out=run, **kwargs) == record
-        assert {p.name: p.read_bytes() for p in run.iterdir()} == expected, f"cut before operation {cut}"
+        for recovery in ("resume", "again"):
+            run = tmp_path / f"cut{cut}_{recovery}"
+            shutil.copytree(ready, run)
+            operations.clear()
+            operations_allowed[0] = cut
+            with pytest.raises(Killed):
+                training.commit(run)
+            kills += 1
+            operations_allowed[0] = 10**9
+            if recovery == "resume":
+                assert cli.main(["train", "--resume", str(run)]) == 0
+            else:
+                assert train_run(*args, out=run, **kwargs) == record
+            assert {p.name: p.read_bytes() for p in run.iterdir()} == expected, f"cut before operation {cut}, {recovery}"
+    assert kills >= 20
