@@ -395,4 +395,4 @@ def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_r
             else:
                 assert train_run(*args, out=run, **kwargs) == record
             assert {p.name: p.read_bytes() for p in run.iterdir()} == expected, f"cut before operation {cut}, {recovery}"
-    assert kills >= 20
+    assert kills >= 20, kills
