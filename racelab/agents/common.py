@@ -79,6 +79,30 @@ def check_network_size(path, observation_space: gym.Space, config) -> None:
                          f"{entries * width:,} weights, more than {MAX_LAYER_WEIGHTS:,}: not a checkpoint this kit writes")
 
 
+def build_checked(path, build: Callable, state_dicts: dict):
+    """``build()`` (an agent from a checkpoint's config and spaces) once its networks' shapes are known to
+    be those of the file's tensors: a first build on torch's "meta" device allocates no weights, and every
+    tensor of ``state_dicts`` must have the shape it gives; only then is the agent built for real. So a
+    small file cannot make `load` allocate networks its own tensors do not fill. ValueError names the file
+    and the tensor."""
+    try:
+        with torch.device("meta"):
+            probe = build()
+    except (NotImplementedError, RuntimeError, TypeError):  # a construction step meta tensors cannot take
+        probe = None
+    if probe is not None:
+        for name, saved in state_dicts.items():
+            module = getattr(probe, name, None)
+            if not isinstance(module, nn.Module) or not isinstance(saved, dict):
+                continue
+            for key, wanted in module.state_dict().items():
+                tensor = saved.get(key)
+                if torch.is_tensor(tensor) and tuple(tensor.shape) != tuple(wanted.shape):
+                    raise ValueError(f"checkpoint {path}: {name}.{key} has shape {tuple(tensor.shape)}, but its config "
+                                     f"and spaces make it {tuple(wanted.shape)}: the file is damaged or not racelab's")
+    return build()
+
+
 class ReplayBuffer:
     """Preallocated numpy store of transitions ``(o, a, r, o', d)`` with an episode id and a label.
 

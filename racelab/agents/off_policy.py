@@ -26,7 +26,8 @@ import torch
 from tqdm.auto import tqdm
 
 from racelab.agents.common import (CSV_COLUMNS, Interruption, TrainingLogs, box_from_checkpoint,  # noqa: F401
-                                   check_network_size, check_weights, config_from_checkpoint, episode_row, first_lap_time, flat_dim,
+                                   build_checked, check_network_size, check_weights, config_from_checkpoint,
+                                   episode_row, first_lap_time, flat_dim,
                                    load_checkpoint, read_tagged, save_checkpoint, seed_everything,
                                    space_from_checkpoint, space_spec)
 from racelab.atomic import atomic_write
@@ -159,8 +160,11 @@ class OffPolicyAgent:
         spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
         check_network_size(path, spaces["observation"], config)
         try:
-            agent = cls(spaces["observation"], spaces["action"], config)
+            agent = build_checked(path, lambda: cls(spaces["observation"], spaces["action"], config),
+                                  ckpt["state_dicts"])
         except ValueError as err:  # a replay or a network too large for this machine: the file is the stranger
+            if str(err).startswith(f"checkpoint {path}"):
+                raise
             raise ValueError(f"checkpoint {path}: {err}") from None
         unknown = set(ckpt["state_dicts"]) - set(agent._modules())
         if unknown:

@@ -71,7 +71,7 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (Interruption, TrainingLogs, adam, check_network_size, check_weights, config_from_checkpoint,
+from racelab.agents.common import (Interruption, TrainingLogs, build_checked, adam, check_network_size, check_weights, config_from_checkpoint,
                                    episode_row, flat_dim, load_checkpoint, read_tagged, save_checkpoint, seed_everything,
                                    space_from_checkpoint, space_spec)
 from racelab.agents.frames import PaperCNN, is_image
@@ -450,8 +450,11 @@ class PPO:
         spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
         check_network_size(path, spaces["observation"], config)
         try:
-            agent = cls(spaces["observation"], spaces["action"], config)
+            agent = build_checked(path, lambda: cls(spaces["observation"], spaces["action"], config),
+                                  ckpt["state_dicts"])
         except ValueError as err:
+            if str(err).startswith(f"checkpoint {path}"):
+                raise
             raise ValueError(f"checkpoint {path}: {err}") from err
         agent.load_training_state(ckpt, path)
         agent.metadata = ckpt["metadata"]
