@@ -260,7 +260,7 @@ def test_bad_checkpoints_are_refused_with_the_reason(trained, tmp_path, save_tam
     nan_actor = {k: torch.full_like(v, math.nan) for k, v in data["state_dicts"]["actor"].items()}
     with pytest.raises(ValueError, match="actor.* holds NaN or infinite weights"):
         Dreamer.load(save(lambda d: {"state_dicts": {**d["state_dicts"], "actor": nan_actor}}))
-    with pytest.raises(ValueError, match="state dict 'world_model' does not fit"):
+    with pytest.raises(ValueError, match=r"world_model.rssm.* has shape .*, but its config and spaces make it"):
         Dreamer.load(save(lambda d: {"config": {**d["config"], "deter": 17}}))
 
 
