@@ -191,7 +191,8 @@ def test_a_checkpoint_round_trips_and_bad_or_foreign_ones_are_refused(tmp_path):
     refused("unknown config keys \\['lam'\\]", config={**data["config"], "lam": 0.1})
     refused("action space Discrete\\(0\\) needs 1 to", spaces={**data["spaces"], "action": {"discrete": 0}})
     refused("observation space is not a Box", spaces={**data["spaces"], "observation": {"low": [0]}})
-    refused(r"net\..* has shape .*, but its config and spaces make it", spaces={**data["spaces"], "action": {"discrete": 5}})
+    refused(r"net\..* has shape .*, but its config and spaces make it",
+            spaces={**data["spaces"], "action": {"discrete": 5}})
     refused("n_updates must be a count", n_updates=-1)
     nan = {k: v.clone() for k, v in data["state_dicts"]["net"].items()}
     nan["actor_head.bias"][0] = float("nan")
