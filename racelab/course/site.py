@@ -41,7 +41,7 @@ def assemble(root: Path) -> Path:
     config = {"site_name": "racelab: reinforcement learning for autonomous racing", "docs_dir": str(root),
               "use_directory_urls": False,  # page.html, not page/: the site opens from the file system as well
               "theme": {"name": "material"}, "nav": navigation(root),
-              "plugins": ["search", {"mkdocs-jupyter": {"execute": False, "include_source": True}}],
+              "plugins": ["search", {"mkdocs-jupyter": {"execute": False, "include_source": True, "cache": False}}],
               "markdown_extensions": ["tables", "fenced_code"],
               "validation": {"links": {"not_found": "warn", "absolute_links": "warn", "unrecognized_links": "warn"},
                              "nav": {"omitted_files": "ignore", "not_found": "warn"}}}
