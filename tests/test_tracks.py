@@ -287,3 +287,24 @@ def test_drive_alls_workers_end_with_a_killed_parent(tmp_path):
         time.sleep(0.05)
     os.kill(worker, signal.SIGKILL)
     raise AssertionError(f"worker {worker} outlived its killed parent")
+
+
+def test_an_edge_closer_than_its_width_to_its_own_corner_is_that_corner_not_an_overlap(tmp_path):
+    """Issue 33: at a corner sharper than the road is wide, the cut inner edge passes closer than its width
+    to the centerline a few points on (Shanghai, Sochi and Spa of the TUM racetrack database were refused
+    naming two consecutive lines). Only a part of the track far along the lap overlaps."""
+    from scipy.spatial import cKDTree
+
+    from racelab.sim.track import OVERLAP_TOLERANCE_M
+
+    turns = [1.2, 0.9216, 1.2855, 0.7352, 1.2957, 0.4511]  # a heptagon of 60 m sides, sharp corners
+    turns.append(2 * np.pi - sum(turns))
+    corners, heading = [np.zeros(2)], 0.0
+    for turn in turns[:-1]:
+        corners.append(corners[-1] + 60.0 * np.array([np.cos(heading), np.sin(heading)]))
+        heading += turn
+    points = [a + (b - a) * t for a, b in zip(corners, corners[1:] + corners[:1])
+              for t in np.linspace(0, 1, int(np.linalg.norm(b - a) / 2.807), endpoint=False)]
+    track = Track.from_csv(_write(tmp_path, _rows(np.array(points), 7.812, 7.812)))
+    distance, _ = cKDTree(track.xy).query(np.vstack([track.left, track.right]))
+    assert (np.concatenate([track.w_left, track.w_right]) - distance - OVERLAP_TOLERANCE_M).max() > 0

@@ -78,6 +78,11 @@ MAX_RESAMPLED_POINTS = 20000
 SMOOTHING_TOLERANCE_M = 0.02   # how far smoothing may move a file's centerline
 SMOOTHING_WAVELENGTH_M = 1.0   # wiggles this long are halved (longer ones kept, shorter ones removed)
 FOLD_MAX_WIDTHS = 10.0         # a local fold of an edge spans at most this many road widths
+# An edge point closer than its width to centerline at most this many of its widths away along the lap is
+# its own corner: past a corner of turn angle a the cut inner edge stays within its width of the centerline
+# for about 2 w tan(a / 2) (TUM's Shanghai, Sochi and Spa: up to 1.13 widths; a 74-degree polygon corner:
+# 1.39); an edge across a 5 m circle's infield onto its far side is 1.65 widths away (tests/test_tracks.py).
+LOCAL_CORNER_WIDTHS = 1.5
 OVERLAP_TOLERANCE_M = 0.05     # an edge point may be this much closer to another part of the centerline
 MAX_COORDINATE_M = 1e6
 MAX_FILE_BYTES = 50_000_000
@@ -457,11 +462,16 @@ class Track:
                        "right edges meet (parts of the track closer than their widths)", self._input_index(i))
 
     def _check_overlap(self):
-        """Every edge point must be at least its width from the whole centerline (else it lies on
-        another part of the road); a cut fold's corner is, as it lies on both offset curves."""
+        """Every edge point must be at least its width from the centerline of every other part of the
+        track (else it lies on another part of the road); a cut fold's corner is, as it lies on both
+        offset curves. Centerline within `LOCAL_CORNER_WIDTHS` of the edge's width along the lap is the
+        same corner, not another part: at a corner sharper than the road is wide, the cut edge passes closer
+        than its width to the centerline a few points on."""
         distance, nearest = cKDTree(self.xy).query(np.vstack([self.left, self.right]))
         width = np.concatenate([self.w_left, self.w_right])
-        short = width - distance - OVERLAP_TOLERANCE_M
+        here = np.tile(np.arange(len(self.xy)), 2)
+        local = self._arc_between(here, nearest) <= LOCAL_CORNER_WIDTHS * width
+        short = np.where(local, -np.inf, width - distance - OVERLAP_TOLERANCE_M)
         if short.max() > 0:
             k = int(np.argmax(short))
             i, j = k % len(self.xy), int(nearest[k])
