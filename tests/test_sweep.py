@@ -109,10 +109,12 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
 
 
 @pytest.mark.timeout(300)
-def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch):
+def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
     monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
     assert sweep("tiny", jobs=1) == ["sacfd_silverstone1967_s0"]
+    progress = capsys.readouterr().err
+    assert "tiny: 100%" in progress and "1/1" in progress  # the progress bar
     run_dir = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
     assert (run_dir / "model.pt").exists() and (run_dir / "model.json").exists() and (run_dir / "eval.json").exists()
     assert not (run_dir / "eval_best.json").exists()  # 150 steps never lap: no best.pt to evaluate

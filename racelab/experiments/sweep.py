@@ -26,11 +26,13 @@ import signal
 import subprocess
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+
+from tqdm.auto import tqdm
 
 from racelab.atomic import remove_temporaries, write_text
 from racelab.envs.rewards import PRESETS as REWARD_PRESETS
@@ -559,16 +561,20 @@ def sweep(experiment: str, jobs: int = 2, steps: int | None = None, only: str | 
 
 
 def _sweep_local(experiment: str, todo: list[Run], jobs: int, replace: bool) -> list[str]:
-    """Every run, `jobs` at a time; a failed run does not stop the others, and is reported at the end."""
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
+    """Every run, `jobs` at a time; a failed run does not stop the others, and is reported at the end. A
+    progress bar counts the finished runs, with the time left at the pace so far (on stderr; each run's
+    own output goes to its train.log)."""
+    with ThreadPoolExecutor(max_workers=jobs) as pool, tqdm(total=len(todo), desc=experiment, unit="run") as bar:
         futures = [pool.submit(_execute, experiment, r, replace) for r in todo]
         try:
             names, errors = [], []
-            for future in futures:
+            for future in as_completed(futures):
                 try:
                     names.append(future.result())
+                    bar.set_postfix_str(names[-1])
                 except ValueError as err:
                     errors.append(str(err))
+                bar.update()
         except BaseException:
             for future in futures:
                 future.cancel()
