@@ -83,10 +83,12 @@ def table_rows(recorded: dict) -> list[tuple[dict, str | None, dict, int | None]
     from racelab.experiments.sim_to_real import NOMINAL, SETTINGS
 
     drivers = recorded["drivers"]
-    if "points" in recorded:  # racelab stress: an agent over its own env, Follow the Gap over the 3 m/s car
+    if "points" in recorded:  # racelab stress
+        from racelab.experiments.stress import base_env
+
         checkpoints = {name: d["checkpoint"] for name, d in drivers.items()}
-        return [(r, checkpoints[r["driver"]], {**(NOMINAL if checkpoints[r["driver"]] is None else {}),
-                                               r["setting"]: r["value"]}, recorded["seed"]) for r in recorded["points"]]
+        return [(r, checkpoints[r["driver"]], {**base_env(checkpoints[r["driver"]]), r["setting"]: r["value"]},
+                 recorded["seed"]) for r in recorded["points"]]
     settings = recorded.get("settings", SETTINGS)
     return ([(r, drivers[r["driver"]], settings[r["setting"]], None) for r in recorded["table71"]]
             + [(r, drivers[r["driver"]], {**NOMINAL, r["setting"]: r["value"]}, None)

@@ -57,6 +57,11 @@ def breaking_point(points: list[dict]) -> dict:
     return {"holds": held, "breaks": None}
 
 
+def base_env(checkpoint: str | None) -> dict:
+    """What each effect is added to: an agent's own recorded env (nothing over it), Follow the Gap's 3 m/s car."""
+    return NOMINAL if checkpoint is None else {}
+
+
 def checkpoint_track(checkpoint: str | Path) -> str:
     """The track a checkpoint trained on (its metadata's)."""
     from racelab.experiments.training import env_from_metadata, load_agent
@@ -76,10 +81,8 @@ def stress(checkpoints: list[str | Path], ftg: bool = False, episodes: int = STR
     if ftg:
         for track in dict.fromkeys(t for _, t in drivers.values()):
             drivers[f"{FTG}_{track}"] = (None, track)
-    # an agent over its own recorded env, Follow the Gap over the 3 m/s car
     points = [p for name, (checkpoint, track) in drivers.items()
-              for p in effect_points(name, checkpoint, track, episodes, sweeps, NOMINAL if checkpoint is None else {},
-                                     seed)]
+              for p in effect_points(name, checkpoint, track, episodes, sweeps, base_env(checkpoint), seed)]
     return {"sweeps": {k: list(v) for k, v in sweeps.items()}, "holds": HOLDS, "episodes": episodes, "seed": seed,
             "drivers": {name: {"checkpoint": c, "track": t} for name, (c, t) in drivers.items()},
             "points": points, "breaking_points": breaking_points(points),
