@@ -355,10 +355,11 @@ def test_a_small_checkpoint_whose_config_asks_for_large_networks_is_refused_befo
     small = SAC(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (1,)), SACConfig(hidden=(8, 8), buffer_size=10))
     data = torch.load(small.save(tmp_path / "small.pt"), weights_only=True)
     save_tampered({**data, "config": {**data["config"], "hidden": [4096] * 4}}, tmp_path / "big.pt")
-    probe = ("import resource, sys\nfrom racelab.agents.sac import SAC\ntry:\n    SAC.load(sys.argv[1])\n"
+    probe = ("import resource, sys\nfrom racelab.agents.sac import SAC\n"
+             "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\ntry:\n    SAC.load(sys.argv[1])\n"
              "except ValueError as err:\n    print(err)\n"
-             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
+             "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) // 1024)\n")
     out = subprocess.run([sys.executable, "-c", probe, str(tmp_path / "big.pt")], capture_output=True, text=True,
                          timeout=120).stdout.splitlines()
     assert "big.pt: actor.trunk.0.weight has shape (8, 4), but its config and spaces make it (4096, 4)" in out[0], out
-    assert int(out[-1]) < 900  # MB at peak: torch itself, not the 1 GB of networks
+    assert int(out[-1]) < 300  # MB of peak memory the load added: not the 1 GB of networks
