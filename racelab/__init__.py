@@ -13,6 +13,7 @@ ENV_IDS = {
     "racelab/F1TenthGenerated-v0": "racelab.envs.generated_tracks:make_f1tenth_generated",
     "racelab/SparseRace-v0": "racelab.envs.setups:make_sparse",
     "racelab/DeepRacer-v0": "racelab.envs.setups:make_deepracer",
+    "racelab/DeepRacer-v1": "racelab.envs.setups:make_deepracer_v1",
     "racelab/TileRace-v0": "racelab.envs.setups:make_tiles",
     "racelab/TileRace-v1": "racelab.envs.setups:make_tiles_v1",
 }

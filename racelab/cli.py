@@ -612,7 +612,7 @@ def build_parser() -> Parser:
                    help="replace a run of another configuration recorded in --out (kept until the new run ends)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
                    help='env arguments beyond the track, e.g. \'{"lidar_pool": 10, "action_repeat": 4}\'')
-    p.add_argument("--curriculum", metavar="NAME", help="train ppo on racelab/DeepRacer-v0 through a curriculum's "
+    p.add_argument("--curriculum", metavar="NAME", help="train ppo on racelab/DeepRacer-v1 (or v0) through a curriculum's "
                    "stages (paper, none or hazards; racelab/experiments/curriculum.py), --steps in all")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
                    help="env steps between resume checkpoints (written at an episode's end; default: 5000)")

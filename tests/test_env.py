@@ -267,6 +267,35 @@ def test_deepracer_obstacles_and_bots_are_bodies_the_lidar_sees():
         gym.make("racelab/DeepRacer-v0", mode="rally")
 
 
+def test_deepracer_v1_ends_a_reversed_episode_after_15_steps_of_falling_progress():
+    """DeepRacer-v1's one change: a car that turns round, or circles, is stopped as AWS DeepRacer stops
+    it; v0 pays the circle until its 180 s limit."""
+    ends = {}
+    for env_id in ("racelab/DeepRacer-v0", "racelab/DeepRacer-v1"):
+        env = gym.make(env_id, discrete_actions=True)
+        _, info = env.reset(seed=0)
+        falling, previous = 0, info["progress"]
+        for t in range(1, 4000):  # action 1: full left at 0.6 m/s, a circle on the spot
+            _, _, terminated, truncated, info = env.step(1)
+            falling = falling + 1 if info["progress"] < previous else 0
+            previous = info["progress"]
+            if terminated or truncated:
+                break
+        ends[env_id] = (t, terminated, info["reversed"], falling)
+    assert ends["racelab/DeepRacer-v0"][:2] == (3000, False)  # truncated at 180 s of 0.06 s steps
+    steps, terminated, reversed_, falling = ends["racelab/DeepRacer-v1"]
+    assert terminated and reversed_ and falling == 15 and steps < 60
+    forward = gym.make("racelab/DeepRacer-v1", discrete_actions=True)
+    forward.reset(seed=0)
+    for _ in range(200):  # straight ahead from the start line: progress never falls
+        _, _, terminated, _, info = forward.step(0)
+        assert not info["reversed"]
+        if terminated:
+            break
+    with pytest.raises(ValueError, match="reverse_steps"):
+        gym.make("racelab/DeepRacer-v1", reverse_steps=0)
+
+
 @pytest.mark.parametrize("env_id, n", [("racelab/DeepRacer-v0", 3), ("racelab/TileRace-v0", 5)])
 def test_discrete_action_options(env_id, n):
     env = gym.make(env_id, discrete_actions=True)

@@ -24,15 +24,16 @@ def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
                for r in ablations) and len(ablations) == 3 * len(sweep_module.CHAPTER08_ABLATIONS)
 
 
-def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3_table():
-    from racelab.experiments.sweep import chapter05, evaluate_command, train_command
+def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_the_v0_ablation_and_evaluates_the_3x3_table():
+    from racelab.experiments.sweep import HEADLINE_SEEDS, chapter05, evaluate_command, train_command
     from racelab.experiments.training import differences, run_config
 
     runs = chapter05()
-    names = [f"ppo_{c}_s{s}" for c in ("paper", "none", "hazards") for s in (0, 1, 2)]
-    assert sorted(r.name for r in runs) == sorted(names + [f"{n}_40000steps" for n in names])
-    assert [r.name for r in runs[9:12]] == [f"ppo_paper_s{s}_40000steps" for s in (0, 1, 2)]  # the paper's first
-    assert {r.steps for r in runs[9:]} == {40000}
+    names = [f"ppo_{c}_s{s}" for c in ("paper", "hazards", "paper_v0", "none") for s in HEADLINE_SEEDS]
+    assert [r.name for r in runs] == names  # the headline curriculum first, its ablation before the baseline
+    assert {r.steps for r in runs} == {20000}
+    assert {r.env_id for r in runs if r.tag == "paper_v0"} == {"racelab/DeepRacer-v0"}
+    assert {r.env_id for r in runs if r.tag != "paper_v0"} == {"racelab/DeepRacer-v1"}
     command = train_command("chapter05", runs[0])
     assert command[command.index("--curriculum") + 1] == "paper" and "--track" not in command
     assert command[command.index("--steps") + 1] == "20000"
@@ -45,7 +46,7 @@ def test_chapter05_grid_trains_each_curriculum_three_times_and_evaluates_the_3x3
     assert evaluate_command("m.pt", 5, "new_york", grid[0][3])[-3:] == [
         "--env-kwargs", '{"mode": "time_trial", "spawn": "random"}', "--json"]
     # what a curriculum run records is what the sweep asks for, so a recorded run is skipped
-    recorded = {**run_config("ppo", "racelab/DeepRacer-v0", "new_york", 20000, 0), "curriculum": "paper"}
+    recorded = {**run_config("ppo", "racelab/DeepRacer-v1", "new_york", 20000, 0), "curriculum": "paper"}
     def differ(recorded):
         return differences({k: recorded.get(k) for k in runs[0].identity}, runs[0].identity)
     assert differ(recorded) == [] and differ({**recorded, "curriculum": "none"}) == ["curriculum 'none' != 'paper'"]

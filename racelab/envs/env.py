@@ -25,7 +25,7 @@ from racelab.sim.track import Track, load_track
 from racelab.sim.vehicle import G, VehicleParams, vehicle_preset
 from racelab.sim.world import WALL_THICKNESS_M, World
 
-TERMINATIONS = ("crash", "off_track", "laps", "standstill", "out_of_bounds")
+TERMINATIONS = ("crash", "off_track", "laps", "standstill", "out_of_bounds", "reversed")
 SPAWNS = ("start", "random")
 DIRECTIONS = ("forward", "reverse", "random")
 RENDER_MODES = ("rgb_array",)
@@ -109,7 +109,9 @@ class RaceEnv(gym.Env):
     ``"off_track"`` (more than ``max_tires_off`` tires outside the boundary lines), ``"laps"``
     (``n_laps`` laps done), ``"standstill"`` (slower than ``standstill_mps`` for longer than
     ``standstill_s``), ``"out_of_bounds"`` (the car's centre outside the square of half side
-    ``playfield_m`` around the centre of the track's bounding box: CarRacing's playfield). ``truncated`` after ``max_time_s`` of simulated time. Stepping an ended
+    ``playfield_m`` around the centre of the track's bounding box: CarRacing's playfield),
+    ``"reversed"`` (progress fell in each of the last ``reverse_steps`` control steps: driving the
+    wrong way, or circling; AWS DeepRacer's "reversed" episode end). ``truncated`` after ``max_time_s`` of simulated time. Stepping an ended
     episode raises ``RuntimeError`` until ``reset()`` (Gymnasium's vector envs and SB3's
     ``VecEnv`` reset ended episodes themselves).
 
@@ -161,6 +163,7 @@ class RaceEnv(gym.Env):
     | max_time_s | float | s | 120.0 | simulated time before truncation |
     | standstill_s | float | s | 1.0 | how long the car may stand still |
     | standstill_mps | float | m/s | 0.1 | below this speed the car stands still |
+    | reverse_steps | int | - | 15 | control steps in a row of falling progress for "reversed" (AWS DeepRacer's NUMBER_OF_REVERSE_COUNTS) |
     | max_tires_off | int | - | 2 | tires (0-3) allowed off the track before "off_track" |
     | n_checkpoints | int | - | 10 | checkpoints per lap (lap counting, sparse reward), >= 1 |
     | n_tiles | int | - | 0 | reward tiles per lap (0: none) |
@@ -254,6 +257,7 @@ class RaceEnv(gym.Env):
         max_time_s: float = 120.0,
         standstill_s: float = 1.0,
         standstill_mps: float = 0.1,
+        reverse_steps: int = 15,
         max_tires_off: int = 2,
         n_checkpoints: int = 10,
         n_tiles: int = 0,
@@ -277,6 +281,7 @@ class RaceEnv(gym.Env):
         self.rolling_start_mps = c["rolling_start_mps"]
         self.terminate_on = frozenset(c["terminate_on"])
         self.n_laps, self.max_time_s = c["n_laps"], c["max_time_s"]
+        self.reverse_steps = c["reverse_steps"]
         self.standstill_s, self.standstill_mps, self.max_tires_off = (c["standstill_s"], c["standstill_mps"],
                                                                       c["max_tires_off"])
         self.n_checkpoints, self.n_tiles = c["n_checkpoints"], c["n_tiles"]
@@ -420,6 +425,7 @@ class RaceEnv(gym.Env):
         self.laps = LapCounter(track.length, self.n_checkpoints, self._s)
         self.time, self.steps, self._lap_start_step = 0.0, 0, 0
         self._still_time = 0.0
+        self._backward_steps = 0  # control steps in a row whose progress fell
         self._contact = False
         self._tires_off = self._count_tires_off() if self.off_road_grip < 1.0 else 0
         self._out_of_bounds = False
@@ -489,6 +495,7 @@ class RaceEnv(gym.Env):
         self._velocity = velocity
         speed = math.hypot(velocity[0], velocity[1])
         self._still_time = self._still_time + self.dt if speed < self.standstill_mps else 0.0
+        self._backward_steps = self._backward_steps + 1 if events.progress_delta < 0.0 else 0
         self._contact = car.contact
         self._tires_off = (self._count_tires_off() if self.boundary == "lines" or "off_track" in self.terminate_on
                            or self.off_road_grip < 1.0 else 0)
@@ -520,7 +527,7 @@ class RaceEnv(gym.Env):
             self._trail.append((x, y))
         happened = {"crash": facts.contact, "off_track": self._tires_off > self.max_tires_off,
                     "laps": self.laps.laps >= self.n_laps, "standstill": facts.standing_still,
-                    "out_of_bounds": self._out_of_bounds}
+                    "out_of_bounds": self._out_of_bounds, "reversed": self._backward_steps >= self.reverse_steps}
         terminated = any(happened[k] for k in self.terminate_on)
         truncated = not terminated and self.time >= self.max_time_s - 1e-9
         if terminated or truncated:
@@ -561,6 +568,7 @@ class RaceEnv(gym.Env):
             "off_track": self._tires_off > self.max_tires_off,
             "tires_off": self._tires_off,
             "out_of_bounds": self._out_of_bounds,
+            "reversed": self._backward_steps >= self.reverse_steps,
             "speed": math.hypot(self._velocity[0], self._velocity[1]),
             "velocity": self._velocity,
             "pose": (car.x, car.y, car.yaw),
@@ -800,6 +808,7 @@ ARGUMENTS: dict[str, _Rule] = {
     "rolling_start_mps": _pair(_real(0.0), "(low, high) with low <= high", ordered=True),
     "terminate_on": _names(TERMINATIONS, "terminations", allow_empty=True),
     "n_laps": _integer(1),
+    "reverse_steps": _integer(1),
     "max_time_s": _real(0.0, low_open=True),
     "standstill_s": _real(0.0),
     "standstill_mps": _real(0.0),

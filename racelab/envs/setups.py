@@ -68,6 +68,11 @@ DEEPRACER = dict(track="reinvent2019_wide", car="deepracer", sensors=("camera", 
                  max_time_s=180.0, bot_speed_mps=0.4)
 DEEPRACER_MODES = {"time_trial": dict(obstacles=0, bots=0), "obstacles": dict(obstacles=6, bots=0),
                    "head_to_bot": dict(obstacles=0, bots=3)}
+# DeepRacer-v1: v0 and AWS DeepRacer's "reversed" episode end (its simulator's reset rule: progress fell in
+# 15 steps in a row). Without it paper 002's reward pays a car that turns round: the centre term is paid
+# every step and the progress term is the furthest share of the lap reached, so driving the centreline the
+# wrong way until the 180 s limit earns about four laps' return (chapter 05's v0 runs learned it).
+DEEPRACER_V1_TERMINATE_ON = DEEPRACER["terminate_on"] + ("reversed",)
 
 # Paper 003: CarRacing-style top-down grayscale 96x96 camera, tile reward, 50 frames/s, 1000 frames.
 TILES = dict(track="carracing", car="f1tenth", sensors=("camera",), obs_format="flat", camera_size=(96, 96),
@@ -158,6 +163,14 @@ def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **k
     check_deepracer_mode(mode)
     env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
     return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
+
+
+def make_deepracer_v1(mode: str = "time_trial", discrete_actions: bool = False, **kwargs):
+    """``racelab/DeepRacer-v1``: `make_deepracer`'s set-up, and the episode also ends once progress
+    has fallen in ``reverse_steps`` (15) control steps in a row, as AWS DeepRacer ends a "reversed"
+    episode (`DEEPRACER_V1_TERMINATE_ON`; about 0.9 s of driving the wrong way, and a circle on the
+    spot). The arguments are `make_deepracer`'s."""
+    return make_deepracer(mode, discrete_actions, **{"terminate_on": DEEPRACER_V1_TERMINATE_ON, **kwargs})
 
 
 def make_tiles(frame_stack: int = 3, discrete_actions: bool = False, frame_skip: int = 1, max_negative_steps: int = 0,

@@ -1,5 +1,5 @@
 """Curriculum learning (paper 002, chapter 05): one PPO agent trained through a sequence of stages on
-``racelab/DeepRacer-v0``, each stage starting from the agent the one before left.
+``racelab/DeepRacer-v1`` (or v0), each stage starting from the agent the one before left.
 
 A `Stage` is a name, its env settings (track, spawn fixed or random, lap direction, mode) and its
 rule for advancing. Paper 002 (§4) trains "for a total of 20,000 simulation steps, distributed
@@ -44,7 +44,7 @@ Run directory: `racelab.experiments.training`'s (``model.pt``, ``model.json``, `
 - ``curriculum.json``: the stage switches: each finished stage in order, with its settings, first
   and last env step of the run, budget, episodes, laps, why it ended, wall time and checkpoint;
 - ``stageK_NAME.pt``: the agent at the end of stage K (from 1). Its metadata's ``env_kwargs`` are
-  the evaluation set-up, the stage's track and mode from DeepRacer-v0's own start line, driven
+  the evaluation set-up, the stage's track and mode from DeepRacer's own start line, driven
   forwards (``racelab evaluate --checkpoint P`` drives that; ``--track`` and ``--env-kwargs``
   change it); the stage's own spawn and direction are under ``stage``. ``model.pt`` is the last
   stage's agent;
@@ -77,7 +77,8 @@ from racelab.experiments.training import (IN_PROGRESS, RESUME_EVERY, RESUME_FILE
                                           check_recorded_env_kwargs, check_run_directory, commit, in_progress_config,
                                           run_config)
 
-ENV_ID = "racelab/DeepRacer-v0"
+ENV_ID = "racelab/DeepRacer-v1"  # v0 too (`ENV_IDS`): the same set-up without the "reversed" episode end
+ENV_IDS = (ENV_ID, "racelab/DeepRacer-v0")
 TRAINING_ENV = {"discrete_actions": True}  # paper 002 Table 1's three actions
 STAGE_SETTINGS = ("track", "spawn", "direction", "mode")
 CURRICULUM_FILE = "curriculum.json"
@@ -160,7 +161,7 @@ def stage_env_kwargs(stage: Stage, env_kwargs: dict | None) -> dict:
 
 
 def evaluation_env_kwargs(stage: Stage, env_kwargs: dict | None) -> dict:
-    """What a stage's checkpoint is evaluated on by default: its track and mode, DeepRacer-v0's start
+    """What a stage's checkpoint is evaluated on by default: its track and mode, DeepRacer's start
     line, forwards."""
     return {**TRAINING_ENV, **(env_kwargs or {}), "track": stage.track, "mode": stage.mode}
 
@@ -168,8 +169,9 @@ def evaluation_env_kwargs(stage: Stage, env_kwargs: dict | None) -> dict:
 def check_setup(algorithm: str, env_id: str, env_kwargs: dict | None) -> None:
     if algorithm != "ppo":
         raise ValueError(f"the curricula train PPO (paper 002's agent), not {algorithm!r}: give train ppo")
-    if env_id != ENV_ID:
-        raise ValueError(f"the curricula are paper 002's, on {ENV_ID}: give --env {ENV_ID}, not {env_id}")
+    if env_id not in ENV_IDS:
+        raise ValueError(f"the curricula are paper 002's, on {' or '.join(ENV_IDS)}: give --env {ENV_ID}, "
+                         f"not {env_id}")
     named = sorted(set(env_kwargs or {}) & set(STAGE_SETTINGS))
     if named:
         raise ValueError(f"--env-kwargs names {', '.join(named)}: with --curriculum the stages set "

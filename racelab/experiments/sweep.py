@@ -215,35 +215,32 @@ def chapter06(steps: int = CHAPTER06_STEPS) -> list[Run]:
 
 
 CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
-# 20k steps leave PPO's policy near-uniform (entropy about 0.8 of ln 3 = 1.1 nats) and its greedy
-# policy lapping on some seeds only: the issue's larger budget, twice the paper's. A run must finish
-# within one working session (a session's machine is not kept): 40k steps and the 3x3 evaluation took
-# 12-21 minutes of one core on session 11's machine, and would take about 100 on the earlier, slower one.
-CHAPTER05_LONG_STEPS = 40_000
-DEEPRACER_ID = "racelab/DeepRacer-v0"
+# DeepRacer-v1: v0 with AWS DeepRacer's "reversed" episode end (`racelab.envs.setups.DEEPRACER_V1_TERMINATE_ON`).
+DEEPRACER_ID = "racelab/DeepRacer-v1"
+DEEPRACER_V0_ID = "racelab/DeepRacer-v0"
 PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
 PAPER002_MODES = ("time_trial", "obstacles", "head_to_bot")
 CHAPTER05_CURRICULA = ("paper", "none", "hazards")
-CHAPTER05_EVAL_EPISODES = 5  # per cell: a lapping episode costs about 20 s of CPU (camera and CNN every step)
+CHAPTER05_EVAL_EPISODES = 10  # per cell: 90 % is 9 of 10 (a lapping episode costs about 3 s of one core)
 # Paper 002's 3x3 evaluation (Fig. 4): every track in every mode, forwards, from a random start (from
 # the start line a deterministic policy drives one and the same time-trial lap every episode); the
 # obstacles at new places in every evaluation episode (its seed places them and the start).
 PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
 
 
-def chapter05(steps: int = CHAPTER05_STEPS, long_steps: int = CHAPTER05_LONG_STEPS) -> list[Run]:
-    """Paper 002's PPO study on a CPU: its curriculum, the no-curriculum baseline and the curriculum
-    with obstacles and bots (its future work; `racelab.experiments.curriculum`) x three seeds, PPO
-    with paper 002's Table 3 (PPOConfig's defaults), each final model evaluated on the 3x3 grid of
-    tracks and modes (`CHAPTER05_EVAL_EPISODES` each); then the same at ``long_steps`` (named
-    ``..._40000steps``), the paper curriculum's three seeds first."""
-    def run(curriculum, seed, budget):
-        return Run("ppo", "new_york", seed, budget, default_steps=CHAPTER05_STEPS, env_id=DEEPRACER_ID, options=(),
-                   tag=curriculum, curriculum=curriculum, eval_episodes=CHAPTER05_EVAL_EPISODES,
+def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
+    """Paper 002's PPO study on a CPU at its 20k steps, on DeepRacer-v1: its curriculum, the curriculum
+    with obstacles and bots (its future work; `racelab.experiments.curriculum`) and the no-curriculum
+    baseline x five seeds, PPO with paper 002's Table 3 (PPOConfig's defaults), each final model
+    evaluated on the 3x3 grid of tracks and modes (`CHAPTER05_EVAL_EPISODES` each); and the ablation of
+    v1's one change, the paper curriculum on DeepRacer-v0 (tag ``paper_v0``)."""
+    def run(curriculum, seed, env_id=DEEPRACER_ID, tag=None):
+        return Run("ppo", "new_york", seed, steps, default_steps=CHAPTER05_STEPS, env_id=env_id, options=(),
+                   tag=tag or curriculum, curriculum=curriculum, eval_episodes=CHAPTER05_EVAL_EPISODES,
                    cross_settings=PAPER002_GRID)
-    paper, *others = CHAPTER05_CURRICULA
-    return ([run(c, s, steps) for s in (0, 1, 2) for c in CHAPTER05_CURRICULA]
-            + [run(paper, s, long_steps) for s in (0, 1, 2)] + [run(c, s, long_steps) for s in (0, 1, 2) for c in others])
+    return ([run("paper", s) for s in HEADLINE_SEEDS] + [run("hazards", s) for s in HEADLINE_SEEDS]
+            + [run("paper", s, DEEPRACER_V0_ID, "paper_v0") for s in HEADLINE_SEEDS]
+            + [run("none", s) for s in HEADLINE_SEEDS])
 
 
 # Dreamer's budget: the first Dreamer (Treitlstrasse, seed 0, a 50k-step run lost with its session's
