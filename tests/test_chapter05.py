@@ -16,12 +16,12 @@ from racelab.experiments.sweep import PAPER002_MODES, PAPER002_TRACKS
 
 
 def fake_run(root, name, curriculum, seed, laps, progress=0.5, switches=((5000, "budget"), (9000, "converged")),
-             steps=20000):
+             steps=20000, env_id="racelab/DeepRacer-v1"):
     """A recorded chapter05 run: model.json, log.csv, curriculum.json and 5 evaluation episodes per
     cell of the grid; ``laps[(mode, track)]`` = (episodes lapped of 5, lap time) where it laps."""
     directory = root / name
     directory.mkdir(parents=True)
-    record = {"algorithm": "ppo", "env_id": "racelab/DeepRacer-v0", "curriculum": curriculum, "seed": seed,
+    record = {"algorithm": "ppo", "env_id": env_id, "curriculum": curriculum, "seed": seed,
               "env_kwargs": {"discrete_actions": True, "track": "new_york", "mode": "time_trial"}, "steps": steps,
               "wall_s": 1200.0, "env_steps_per_s": 16.7, "commit": "abcdef123456", "command": "x", "episodes": 30,
               "first_lap_step": 13200}
@@ -83,14 +83,16 @@ def test_the_report_gives_mean_and_std_over_seeds_beside_the_paper(tmp_path, mon
     assert "- `paper`, lap times order the tracks reinvent2019_wide < new_york, not as the paper does" in text
     assert "- `none`, laps new_york alone: no order to compare (centreline length over lap time: " \
            "new_york 0.63 m/s" in text
-    assert "order the tracks reinvent2019_wide < reinvent2019_track < new_york and imply reinvent2019_wide 0.18 m/s" in text
+    # the time base: 92 s at 0.36 wall-clock s a step is 256 steps; at 0.6 m/s 16.64 m take 27.7 s
+    assert "imply reinvent2019_wide 0.18 m/s" in text and "its laps are 256, 839, 1197 steps" in text
+    assert "(27.7 s, 38.5 s, 36.5 s on reinvent2019_wide" in text
     # hazards (one seed, 4 of 5) against paper (two seeds, 10 % on average) on obstacles/new_york: +70 points,
     # one hazards seed: no interval to claim a difference with
     assert "| obstacles | new_york | +70 points (one seed: no interval) | +49 points (one seed: no interval) |" in text
     assert "Not recorded yet:" in text and "ppo_hazards_s2 (not run)" in text
     assert "Not measured yet: python -m racelab report chapter05 --reward-hack" in text
     paths = chapter05.figures(tmp_path / "figures")  # no model.pt: no trajectories, no hack file: no hack figure
-    assert set(paths) == {"grid", "curves"} and all(p.stat().st_size > 1000 for p in paths.values())
+    assert set(paths) == {"grid", "fig4", "curves"} and all(p.stat().st_size > 1000 for p in paths.values())
 
 
 def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
@@ -112,7 +114,36 @@ def test_a_larger_budget_is_its_own_group_in_every_table(tmp_path, monkeypatch):
     assert "| time_trial | new_york | -60 points (one seed: no interval) | -30 points (one seed: no interval) |" in at_60k
     assert "future work), 20000 steps" in text
     assert chapter05._panels(chapter05.runs()).shape == (2, 2)
-    assert set(chapter05.figures(tmp_path / "figures")) == {"grid", "curves"}
+    assert set(chapter05.figures(tmp_path / "figures")) == {"grid", "fig4", "curves"}
+
+
+def test_the_time_trial_bar_counts_the_seeds_that_lap_every_track_and_v1_is_set_against_v0(tmp_path, monkeypatch):
+    monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
+    monkeypatch.setattr(chapter05, "REWARD_HACK", tmp_path / "missing.json")
+    root = tmp_path / "chapter05"
+    every = {("time_trial", t): (5, 30.0) for t in PAPER002_TRACKS}
+    for seed in range(4):
+        fake_run(root, f"ppo_paper_s{seed}", "paper", seed, every)
+    fake_run(root, "ppo_paper_s4", "paper", 4, {**every, ("time_trial", "new_york"): (4, 30.0)})  # 80 %: below
+    for seed in range(5):
+        fake_run(root, f"ppo_paper_v0_s{seed}", "paper", seed, {}, progress=-2.0, env_id="racelab/DeepRacer-v0")
+        fake_run(root, f"ppo_hazards_s{seed}", "hazards", seed, {("obstacles", "new_york"): (3 + seed % 2, 30.0)})
+    all_runs = chapter05.runs()
+    assert chapter05.groups(all_runs) == ["paper", "hazards", "paper_v0"]
+    text = chapter05.report()
+    bar = text.split("### `paper`")[1].split("###")[0]
+    assert "| 4 | 100 % | 100 % | 80 % | no |" in bar and "| 3 | 100 % | 100 % | 100 % | yes |" in bar
+    assert "4 of 5 seeds (0, 1, 2, 3) complete at least 90 % on all three tracks: the bar is met." in bar
+    assert "0 of 5 seeds (none) complete at least 90 % on all three tracks: the bar is not met." in text
+    ablation = text.split("## Why seeds split: `paper_v0`, DeepRacer-v0: no reversed episode end")[1].split("## ")[0]
+    # every v0 evaluation episode ran up negative progress: 9 cells x 5 episodes x 5 seeds
+    assert "| `paper_v0` | 5 |" in ablation and "| 225 of 225 |" in ablation
+    assert "paper above paper_v0: their intervals do not overlap" in ablation
+    assert "`paper_unscaled`" not in text  # not recorded: no section
+    hazards = text.split("## Obstacles and bots: the `hazards` curriculum")[1].split("## ")[0]
+    # 60 or 80 % on obstacles/new_york over five seeds, against paper 002's 22 %
+    assert _row(hazards, "| obstacles | new_york |").endswith("| 22 % | above, beyond the interval |")
+    assert _row(hazards, "| obstacles | reinvent2019_wide |").endswith("| 15 % | below, beyond the interval |")
 
 
 def test_the_reward_hack_section_reads_the_measurement(tmp_path, monkeypatch):
@@ -137,12 +168,14 @@ def test_the_reward_hack_section_reads_the_measurement(tmp_path, monkeypatch):
 @pytest.mark.timeout(120)
 def test_a_slower_lap_earns_more_of_paper_002s_reward():
     result = chapter05.reward_hack(speeds=(0.5, 1.0), tracks=("reinvent2019_wide",))
-    slow, fast, circle = result["rows"]
+    slow, fast, circle, stopped = result["rows"]
     assert slow["completed"] and fast["completed"] and slow["lap_time_s"] > 1.8 * fast["lap_time_s"]
     assert slow["return"] > 1.5 * fast["return"]  # the per-step terms outweigh the bonus for speed
     assert fast["terms"]["completion_bonus"] > slow["terms"]["completion_bonus"]  # which does reward the fast lap
     assert np.isclose(slow["return"], sum(slow["terms"].values()), atol=1e-2)
     assert not circle["completed"] and abs(circle["progress"]) < 0.1 and circle["return"] > fast["return"]
+    assert circle["driver"].endswith("on DeepRacer-v0") and circle["steps"] == 3000  # paid until the time limit
+    assert stopped["driver"].endswith("on DeepRacer-v1") and stopped["steps"] < 60 and stopped["return"] < 10
     assert result["fits"]["reinvent2019_wide"]["slope"] > 0
 
 

@@ -157,7 +157,7 @@ def test_a_run_killed_in_its_second_stage_resumes_bit_for_bit(tmp_path, whole, m
     (["--curriculum", "papr"], "error: unknown curriculum 'papr'; known: paper, none, hazards"),
     (["--curriculum", "paper", "--track", "new_york"], "error: --curriculum names the tracks of its stages"),
     (["--curriculum", "paper", "--env-kwargs", '{"spawn": "random"}'], "error: --env-kwargs names spawn"),
-    (["--curriculum", "paper", "--env", "racelab/Race-v0"], "error: the curricula are paper 002's, on racelab/DeepRacer-v0"),
+    (["--curriculum", "paper", "--env", "racelab/Race-v0"], "error: the curricula are paper 002's, on racelab/DeepRacer-v1 or racelab/DeepRacer-v0"),
 ])
 def test_the_cli_refuses_a_bad_curriculum_run_in_one_line(tmp_path, capsys, argv, message):
     base = ["train", "ppo", "--env", "racelab/DeepRacer-v0", "--steps", "100", "--out", str(tmp_path / "run")]

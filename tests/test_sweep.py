@@ -24,16 +24,23 @@ def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
                for r in ablations) and len(ablations) == 3 * len(sweep_module.CHAPTER08_ABLATIONS)
 
 
-def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_the_v0_ablation_and_evaluates_the_3x3_table():
-    from racelab.experiments.sweep import HEADLINE_SEEDS, chapter05, evaluate_command, train_command
+def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_each_ablation_and_evaluates_the_3x3_table():
+    from racelab.experiments.sweep import (ABLATION_SEEDS, CHAPTER05_OPTIONS, CHAPTER05_VARIANTS, HEADLINE_SEEDS,
+                                           chapter05, evaluate_command, train_command)
     from racelab.experiments.training import differences, run_config
 
     runs = chapter05()
-    names = [f"ppo_{c}_s{s}" for c in ("paper", "hazards", "paper_v0", "none") for s in HEADLINE_SEEDS]
-    assert [r.name for r in runs] == names  # the headline curriculum first, its ablation before the baseline
+    names = [r.name for r in runs]
+    # the headline curriculum and the hazards one first, then every ablation on three seeds
+    assert names[:10] == [f"ppo_{c}_s{s}" for c in ("paper", "hazards") for s in HEADLINE_SEEDS]
+    assert names[10:16] == [f"ppo_{t}_s{s}" for t in CHAPTER05_VARIANTS for s in ABLATION_SEEDS]
+    assert sorted(names) == sorted(f"ppo_{t}_s{s}" for t in ("paper", "hazards", "none", *CHAPTER05_VARIANTS)
+                                   for s in HEADLINE_SEEDS)
     assert {r.steps for r in runs} == {20000}
-    assert {r.env_id for r in runs if r.tag == "paper_v0"} == {"racelab/DeepRacer-v0"}
-    assert {r.env_id for r in runs if r.tag != "paper_v0"} == {"racelab/DeepRacer-v1"}
+    assert {(r.env_id, r.options) for r in runs if r.tag == "paper_v0"} == {("racelab/DeepRacer-v0", CHAPTER05_OPTIONS)}
+    assert {(r.env_id, r.options) for r in runs if r.tag == "paper_unscaled"} == {("racelab/DeepRacer-v1", ())}
+    assert {(r.env_id, r.options) for r in runs if r.tag in ("paper", "hazards", "none")} == {
+        ("racelab/DeepRacer-v1", CHAPTER05_OPTIONS)}
     command = train_command("chapter05", runs[0])
     assert command[command.index("--curriculum") + 1] == "paper" and "--track" not in command
     assert command[command.index("--steps") + 1] == "20000"
@@ -46,7 +53,8 @@ def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_the_v0_ablation
     assert evaluate_command("m.pt", 5, "new_york", grid[0][3])[-3:] == [
         "--env-kwargs", '{"mode": "time_trial", "spawn": "random"}', "--json"]
     # what a curriculum run records is what the sweep asks for, so a recorded run is skipped
-    recorded = {**run_config("ppo", "racelab/DeepRacer-v1", "new_york", 20000, 0), "curriculum": "paper"}
+    recorded = {**run_config("ppo", "racelab/DeepRacer-v1", "new_york", 20000, 0, reward_scale=0.02),
+                "curriculum": "paper"}
     def differ(recorded):
         return differences({k: recorded.get(k) for k in runs[0].identity}, runs[0].identity)
     assert differ(recorded) == [] and differ({**recorded, "curriculum": "none"}) == ["curriculum 'none' != 'paper'"]

@@ -19,6 +19,8 @@ with c_1 = ``vf_coef``, c_2 = ``ent_coef``. The advantages come from GAE (GAE pa
     δ_t = r_t + γ·(1 − term_t)·V(s'_t) − V(s_t),        Â_t = δ_t + γλ·(1 − done_t)·Â_{t+1},
 
 s'_t the state after step t, done_t = term_t or trunc_t, and the value targets are R̂_t = Â_t + V(s_t).
+The r_t here are the env's rewards times ``reward_scale`` (1 by default): a smaller scale makes the value
+loss smaller against the policy loss on a shared network (chapter 05); the logs keep the env's rewards.
 
 Where each equation lives:
 
@@ -88,7 +90,7 @@ class PPOConfig:
     ``minibatch_size`` (its "batch size"), ``rollout_steps`` (its n_steps), ``epochs``, ``vf_coef`` and
     ``ent_coef``; its Table 2 ``cnn_channels``, ``vector_hidden`` and ``fusion_dim``. The rest are
     Stable-Baselines3's PPO defaults (``max_grad_norm``, ``normalize_advantage``, ``hidden``,
-    ``log_std_init``) or choices of this implementation (``num_envs``, ``vector``)."""
+    ``log_std_init``) or choices of this implementation (``reward_scale``, ``num_envs``, ``vector``)."""
 
     rollout_steps: int = field(default=512, metadata={
         "help": "env steps per rollout, all envs together (each env runs rollout_steps / num_envs); paper 002: 512",
@@ -105,6 +107,11 @@ class PPOConfig:
                                                   "max": 100.0})
     ent_coef: float = field(default=0.01, metadata={"help": "c_2, weight of the entropy bonus; paper 002: 0.01",
                                                     "min": 0.0, "max": 100.0})
+    reward_scale: float = field(default=1.0, metadata={
+        "help": "rewards are multiplied by this before the advantages and value targets (the logs keep the env's "
+                "own); below 1 it shrinks the value loss's gradient on a shared encoder (not in paper 002; chapter "
+                "05: 0.02)",
+        "min": 1e-6, "max": 1e6})
     max_grad_norm: float = field(default=0.5, metadata={
         "help": "gradients are rescaled to at most this global norm (SB3's default; not in paper 002)", "min": 0.0,
         "max": 10**6})
@@ -555,8 +562,8 @@ def rollout_batch(rows: dict, last_values: np.ndarray, config: PPOConfig) -> dic
     terminated, truncated = np.stack(rows["terminated"]), np.stack(rows["truncated"])
     following = np.concatenate([values[1:], last_values[None]])
     next_values = np.where(terminated | truncated, torch.stack(rows["next_values"]).numpy(), following)
-    advantages, returns = gae_advantages(np.stack(rows["rewards"]), values, next_values, terminated, truncated,
-                                         config.gamma, config.gae_lambda)
+    advantages, returns = gae_advantages(config.reward_scale * np.stack(rows["rewards"]), values, next_values,
+                                         terminated, truncated, config.gamma, config.gae_lambda)
     return {"obs": stack_obs(rows["obs"]), "actions": torch.cat(rows["actions"]), "logprobs": torch.cat(rows["logprobs"]),
             "advantages": torch.from_numpy(advantages.reshape(-1)), "returns": torch.from_numpy(returns.reshape(-1))}
 

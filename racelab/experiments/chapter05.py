@@ -22,6 +22,7 @@ distance and is paid until the time limit.
 """
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -33,12 +34,13 @@ from racelab.experiments import stats
 from racelab.experiments.records import read_json, recorded_runs, unrecorded_runs
 from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
-                                       PAPER002_MODES, PAPER002_TRACKS, chapter05 as grid_runs)
+                                       DEEPRACER_V0_ID, PAPER002_MODES, PAPER002_TRACKS, CHAPTER05_VARIANTS,
+                                       chapter05 as grid_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
 REWARD_HACK = DATA_DIR / "results" / "chapter05_reward_hack.json"
-FIGURES = {"grid": "chapter05_grid.png", "curves": "chapter05_learning_curves.png",
+FIGURES = {"grid": "chapter05_grid.png", "fig4": "chapter05_fig4.png", "curves": "chapter05_learning_curves.png",
            "trajectories": "chapter05_trajectories.png", "reward_hack": "chapter05_reward_hack.png"}
 TRACK_LENGTHS_M = {"reinvent2019_wide": 16.64, "reinvent2019_track": 23.12, "new_york": 21.88}  # paper 002 Table 1
 ACTION_SPEED_MPS = 0.6  # every action of paper 002's Table 1
@@ -55,6 +57,12 @@ PAPER002_FIG4 = {
     ("head_to_bot", "new_york"): ("~30 %", "40-50 %", "-"),
 }
 PAPER002_LAPS_S = {t: float(PAPER002_FIG4[("time_trial", t)][2]) for t in PAPER002_TRACKS}
+# The issue's bar for paper 002's time trial at its 20k steps: at least 90 % of laps on all three tracks,
+# for at least 4 of 5 seeds.
+TIME_TRIAL_BAR = 0.9
+TIME_TRIAL_SEEDS = (4, 5)
+# Paper 002's 20,000 steps took "approximately two hours" (§4.1): 0.36 s of wall clock a step.
+PAPER002_S_PER_STEP = 2 * 3600 / 20_000
 # The reward hack's drives: constant speeds up to the car's 1 m/s, and Table 1's (0.6 m/s, full left).
 HACK_SPEEDS_MPS = (0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)
 CIRCLE_ACTION = 1  # index of (0.6, +1) in racelab.envs.wrappers.DEEPRACER_ACTIONS
@@ -72,7 +80,7 @@ def runs() -> list[dict]:
     for run in recorded_runs(EXPERIMENT):
         directory = run["directory"]
         run["curriculum"] = run["record"].get("curriculum")
-        run["group"] = group_name(run["curriculum"], run["record"]["steps"])
+        run["group"] = group_name(run_tag(run["name"]), run["record"]["steps"])
         run["stages"] = (read_json(directory / CURRICULUM_FILE) or {"stages": []})["stages"]
         run["grid"] = {(m, t): read_json(directory / f"eval_{m}_on_{t}.json") for m in PAPER002_MODES
                        for t in PAPER002_TRACKS}
@@ -80,17 +88,24 @@ def runs() -> list[dict]:
     return found
 
 
-def group_name(curriculum: str, steps: int) -> str:
-    """The name a curriculum's runs at one budget share: the curriculum at paper 002's 20k steps, else
-    with the budget, e.g. "paper, 40k steps"."""
-    return curriculum if steps == CHAPTER05_STEPS else f"{curriculum}, {steps // 1000}k steps"
+def run_tag(name: str) -> str:
+    """The sweep's tag in a run directory's name ``ppo_TAG_sSEED[_Nsteps]``: the curriculum, or the
+    curriculum and a change to the set-up (`racelab.experiments.sweep.CHAPTER05_VARIANTS`)."""
+    return re.sub(r"_s\d+(_\d+steps)?$", "", name.removeprefix("ppo_"))
+
+
+def group_name(tag: str, steps: int) -> str:
+    """The name the runs of one tag at one budget share: the tag at paper 002's 20k steps, else with
+    the budget, e.g. "paper, 40k steps"."""
+    return tag + ("" if steps == CHAPTER05_STEPS else f", {steps // 1000}k steps")
 
 
 def groups(all_runs: list[dict]) -> list[str]:
-    """The groups recorded (a curriculum at a budget), by budget, then in the sweep's order of curricula."""
-    order = {c: k for k, c in enumerate(CHAPTER05_CURRICULA)}
-    keys = {(r["record"]["steps"], order.get(r["curriculum"], len(order)), r["curriculum"]) for r in all_runs}
-    return [group_name(c, steps) for steps, _, c in sorted(keys)]
+    """The groups recorded (a tag at a budget), by budget, then in the sweep's order of tags."""
+    order = list(dict.fromkeys(r.tag for r in grid_runs()))
+    keys = {(r["record"]["steps"], order.index(t) if t in order else len(order), t)
+            for r in all_runs for t in [run_tag(r["name"])]}
+    return [group_name(t, steps) for steps, _, t in sorted(keys)]
 
 
 def members(all_runs: list[dict], group: str) -> list[dict]:
@@ -141,7 +156,8 @@ def _mean_sd(stats: dict, key: str, share: bool) -> str:
 def report() -> str:
     all_runs = runs()
     lines = [f"# Chapter 05: PPO with a curriculum on camera and lidar ({len(all_runs)} recorded runs)", "",
-             "Paper 002's set-up (`racelab/DeepRacer-v0`, its three discrete actions at 0.6 m/s, PPO with its Table 3), "
+             f"Paper 002's set-up (`{DEEPRACER_ID}`, its three discrete actions at 0.6 m/s, PPO with its Table 3; "
+             f"`{DEEPRACER_V0_ID}`, without the reversed episode end, where a group says so), "
              f"each run's final model evaluated on every track in every mode, {CHAPTER05_EVAL_EPISODES} episodes per cell "
              "from random starts "
              "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
@@ -154,8 +170,113 @@ def report() -> str:
     lines += _switches(all_runs)
     for name in groups(all_runs):
         lines += _grid(name, members(all_runs, name))
+    lines += _time_trial_bar(all_runs) + _ablations(all_runs) + _against_paper_hazards(all_runs)
     lines += _differences(all_runs) + _hazards(all_runs) + reward_hack_table(read_json(REWARD_HACK), all_runs)
     return "\n".join(lines)
+
+
+def completion_scores(chosen: list[dict], mode: str = "time_trial") -> np.ndarray:
+    """Runs x tracks: each run's completion rate in ``mode`` on each of paper 002's tracks (NaN where
+    not evaluated)."""
+    return np.array([[cell([r["grid"][(mode, t)]])["completion"] if r["grid"][(mode, t)] else np.nan
+                      for t in PAPER002_TRACKS] for r in chosen], dtype=float).reshape(len(chosen), len(PAPER002_TRACKS))
+
+
+def _interval(values, digits: int = 0) -> str:
+    """The mean of ``values`` (shares) in percent with its 95 % interval over seeds (`stats.estimate`)."""
+    e = stats.estimate([100 * v for v in values], "mean")
+    return e.text(digits).replace("mean ", "") if e.runs > 1 else f"{e.value:.{digits}f} (1 seed)"
+
+
+def _time_trial_bar(all_runs: list[dict]) -> list[str]:
+    """Per group at paper 002's 20k steps: each seed's time-trial completion on the three tracks, and how
+    many seeds reach `TIME_TRIAL_BAR` on all three (the bar: `TIME_TRIAL_SEEDS`)."""
+    need, of = TIME_TRIAL_SEEDS
+    lines = [f"## Paper 002's time trial at {CHAPTER05_STEPS} steps: seeds that lap every track", "",
+             f"The bar: at least {percent(TIME_TRIAL_BAR)} of the time-trial episodes lapped on all three tracks, for "
+             f"at least {need} of {of} seeds. A lap is one track length of forward progress, so a car that turns "
+             "round never laps. Per track, the mean over seeds with its 95 % interval "
+             f"({stats.TEST_NAME}).", ""]
+    for name in groups(all_runs):
+        chosen = [r for r in members(all_runs, name) if r["record"]["steps"] == CHAPTER05_STEPS]
+        scores = completion_scores(chosen)
+        if not chosen or np.isnan(scores).all():
+            continue
+        passing = [r["record"]["seed"] for r, row in zip(chosen, scores) if np.all(row >= TIME_TRIAL_BAR)]
+        lines += [f"### `{name}`", "", "| seed | " + " | ".join(PAPER002_TRACKS) + " | all three at least "
+                  f"{percent(TIME_TRIAL_BAR)} |", "| --- |" + " --- |" * (len(PAPER002_TRACKS) + 1)]
+        for r, row in zip(chosen, scores):
+            lines.append(f"| {r['record']['seed']} | " + " | ".join(percent(v) for v in row)
+                         + f" | {'yes' if np.all(row >= TIME_TRIAL_BAR) else 'no'} |")
+        lines.append("| mean [95 % interval] | " + " | ".join(
+            _interval(scores[:, j][~np.isnan(scores[:, j])]) for j in range(len(PAPER002_TRACKS))) + " | |")
+        met = len(passing) >= need and len(chosen) >= of
+        lines += ["", f"{len(passing)} of {len(chosen)} seeds ({', '.join(map(str, passing)) or 'none'}) complete at "
+                  f"least {percent(TIME_TRIAL_BAR)} on all three tracks: the bar is "
+                  + ("met." if met else "not met." if len(chosen) >= of else
+                     f"not judged yet ({len(chosen)} of {of} seeds recorded)."), ""]
+    return lines
+
+
+def _ablations(all_runs: list[dict]) -> list[str]:
+    """Each change of `CHAPTER05_VARIANTS` against the chapter's set-up (the paper curriculum, tag
+    ``paper``): time-trial completion over the three tracks as tasks (`stats.compare`), the evaluation
+    episodes driven the wrong way and the training episodes that ran past 1,500 steps (a lap takes
+    about 500-650)."""
+    base = members(all_runs, "paper")
+    lines = []
+    for tag, (_, _, what) in CHAPTER05_VARIANTS.items():
+        other = members(all_runs, tag)
+        x, y = completion_scores(base), completion_scores(other)
+        if len(base) < 2 or len(other) < 2 or np.isnan(x).any() or np.isnan(y).any():
+            continue
+        comparison = stats.compare("paper", 100 * x, tag, 100 * y, aggregate="mean", min_seeds=stats.MIN_SEEDS_ABLATION)
+        lines += [f"## Why seeds split: `{tag}`, {what}", "",
+                  "| group | seeds | time-trial completion per track (mean [95 % interval]) | evaluation episodes "
+                  "driven the wrong way | training episodes past 1,500 steps |", "| --- | --- | --- | --- | --- |"]
+        for name, chosen, scores in (("paper", base, x), (tag, other, y)):
+            episodes = [e for r in chosen for m in PAPER002_MODES for t in PAPER002_TRACKS if r["grid"][(m, t)]
+                        for e in r["grid"][(m, t)]["episodes"]]
+            wrong = sum(e["progress"] < 0 for e in episodes)
+            long_episodes = sum(int(row["length"]) > 1500 for r in chosen for row in r["log"])
+            per_track = ", ".join(f"{t} {_interval(scores[:, j])}" for j, t in enumerate(PAPER002_TRACKS))
+            lines.append(f"| `{name}` | {len(chosen)} | {per_track} | {wrong} of {len(episodes)} | {long_episodes} |")
+        lines += ["", f"Completion over the three tracks: {comparison.text()}.", ""]
+    return lines
+
+
+def _paper_share(text: str) -> float | None:
+    """Paper 002's Fig. 4 value as a share: "15 %" and "~50 %" -> 0.15, 0.5; "-" -> None; "< 30 %" -> 0.3
+    (an upper bound, drawn as the bound)."""
+    digits = text.replace("~", "").replace("<", "").replace("%", "").strip()
+    if "-" in digits:
+        low, high = digits.split("-") if digits != "-" else ("", "")
+        return None if not low else (float(low) + float(high)) / 200
+    return float(digits) / 100
+
+
+def _against_paper_hazards(all_runs: list[dict]) -> list[str]:
+    """The hazards curriculum's obstacle and head-to-bot completion against paper 002's rates: above
+    only where the interval over seeds lies above the paper's number."""
+    chosen = members(all_runs, "hazards")
+    if len(chosen) < 2:
+        return []
+    lines = ["## Obstacles and bots: the `hazards` curriculum against paper 002's rates", "",
+             "| mode | track | completion, mean [95 % interval] | paper 002 | verdict |", "| --- | --- | --- | --- | --- |"]
+    for mode in PAPER002_MODES[1:]:
+        scores = completion_scores(chosen, mode)
+        for j, track in enumerate(PAPER002_TRACKS):
+            values = scores[:, j][~np.isnan(scores[:, j])]
+            if len(values) < 2:
+                continue
+            e = stats.estimate(100 * values, "mean")
+            paper = 100 * _paper_share(PAPER002_FIG4[(mode, track)][0])
+            verdict = ("above, beyond the interval" if e.low > paper else "below, beyond the interval"
+                       if e.high < paper else "the interval holds paper 002's rate")
+            if verdict != "the interval holds paper 002's rate" and e.runs < stats.MIN_SEEDS_HEADLINE:
+                verdict += f" (an observation: {e.runs} seeds)"
+            lines.append(f"| {mode} | {track} | {_interval(values)} | {PAPER002_FIG4[(mode, track)][0]} | {verdict} |")
+    return lines + [""]
 
 
 def _switches(all_runs: list[dict]) -> list[str]:
@@ -219,11 +340,16 @@ def _differences(all_runs: list[dict]) -> list[str]:
                              f"{', '.join(t for t, _ in cells)} (paper: "
                              f"{', '.join(PAPER002_FIG4[(mode, t)][0] for t, _ in cells)}).")
     paper_speeds = ", ".join(f"{t} {TRACK_LENGTHS_M[t] / PAPER002_LAPS_S[t]:.2f} m/s" for t in PAPER002_TRACKS)
-    lines += [f"- Paper 002's laps ({', '.join(f'{PAPER002_LAPS_S[t]:g} s' for t in PAPER002_TRACKS)}) order the "
-              f"tracks {_order(PAPER002_LAPS_S)} and imply {paper_speeds}, against its action speed of "
-              f"{ACTION_SPEED_MPS} m/s: seconds do not compare, orderings do. Ours have every action at 0.6 m/s, so "
-              "a lap's time is about its length over 0.6 m/s; the paper's times grow with difficulty, not length "
-              "(the reward hack below is one way a lap gets slow).", ""]
+    wall_steps = ", ".join(f"{PAPER002_LAPS_S[t] / PAPER002_S_PER_STEP:.0f}" for t in PAPER002_TRACKS)
+    bounds = ", ".join(f"{TRACK_LENGTHS_M[t] / ACTION_SPEED_MPS:.1f} s" for t in PAPER002_TRACKS)
+    lines += [f"- The time base. Paper 002's laps ({', '.join(f'{PAPER002_LAPS_S[t]:g} s' for t in PAPER002_TRACKS)}) "
+              f"imply {paper_speeds} along the centreline, against its action speed of {ACTION_SPEED_MPS} m/s: they "
+              "cannot be simulated seconds. Its 20,000 steps took about two hours (§4.1), "
+              f"{PAPER002_S_PER_STEP:.2f} s of wall clock a step; read as wall-clock seconds its laps are {wall_steps} "
+              "steps, and its completion bonus aims at 250 steps a lap (S_target, §4.3). Ours are simulated seconds: "
+              f"every action drives at {ACTION_SPEED_MPS} m/s, so a lap takes about its centreline length over "
+              f"{ACTION_SPEED_MPS} m/s ({bounds} on {', '.join(PAPER002_TRACKS)}; paper 002's Table 1 lengths). Seconds "
+              "do not compare; orderings do.", ""]
     return lines
 
 
@@ -316,9 +442,9 @@ def hack_row(track: str, driver: str, episode, dt: float) -> dict:
 
 
 def reward_hack(speeds=HACK_SPEEDS_MPS, tracks=PAPER002_TRACKS) -> dict:
-    """Drive each track once at each of ``speeds`` (m/s) with `constant_speed_policy` and once holding
-    Table 1's (0.6 m/s, full left), under paper 002's reward; returns the rows, a least-squares fit
-    of return against lap time per track, and the provenance."""
+    """Drive each track once at each of ``speeds`` (m/s) with `constant_speed_policy`, and once holding
+    Table 1's (0.6 m/s, full left) on DeepRacer-v0 and on v1, under paper 002's reward; returns the rows,
+    a least-squares fit of return against lap time per track, and the provenance."""
     import gymnasium as gym
 
     from racelab.envs.wrappers import TermTotals
@@ -332,9 +458,10 @@ def reward_hack(speeds=HACK_SPEEDS_MPS, tracks=PAPER002_TRACKS) -> dict:
         for speed in speeds:
             episode = rollout(env, constant_speed_policy(env, speed), seed=0)
             rows.append(hack_row(track, f"pure pursuit at {speed:g} m/s", episode, dt))
-        circling = TermTotals(gym.make(DEEPRACER_ID, track=track, discrete_actions=True, **HACK_ENV))
-        episode = rollout(circling, lambda obs, info: CIRCLE_ACTION, seed=0)
-        rows.append(hack_row(track, "holds (0.6 m/s, full left)", episode, dt))
+        for env_id in (DEEPRACER_V0_ID, DEEPRACER_ID):  # v1's reversed episode end stops the circle
+            circling = TermTotals(gym.make(env_id, track=track, discrete_actions=True, **HACK_ENV))
+            episode = rollout(circling, lambda obs, info: CIRCLE_ACTION, seed=0)
+            rows.append(hack_row(track, f"holds (0.6 m/s, full left) on {env_id.split('/')[-1]}", episode, dt))
         laps = [(r["lap_time_s"], r["return"]) for r in rows if r["track"] == track and r["completed"]
                 and r["driver"].startswith("pure pursuit")]
         if len(laps) > 1:
@@ -361,6 +488,7 @@ def figures(out: str | Path, trajectories: bool = True) -> dict[str, Path]:
     all_runs = runs()
     paths = {name: out / file for name, file in FIGURES.items()}
     _plot_grid(all_runs, paths["grid"])
+    _plot_fig4(all_runs, paths["fig4"])
     _plot_curves(all_runs, paths["curves"])
     if trajectories:
         _plot_trajectories(all_runs, paths["trajectories"])
@@ -401,6 +529,62 @@ def _plot_grid(all_runs: list[dict], path: Path) -> None:
     fig.colorbar(image, ax=axes.ravel().tolist(), label="mean progress (share of a lap)", shrink=0.8)
     fig.suptitle("completion and lap time per cell (mean over seeds); colour: progress")
     save_figure(fig, path)
+
+
+def _plot_fig4(all_runs: list[dict], path: Path) -> None:
+    """Paper 002's Fig. 4 beside ours: three panels (completion, progress, time-trial lap time), a group
+    of bars per cell of the 3x3 grid, paper 002's bar first, then each DeepRacer-v1 curriculum's mean
+    over seeds at 20k steps with its 95 % interval. Paper 002's lap times are wall-clock seconds (see
+    the report): their bars use the right-hand axis."""
+    import matplotlib.pyplot as plt
+
+    names = [n for n in groups(all_runs) if n in CHAPTER05_CURRICULA]
+    if not names:
+        return
+    cells = [(m, t) for m in PAPER002_MODES for t in PAPER002_TRACKS]
+    width = 0.8 / (len(names) + 1)
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2))
+    for ax, (key, label) in zip(axes[:2], (("completion", "lap completion"), ("progress", "progress (share of a lap)"))):
+        paper = [_paper_share(PAPER002_FIG4[c][0 if key == "completion" else 1]) for c in cells]
+        ax.bar([i for i, v in enumerate(paper) if v is not None], [v for v in paper if v is not None], width,
+               color="0.6", label="paper 002 (one run; '< 30 %' drawn at 30 %)")
+        for k, name in enumerate(names):
+            _bars(ax, [seed_cells(members(all_runs, name), *c) for c in cells], key, (k + 1) * width, width, name)
+        ax.set_xticks(np.arange(len(cells)) + 0.4 - width / 2,
+                      [f"{m.replace('_', ' ')}\n{t.replace('reinvent2019_', '')}" for m, t in cells], fontsize=6)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel(label)
+    ax = axes[2]
+    twin = ax.twinx()
+    twin.bar(np.arange(len(PAPER002_TRACKS)), [PAPER002_LAPS_S[t] for t in PAPER002_TRACKS], width, color="0.6",
+             label="paper 002 (wall-clock s, right axis)")
+    twin.set_ylabel("paper 002's lap time (wall-clock s)")
+    for k, name in enumerate(names):
+        _bars(ax, [seed_cells(members(all_runs, name), "time_trial", t) for t in PAPER002_TRACKS], "lap_time_s",
+              (k + 1) * width, width, name)
+    ax.set_xticks(np.arange(len(PAPER002_TRACKS)) + 0.4 - width / 2, list(PAPER002_TRACKS), fontsize=7)
+    ax.set_ylabel("our lap time (simulated s)")
+    axes[0].legend(fontsize=7, loc="upper right")
+    twin.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"paper 002's Fig. 4 and ours ({DEEPRACER_ID}, {CHAPTER05_STEPS} steps, mean over seeds, "
+                 "95 % intervals)", fontsize=10)
+    save_figure(fig, path)
+
+
+def _bars(ax, per_cell: list[list[dict]], key: str, offset: float, width: float, label: str) -> None:
+    """One group's bars: per cell, the mean over its seeds' ``key`` with the 95 % interval."""
+    means, errors, xs = [], [[], []], []
+    for i, cells in enumerate(per_cell):
+        values = [c[key] for c in cells if c[key] is not None]
+        if not values:
+            continue
+        e = stats.estimate(values, "mean")
+        xs.append(i + offset)
+        means.append(e.value)
+        low, high = (e.low, e.high) if e.runs > 1 else (e.value, e.value)
+        errors[0].append(e.value - low)
+        errors[1].append(high - e.value)
+    ax.bar(xs, means, width, yerr=errors, capsize=2, label=f"{label} ({max(map(len, per_cell))} seeds)")
 
 
 def _plot_curves(all_runs: list[dict], path: Path) -> None:
@@ -470,11 +654,11 @@ def _plot_reward_hack(result: dict | None, path: Path) -> None:
     for track in dict.fromkeys(r["track"] for r in result["rows"]):
         laps = [r for r in result["rows"] if r["track"] == track and r["completed"]]
         line, = ax.plot([r["lap_time_s"] for r in laps], [r["return"] for r in laps], "o-", label=track)
-        circle = [r for r in result["rows"] if r["track"] == track and not r["driver"].startswith("pure pursuit")]
+        circle = [r for r in result["rows"] if r["track"] == track and r["driver"].endswith("DeepRacer-v0")]
         for r in circle:
             ax.axhline(r["return"], color=line.get_color(), ls=":", lw=1.0)
     ax.set_xlabel("lap time (s)")
     ax.set_ylabel("return of the lap (paper 002's reward)")
-    ax.set_title("slower laps pay more; dotted: holding (0.6 m/s, full left) until the time limit", fontsize=9)
+    ax.set_title("slower laps pay more; dotted: holding (0.6 m/s, full left) until v0's time limit", fontsize=9)
     ax.legend(fontsize=8)
     save_figure(fig, path)

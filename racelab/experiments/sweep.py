@@ -228,19 +228,36 @@ CHAPTER05_EVAL_EPISODES = 10  # per cell: 90 % is 9 of 10 (a lapping episode cos
 PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m in PAPER002_MODES for t in PAPER002_TRACKS)
 
 
+# PPO's one change from paper 002's set-up (issue 31's ablation, `racelab.experiments.chapter05`): rewards
+# scaled by 0.02 for learning, so that a discounted return (about 0.5 a step over the 1 / (1 - gamma) = 100
+# steps gamma looks ahead) is about 1. Unscaled, the value loss's gradient on Table 2's shared encoder is
+# 140 to 5,000 times the policy loss's (measured on a rollout: chapter 05's notebook, section 4), so the
+# encoder learns the critic's features and the actor hardly moves in 20k steps.
+CHAPTER05_OPTIONS = ("--reward-scale", "0.02")
+# The ablations of the chapter's set-up (the paper curriculum on DeepRacer-v1 with CHAPTER05_OPTIONS), one
+# change each: tag -> (env id, `racelab train` options, what changes).
+CHAPTER05_VARIANTS = {
+    "paper_unscaled": (DEEPRACER_ID, (), "paper 002's rewards unscaled (reward_scale 1)"),
+    "paper_v0": (DEEPRACER_V0_ID, CHAPTER05_OPTIONS, "DeepRacer-v0: no reversed episode end"),
+}
+
+
 def chapter05(steps: int = CHAPTER05_STEPS) -> list[Run]:
-    """Paper 002's PPO study on a CPU at its 20k steps, on DeepRacer-v1: its curriculum, the curriculum
-    with obstacles and bots (its future work; `racelab.experiments.curriculum`) and the no-curriculum
-    baseline x five seeds, PPO with paper 002's Table 3 (PPOConfig's defaults), each final model
-    evaluated on the 3x3 grid of tracks and modes (`CHAPTER05_EVAL_EPISODES` each); and the ablation of
-    v1's one change, the paper curriculum on DeepRacer-v0 (tag ``paper_v0``)."""
-    def run(curriculum, seed, env_id=DEEPRACER_ID, tag=None):
-        return Run("ppo", "new_york", seed, steps, default_steps=CHAPTER05_STEPS, env_id=env_id, options=(),
+    """Paper 002's PPO study on a CPU at its 20k steps, on DeepRacer-v1 with `CHAPTER05_OPTIONS`: its
+    curriculum and the curriculum with obstacles and bots (its future work;
+    `racelab.experiments.curriculum`) x five seeds, each final model evaluated on the 3x3 grid of tracks
+    and modes (`CHAPTER05_EVAL_EPISODES` each); then the ablations (`CHAPTER05_VARIANTS`) on three seeds,
+    the no-curriculum baseline and the ablations' last two seeds."""
+    def run(curriculum, seed, tag=None, env_id=DEEPRACER_ID, options=CHAPTER05_OPTIONS):
+        return Run("ppo", "new_york", seed, steps, default_steps=CHAPTER05_STEPS, env_id=env_id, options=options,
                    tag=tag or curriculum, curriculum=curriculum, eval_episodes=CHAPTER05_EVAL_EPISODES,
                    cross_settings=PAPER002_GRID)
+    def variants(seeds):
+        return [run("paper", s, tag, env_id, options) for tag, (env_id, options, _) in CHAPTER05_VARIANTS.items()
+                for s in seeds]
+    later = [s for s in HEADLINE_SEEDS if s not in ABLATION_SEEDS]
     return ([run("paper", s) for s in HEADLINE_SEEDS] + [run("hazards", s) for s in HEADLINE_SEEDS]
-            + [run("paper", s, DEEPRACER_V0_ID, "paper_v0") for s in HEADLINE_SEEDS]
-            + [run("none", s) for s in HEADLINE_SEEDS])
+            + variants(ABLATION_SEEDS) + [run("none", s) for s in HEADLINE_SEEDS] + variants(later))
 
 
 # Dreamer's budget: the first Dreamer (Treitlstrasse, seed 0, a 50k-step run lost with its session's

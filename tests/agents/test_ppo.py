@@ -264,3 +264,20 @@ def test_the_multimodal_network_builds_on_deepracer_and_a_short_run_trains_and_r
     loaded = PPO.load(trained.save(tmp_path / "model.pt"))
     assert loaded.observation_space == env.observation_space and loaded.action_space == env.action_space
     assert loaded.act(obs, deterministic=True) == trained.act(obs, deterministic=True)
+
+
+
+def test_the_reward_scale_scales_the_value_targets_and_leaves_the_logged_returns_alone(tmp_path):
+    rows = {"values": [torch.zeros(1)] * 3, "terminated": [np.array([False]), np.array([True]), np.array([False])],
+            "truncated": [np.array([False])] * 3, "next_values": [torch.zeros(1)] * 3,
+            "rewards": [np.array([1.0]), np.array([2.0]), np.array([3.0])], "obs": [np.zeros((1, 2))] * 3,
+            "actions": [torch.zeros(1)] * 3, "logprobs": [torch.zeros(1)] * 3}
+    plain, scaled = (ppo.rollout_batch(rows, np.zeros(1), PPOConfig(reward_scale=k)) for k in (1.0, 0.02))
+    assert torch.allclose(scaled["returns"], 0.02 * plain["returns"]) and plain["returns"][1] == 2.0
+    config = PPOConfig(rollout_steps=64, minibatch_size=32, epochs=1, reward_scale=0.02)
+    ppo.train(lambda: gym.make("CartPole-v1"), config, total_steps=128, seed=0, progress=False, log_csv=tmp_path / "a.csv")
+    ppo.train(lambda: gym.make("CartPole-v1"), PPOConfig(rollout_steps=64, minibatch_size=32, epochs=1), total_steps=128,
+              seed=0, progress=False, log_csv=tmp_path / "b.csv")
+    first = [row["return"] for row in csv.DictReader(open(tmp_path / "a.csv"))][0]
+    assert first == [row["return"] for row in csv.DictReader(open(tmp_path / "b.csv"))][0]  # the env's own rewards
+    assert float(first) >= 1.0  # CartPole pays 1 a step: not scaled
