@@ -209,3 +209,16 @@ def test_hazards_against_paper_says_whether_the_seeds_intervals_are_apart():
     high, low = [{"progress": p} for p in (0.5, 0.6, 0.55)], [{"progress": p} for p in (0.1, 0.2, 0.15)]
     assert chapter05._change(high, low, "progress") == "+40 points ([50, 60] against [10, 20]: apart)"
     assert chapter05._change(high, high[::-1], "progress").endswith(": overlap)")
+
+
+@pytest.mark.timeout(120)
+def test_the_value_loss_outpulls_the_policy_loss_on_the_shared_encoder_and_the_report_says_so(tmp_path, monkeypatch):
+    untrained = chapter05.loss_gradients(steps=64)
+    assert untrained["reward_scale"] == 1.0 and untrained["gradient_norms"]["policy"] > 0
+    assert untrained["value_over_policy"] > 100  # paper 002's settings: the critic's loss owns the encoder
+    result = {"command": "x", "commit": "0123456789ab", "rows": [{**untrained, "run": "ppo_paper_unscaled_s0"}]}
+    lines = chapter05.loss_gradient_lines(result)
+    assert lines[0] == "## Why seeds split: the value loss on the shared encoder"
+    assert lines[-2].startswith("| ppo_paper_unscaled_s0 | 1 | ") and lines[-2].endswith(
+        f"| {untrained['value_over_policy']:.0f} |")
+    assert "Not measured yet" in chapter05.loss_gradient_lines(None)[2]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import re
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +35,13 @@ from racelab.experiments import stats
 from racelab.experiments.records import read_json, recorded_runs, unrecorded_runs
 from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, save_figure, smoothed
 from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
-                                       DEEPRACER_V0_ID, PAPER002_MODES, PAPER002_TRACKS, CHAPTER05_VARIANTS,
-                                       chapter05 as grid_runs)
+                                       DEEPRACER_V0_ID, PAPER002_MODES, PAPER002_TRACKS, CHAPTER05_REWARD_SCALE,
+                                       CHAPTER05_VARIANTS, chapter05 as grid_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
 REWARD_HACK = DATA_DIR / "results" / "chapter05_reward_hack.json"
+LOSS_GRADIENTS = DATA_DIR / "results" / "chapter05_loss_gradients.json"
 FIGURES = {"grid": "chapter05_grid.png", "fig4": "chapter05_fig4.png", "curves": "chapter05_learning_curves.png",
            "trajectories": "chapter05_trajectories.png", "reward_hack": "chapter05_reward_hack.png"}
 TRACK_LENGTHS_M = {"reinvent2019_wide": 16.64, "reinvent2019_track": 23.12, "new_york": 21.88}  # paper 002 Table 1
@@ -170,7 +172,8 @@ def report() -> str:
     lines += _switches(all_runs)
     for name in groups(all_runs):
         lines += _grid(name, members(all_runs, name))
-    lines += _time_trial_bar(all_runs) + _ablations(all_runs) + _against_paper_hazards(all_runs)
+    lines += _time_trial_bar(all_runs) + loss_gradient_lines(read_json(LOSS_GRADIENTS)) + _ablations(all_runs)
+    lines += _against_paper_hazards(all_runs)
     lines += _differences(all_runs) + _hazards(all_runs) + reward_hack_table(read_json(REWARD_HACK), all_runs)
     return "\n".join(lines)
 
@@ -243,6 +246,25 @@ def _ablations(all_runs: list[dict]) -> list[str]:
             lines.append(f"| `{name}` | {len(chosen)} | {per_track} | {wrong} of {len(episodes)} | {long_episodes} |")
         lines += ["", f"Completion over the three tracks: {comparison.text()}.", ""]
     return lines
+
+
+def loss_gradient_lines(result: dict | None) -> list[str]:
+    """The report's section on the pull of the value loss on the shared encoder (`write_loss_gradients`'s
+    ``result``; None: not measured yet)."""
+    lines = ["## Why seeds split: the value loss on the shared encoder", ""]
+    if result is None:
+        return lines + [f"Not measured yet: `python -c 'from racelab.experiments import chapter05; "
+                        f"chapter05.write_loss_gradients()'` writes {LOSS_GRADIENTS.name}.", ""]
+    lines += [f"`{result['command']}` (commit {result['commit'][:8]}): each final model drives one rollout of "
+              "reinvent2019_wide from random starts; on its first minibatch, the gradient norm on the shared "
+              "encoder of each term of PPO's loss, with the rewards scaled as the model was trained.", "",
+              "| run | reward scale | clipped surrogate | vf_coef x value loss | entropy term | value / policy |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    for row in result["rows"]:
+        g = row["gradient_norms"]
+        lines.append(f"| {row['run']} | {row['reward_scale']:g} | {g['policy']:.3g} | {g['value']:.3g} | "
+                     f"{g['entropy']:.2g} | {row['value_over_policy']:.0f} |")
+    return lines + [""]
 
 
 def _paper_share(text: str) -> float | None:
@@ -415,6 +437,76 @@ def reward_hack_table(result: dict | None, all_runs: list[dict]) -> list[str]:
             lines.append(f"- PPO's time-trial evaluations on {track} (every recorded run, {len(returns)} episodes): "
                          f"mean return {np.mean(returns):.1f}, {lap}.")
     return lines + [""]
+
+
+# ----------------------------------------------------------------------------------------------
+# Why seeds split: the value loss on the shared encoder
+# ----------------------------------------------------------------------------------------------
+def loss_gradients(checkpoint=None, reward_scale: float | None = None, steps: int = 512, seed: int = 0,
+                   track: str = "reinvent2019_wide") -> dict:
+    """How hard each term of PPO's loss pulls on Table 2's shared encoder. The agent (``checkpoint``, or an
+    untrained one with paper 002's settings, seeded) drives one rollout of ``steps`` env steps on ``track``
+    from random starts, sampling its actions; `racelab.agents.ppo.rollout_batch` makes the advantages and
+    value targets with ``reward_scale`` (default: the agent's own), and on the rollout's first minibatch the
+    gradient norms on the encoder's weights of the clipped surrogate, of ``vf_coef`` times the value loss and
+    of the entropy term are measured."""
+    import gymnasium as gym
+    import torch
+
+    from racelab.agents import ppo
+    from racelab.agents.common import seed_everything
+
+    rng = seed_everything(seed)
+    env = gym.make(DEEPRACER_ID, track=track, spawn="random", discrete_actions=True)
+    agent = ppo.PPO.load(checkpoint) if checkpoint else ppo.PPO(env.observation_space, env.action_space)
+    c = agent.config if reward_scale is None else replace(agent.config, reward_scale=reward_scale)
+
+    def batched(o):
+        return {k: np.asarray(v)[None] for k, v in o.items()}
+
+    rows = {k: [] for k in ("obs", "actions", "logprobs", "values", "rewards", "next_values", "terminated", "truncated")}
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    for _ in range(steps):
+        actions, logprobs, values = agent.step(batched(obs))
+        before = batched(obs)
+        obs, reward, terminated, truncated, _ = env.step(int(actions[0]))
+        final = agent.value(batched(obs)) if truncated else torch.zeros(1)
+        for key, value in (("obs", before), ("actions", actions), ("logprobs", logprobs), ("values", values),
+                           ("rewards", np.array([reward])), ("next_values", final),
+                           ("terminated", np.array([terminated])), ("truncated", np.array([truncated]))):
+            rows[key].append(value)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    batch = ppo.rollout_batch(rows, agent.value(batched(obs)).numpy(), c)
+    idx = torch.arange(c.minibatch_size)
+    dist, values = agent.net(ppo.index(batch["obs"], idx))
+    ratio = (agent.net.log_prob(dist, batch["actions"][idx]) - batch["logprobs"][idx]).exp()
+    terms = {"policy": ppo.clipped_surrogate_loss(ratio, ppo.normalize_advantages(batch["advantages"][idx]), c.clip_coef),
+             "value": c.vf_coef * ppo.value_loss(values, batch["returns"][idx]),
+             "entropy": -c.ent_coef * ppo.entropy_bonus(agent.net.entropy(dist))}
+    encoder = list(agent.net.body.parameters())
+    norms = {}
+    for name, loss in terms.items():
+        grads = torch.autograd.grad(loss, encoder, retain_graph=True, allow_unused=True)
+        norms[name] = float(torch.sqrt(sum((g ** 2).sum() for g in grads if g is not None)))
+    return {"checkpoint": None if checkpoint is None else str(checkpoint), "reward_scale": c.reward_scale,
+            "gradient_norms": norms, "value_over_policy": norms["value"] / norms["policy"]}
+
+
+def write_loss_gradients(path: Path = LOSS_GRADIENTS, tags=("paper", "paper_unscaled")) -> Path:
+    """`loss_gradients` of every recorded final model of ``tags`` (their checkpoints must be present: each
+    run's model.json records the command that re-makes it), into ``path`` with the provenance."""
+    from racelab.experiments.provenance import provenance
+    from racelab.paths import repo_relative
+
+    start, rows = time.perf_counter(), []
+    for run in runs():
+        if run_tag(run["name"]) in tags and (run["directory"] / "model.pt").exists():
+            row = loss_gradients(run["directory"] / "model.pt")
+            rows.append({**row, "run": run["name"], "checkpoint": repo_relative(row["checkpoint"])})
+    call = f"racelab.experiments.chapter05.write_loss_gradients(tags={tuple(tags)!r})"
+    write_json(path, provenance(time.perf_counter() - start, call=call, rows=rows))
+    return path
 
 
 # ----------------------------------------------------------------------------------------------

@@ -30,7 +30,8 @@ hyper-parameters are mapped one to one (`sb3_model`):
   ``unscale_action``), where ours adds it too, so no rescaling by the action range.
 - PPO: ``n_steps`` = ``rollout_steps / num_envs`` per env (SB3's is per env, ours all envs together),
   ``batch_size`` = ``minibatch_size``, ``n_epochs`` = ``epochs``, ``gae_lambda``, ``clip_range``,
-  ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantage``, Adam's ε = 1e-8 (ours, torch's
+  ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantage``, our ``reward_scale`` as Gymnasium's
+  ``TransformReward`` around SB3's training envs, Adam's ε = 1e-8 (ours, torch's
   default; SB3's default is 1e-5), ``num_envs`` envs in a DummyVecEnv (our ``vector="sync"``) or
   SubprocVecEnv ("async"). The network is the same: on a Dict observation SB3's MultiInputPolicy
   gets our `MultimodalEncoder` as its features extractor and linear heads (``net_arch=[]``), as ours;
@@ -259,10 +260,16 @@ def sb3_model(algorithm: Algorithm, config, env, seed: int):
 
 
 def sb3_env(algorithm: Algorithm, config, make_env):
-    """SB3's training env: ours for SAC and TD3; for PPO ``num_envs`` of them in the VecEnv of our ``vector``."""
+    """SB3's training env: ours for SAC and TD3; for PPO ``num_envs`` of them in the VecEnv of our ``vector``,
+    each rewarding ``reward_scale`` times the env's reward (Gymnasium's `TransformReward`) where ours scales."""
     if algorithm.sb3 is not SB3PPO:
         return make_env()
-    return make_vec_env(make_env, n_envs=config.num_envs,
+    scale = config.reward_scale
+
+    def make_scaled():
+        env = make_env()
+        return env if scale == 1.0 else gym.wrappers.TransformReward(env, lambda r: scale * r)
+    return make_vec_env(make_scaled, n_envs=config.num_envs,
                         vec_env_cls=DummyVecEnv if config.vector == "sync" else SubprocVecEnv)
 
 

@@ -233,7 +233,8 @@ PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m i
 # steps gamma looks ahead) is about 1. Unscaled, the value loss's gradient on Table 2's shared encoder is
 # 140 to 5,000 times the policy loss's (measured on a rollout: chapter 05's notebook, section 4), so the
 # encoder learns the critic's features and the actor hardly moves in 20k steps.
-CHAPTER05_OPTIONS = ("--reward-scale", "0.02")
+CHAPTER05_REWARD_SCALE = 0.02
+CHAPTER05_OPTIONS = ("--reward-scale", str(CHAPTER05_REWARD_SCALE))
 # The ablations of the chapter's set-up (the paper curriculum on DeepRacer-v1 with CHAPTER05_OPTIONS), one
 # change each: tag -> (env id, `racelab train` options, what changes).
 CHAPTER05_VARIANTS = {

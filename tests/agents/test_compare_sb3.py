@@ -102,6 +102,19 @@ def test_ppo_hyper_parameters_and_the_multimodal_network_map_one_to_one_to_sb3()
     assert count(flat.policy) == count(ours.net)  # two tanh MLPs, a Gaussian head with a free log σ
 
 
+def test_ppo_reward_scale_scales_sb3s_training_rewards_too():
+    from racelab.agents.ppo import PPOConfig
+    from racelab.experiments.compare_sb3 import sb3_env
+
+    rewards = {}
+    for scale in (1.0, 0.02):
+        envs = sb3_env(ALGORITHMS["ppo"], PPOConfig(reward_scale=scale), lambda: gym.make("CartPole-v1"))
+        envs.seed(0)
+        envs.reset()
+        rewards[scale] = float(envs.step(np.array([0]))[1][0])
+    assert rewards[1.0] == 1.0 and rewards[0.02] == pytest.approx(0.02)  # float32 in the VecEnv
+
+
 def test_dqn_maps_to_sb3_with_paper_003s_network_and_our_schedules():
     from racelab.agents.dqn import DQN, DQNConfig, epsilon_at
 
