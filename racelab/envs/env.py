@@ -215,6 +215,10 @@ class RaceEnv(gym.Env):
       ``playfield_m`` (default None) with the termination ``"out_of_bounds"`` and
       ``info["out_of_bounds"]``, the reward term ``out_of_bounds`` (preset ``"carracing"``), and the
       car ``"carracing"`` (`VehicleParams.power_throttle`, default False).
+    - v1 (``racelab/DeepRacer-v1``, `racelab.envs.setups.make_deepracer_v1`): DeepRacer-v0 and AWS
+      DeepRacer's "reversed" episode end (chapter 05: v0 pays a car that turns round). ``DeepRacer-v0``
+      stays as it was. Added within v0: the termination ``"reversed"``, ``reverse_steps`` (default 15) and
+      ``info["reversed"]``; no v0 id ends on it, so their episodes are unchanged.
     """
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
 
