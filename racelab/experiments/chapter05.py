@@ -589,13 +589,13 @@ def figures(out: str | Path, trajectories: bool = True) -> dict[str, Path]:
 
 
 def _panels(all_runs: list[dict]) -> np.ndarray | None:
-    """The figures' layout: a row per budget, a column per curriculum, each the group's name ("" for
-    none recorded); None without runs."""
+    """The figures' layout: a row per budget, a column per tag (a curriculum, or one with a change), each
+    the group's name ("" for none recorded); None without runs."""
     names = groups(all_runs)
     if not names:
         return None
     budgets = sorted({r["record"]["steps"] for r in all_runs})
-    chosen = list(dict.fromkeys(r["curriculum"] for r in sorted(all_runs, key=lambda r: names.index(r["group"]))))
+    chosen = list(dict.fromkeys(run_tag(r["name"]) for r in sorted(all_runs, key=lambda r: names.index(r["group"]))))
     return np.array([[group_name(c, b) if group_name(c, b) in names else "" for c in chosen] for b in budgets],
                     dtype=object)
 
