@@ -195,7 +195,7 @@ def _time_trial_bar(all_runs: list[dict]) -> list[str]:
     """Per group at paper 002's 20k steps: each seed's time-trial completion on the three tracks, and how
     many seeds reach `TIME_TRIAL_BAR` on all three (the bar: `TIME_TRIAL_SEEDS`)."""
     need, of = TIME_TRIAL_SEEDS
-    lines = [f"## Paper 002's time trial at {CHAPTER05_STEPS} steps: seeds that lap every track", "",
+    lines = [f"## Paper 002's time trial at {CHAPTER05_STEPS:,} steps: seeds that lap every track", "",
              f"The bar: at least {percent(TIME_TRIAL_BAR)} of the time-trial episodes lapped on all three tracks, for "
              f"at least {need} of {of} seeds. A lap is one track length of forward progress, so a car that turns "
              "round never laps. Per track, the mean over seeds with its 95 % interval "
