@@ -220,5 +220,5 @@ def test_the_value_loss_outpulls_the_policy_loss_on_the_shared_encoder_and_the_r
     lines = chapter05.loss_gradient_lines(result)
     assert lines[0] == "## Why seeds split: the value loss on the shared encoder"
     assert lines[-2].startswith("| ppo_paper_unscaled_s0 | 1 | ") and lines[-2].endswith(
-        f"| {untrained['value_over_policy']:.0f} |")
+        f"| {untrained['value_over_policy']:.3g} |")
     assert "Not measured yet" in chapter05.loss_gradient_lines(None)[2]

@@ -263,7 +263,7 @@ def loss_gradient_lines(result: dict | None) -> list[str]:
     for row in result["rows"]:
         g = row["gradient_norms"]
         lines.append(f"| {row['run']} | {row['reward_scale']:g} | {g['policy']:.3g} | {g['value']:.3g} | "
-                     f"{g['entropy']:.2g} | {row['value_over_policy']:.0f} |")
+                     f"{g['entropy']:.2g} | {row['value_over_policy']:.3g} |")
     return lines + [""]
 
 

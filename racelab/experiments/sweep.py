@@ -231,8 +231,8 @@ PAPER002_GRID = tuple((t, m, json.dumps({"mode": m, "spawn": "random"})) for m i
 # PPO's one change from paper 002's set-up (issue 31's ablation, `racelab.experiments.chapter05`): rewards
 # scaled by 0.02 for learning, so that a discounted return (about 0.5 a step over the 1 / (1 - gamma) = 100
 # steps gamma looks ahead) is about 1. Unscaled, the value loss's gradient on Table 2's shared encoder is
-# 140 to 5,000 times the policy loss's (measured on a rollout: chapter 05's notebook, section 4), so the
-# encoder learns the critic's features and the actor hardly moves in 20k steps.
+# 13 to 5,000 times the policy loss's (an untrained agent, and the unscaled runs' final models:
+# data/results/chapter05_loss_gradients.json), so the encoder learns the critic's features.
 CHAPTER05_REWARD_SCALE = 0.02
 CHAPTER05_OPTIONS = ("--reward-scale", str(CHAPTER05_REWARD_SCALE))
 # The ablations of the chapter's set-up (the paper curriculum on DeepRacer-v1 with CHAPTER05_OPTIONS), one
