@@ -683,8 +683,8 @@ def build_parser() -> Parser:
     p.add_argument("experiment", type=experiment_name, help="e.g. chapter08")
     p.add_argument("--figures", type=output_dir, metavar="DIR",
                    help="also draw the figures (chapter08: Fig. 4, 5b and 6 analogs; chapter06: curves, cross-track, "
-                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter04: Table III, curves, ablations; chapter05: the 3x3 grids, curves, "
-                   "trajectories, the reward hack; chapter07: curves against steps and minutes, cross-track, "
+                   "TD3 against FTG, the [1, 1] collapse, the ablations; chapter04: Table III, curves, ablations; chapter05: its Fig. 4 analog, the 3x3 grids, "
+                   "curves, trajectories, the reward hack; chapter07: curves against steps and minutes, cross-track, "
                    "sim-to-real, degradation, imagined lidar) into DIR")
     p.add_argument("--reward-hack", action="store_true",
                    help="chapter05: measure how paper 002's reward pays slow laps and circling (scripted drivers, "

@@ -139,7 +139,7 @@ def test_the_time_trial_bar_counts_the_seeds_that_lap_every_track_and_v1_is_set_
     # every v0 evaluation episode ran up negative progress: 9 cells x 5 episodes x 5 seeds
     assert "| `paper_v0` | 5 |" in ablation and "| 225 of 225 |" in ablation
     assert "paper above paper_v0: their intervals do not overlap" in ablation
-    assert "`paper_unscaled`" not in text  # not recorded: no section
+    assert "## Why seeds split: `paper_unscaled`" not in text  # not recorded: no section
     hazards = text.split("## Obstacles and bots: the `hazards` curriculum")[1].split("## ")[0]
     # 60 or 80 % on obstacles/new_york over five seeds, against paper 002's 22 %
     assert _row(hazards, "| obstacles | new_york |").endswith("| 22 % | above, beyond the interval |")

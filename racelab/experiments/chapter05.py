@@ -158,8 +158,9 @@ def _mean_sd(stats: dict, key: str, share: bool) -> str:
 def report() -> str:
     all_runs = runs()
     lines = [f"# Chapter 05: PPO with a curriculum on camera and lidar ({len(all_runs)} recorded runs)", "",
-             f"Paper 002's set-up (`{DEEPRACER_ID}`, its three discrete actions at 0.6 m/s, PPO with its Table 3; "
-             f"`{DEEPRACER_V0_ID}`, without the reversed episode end, where a group says so), "
+             f"Paper 002's set-up (`{DEEPRACER_ID}`, its three discrete actions at 0.6 m/s, PPO with its Table 3) "
+             f"with the rewards scaled by {CHAPTER05_REWARD_SCALE:g} for learning; `paper_unscaled` without the scale, "
+             f"`paper_v0` on `{DEEPRACER_V0_ID}` (no reversed episode end); "
              f"each run's final model evaluated on every track in every mode, {CHAPTER05_EVAL_EPISODES} episodes per cell "
              "from random starts "
              "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
