@@ -430,6 +430,7 @@ class RaceEnv(gym.Env):
         self.time, self.steps, self._lap_start_step = 0.0, 0, 0
         self._still_time = 0.0
         self._backward_steps = 0  # control steps in a row whose progress fell
+        self._reversed = False
         self._contact = False
         self._tires_off = self._count_tires_off() if self.off_road_grip < 1.0 else 0
         self._out_of_bounds = False
@@ -500,6 +501,7 @@ class RaceEnv(gym.Env):
         speed = math.hypot(velocity[0], velocity[1])
         self._still_time = self._still_time + self.dt if speed < self.standstill_mps else 0.0
         self._backward_steps = self._backward_steps + 1 if events.progress_delta < 0.0 else 0
+        self._reversed = self._backward_steps >= self.reverse_steps
         self._contact = car.contact
         self._tires_off = (self._count_tires_off() if self.boundary == "lines" or "off_track" in self.terminate_on
                            or self.off_road_grip < 1.0 else 0)
@@ -531,7 +533,7 @@ class RaceEnv(gym.Env):
             self._trail.append((x, y))
         happened = {"crash": facts.contact, "off_track": self._tires_off > self.max_tires_off,
                     "laps": self.laps.laps >= self.n_laps, "standstill": facts.standing_still,
-                    "out_of_bounds": self._out_of_bounds, "reversed": self._backward_steps >= self.reverse_steps}
+                    "out_of_bounds": self._out_of_bounds, "reversed": self._reversed}
         terminated = any(happened[k] for k in self.terminate_on)
         truncated = not terminated and self.time >= self.max_time_s - 1e-9
         if terminated or truncated:
@@ -572,7 +574,7 @@ class RaceEnv(gym.Env):
             "off_track": self._tires_off > self.max_tires_off,
             "tires_off": self._tires_off,
             "out_of_bounds": self._out_of_bounds,
-            "reversed": self._backward_steps >= self.reverse_steps,
+            "reversed": self._reversed,
             "speed": math.hypot(self._velocity[0], self._velocity[1]),
             "velocity": self._velocity,
             "pose": (car.x, car.y, car.yaw),
