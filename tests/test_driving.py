@@ -1,9 +1,13 @@
 """The classical controllers on every shipped track: what the baseline promises."""
 import pytest
 
-from racelab.experiments.drive import drive
-from racelab.sim.track import Track, track_names
+import numpy as np
+
+from racelab.control.racing_line import minimum_curvature_line
+from racelab.experiments.drive import drive, line_margin, reference_line
+from racelab.sim.track import Track, TrackFileError, track_names
 from racelab.sim.track_generator import random_track
+from racelab.sim.vehicle import F1TENTH
 
 
 @pytest.mark.parametrize("name", track_names())
@@ -47,3 +51,27 @@ def test_a_real_scale_track_file_is_driven_with_no_tuning(tmp_path):
     assert 415 < track.length < 425
     lap = drive("pure_pursuit", track, line="race")[0]
     assert lap.completed and not lap.crashed
+
+
+def test_a_raceline_file_that_hugs_the_edges_is_kept_clear_of_them_and_lapped(tmp_path):
+    """As the F1TENTH database's racelines do: pass 0.17 m from the edge, 0.02 m beyond the car's half width."""
+    random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(tmp_path / "X_centerline.csv")
+    track = Track.from_csv(tmp_path / "X_centerline.csv")
+    minimum_curvature_line(track, margin=0.5 * F1TENTH.width + 0.02).to_csv(tmp_path / "X_raceline.csv")
+    line = reference_line(track, F1TENTH, str(tmp_path / "X_raceline.csv"))
+    offsets = np.array([track.project(x, y)[1] for x, y in line.xy])
+    room = np.array([track.interpolate(track.w_left, track.project(x, y)[0]) for x, y in line.xy])
+    assert np.abs(offsets).max() <= room.max() - line_margin(track, F1TENTH) + 0.01  # the margin is kept...
+    assert np.abs(offsets).max() > 0.5 * room.max()  # ...and the line still swings wide
+    lap, = drive("pure_pursuit", tmp_path / "X_centerline.csv", line=str(tmp_path / "X_raceline.csv"))
+    assert lap.completed and not lap.crashed
+
+
+def test_a_raceline_of_another_track_is_refused_naming_its_file_and_row(tmp_path):
+    random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(tmp_path / "X_centerline.csv")
+    track = Track.from_csv(tmp_path / "X_centerline.csv")
+    line = minimum_curvature_line(track, margin=0.4)
+    line.xy = line.xy + [0.0, 50.0]  # the same shape, elsewhere
+    line.to_csv(tmp_path / "other_raceline.csv")
+    with pytest.raises(TrackFileError, match=r"other_raceline.csv:\d+: point .* m outside the edges of track"):
+        reference_line(track, F1TENTH, str(tmp_path / "other_raceline.csv"))

@@ -265,15 +265,17 @@ def test_drive_all_tabulates_every_track_of_a_database_folder(tmp_path):
     from racelab.experiments.racetracks import drive_all
 
     loop = belt_points(1.0, 3.0, 10.0, noise_m=0.01)
-    write_track(tmp_path / "Small_centerline.csv", loop)
-    write_raceline(tmp_path / "Small_raceline.csv", loop, vx=2.0)
+    (tmp_path / "Small").mkdir()  # f1tenth_racetracks keeps each track in a folder of its own
+    write_track(tmp_path / "Small" / "Small_centerline.csv", loop)
+    write_raceline(tmp_path / "Small" / "Small_raceline.csv", loop, vx=2.0)
     (tmp_path / "Broken_centerline.csv").write_bytes(b"\x00\x01")
     out = tmp_path / "table.md"
     rows = drive_all(tmp_path, out)
     assert [r["track"] for r in rows] == ["Broken_centerline.csv", "Small"]
     small = rows[1]
-    assert small["database_s"] == pytest.approx(Track.from_csv(tmp_path / "Small_centerline.csv").length / 2.0,
-                                                rel=0.02)
-    assert all(float(small[c]) > 0 for c in ("pure_pursuit", "ftg", "mpc"))  # every controller laps
+    assert small["database_s"] == pytest.approx(Track.from_csv(tmp_path / "Small" / "Small_centerline.csv").length
+                                                / 2.0, rel=0.02)
+    # every controller laps, pure pursuit on both lines
+    assert all(float(small[c]) > 0 for c in ("pure_pursuit", "ftg", "mpc", "database_line"))
     text = out.read_text()
     assert "| Small |" in text and "refused: " in text and "binary file" in text and "2 of 2 tracks" in text

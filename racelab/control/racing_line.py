@@ -177,6 +177,40 @@ def centerline(track: Track, limits: SpeedLimits = SpeedLimits()) -> RacingLine:
     return _with_speed_profile(track, limits)
 
 
+class PointOffTrack(ValueError):
+    """A point of a line that lies outside the track's edges (`index`: its row in the line)."""
+
+    def __init__(self, index: int, message: str):
+        self.index = index
+        super().__init__(message)
+
+
+def within_margin(track: Track, xy: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
+    """The closed line `xy` on `track` (e.g. another planner's raceline) drawn toward the centreline
+    until every point keeps `margin` inside both edges (and off the inside of tight turns, as the
+    minimum-curvature line's bounds): each point's offset alpha from the centreline becomes k alpha,
+    with the largest k <= 1 that meets the bounds. One factor for the whole line keeps its shape
+    smooth; clipping points one by one would put a kink, a spike of curvature, wherever the line
+    meets a bound. Returns the points and k. Raises `PointOffTrack` for a point beyond the edges
+    (the line of another track, or another scale)."""
+    s, alpha = np.empty(len(xy)), np.empty(len(xy))
+    hint = -1
+    for i, (x, y) in enumerate(xy):
+        s[i], alpha[i], hint = track.project(x, y, hint)
+    w_right, w_left = track.interpolate(track.w_right, s), track.interpolate(track.w_left, s)
+    outside = np.maximum(alpha - w_left, -alpha - w_right)
+    if outside.max() > 0.0:
+        i = int(np.argmax(outside))
+        raise PointOffTrack(i, f"point ({xy[i, 0]:g}, {xy[i, 1]:g}) is {outside[i]:.2f} m outside the edges of "
+                               f"track {track.name!r}: a line must lie on the track it is driven on")
+    lower, upper = _offset_bounds(w_right, w_left, track.interpolate(track.curvature, s), margin)
+    room = np.where(alpha > 0.0, upper, -lower)
+    off = np.abs(alpha) > 1e-9
+    k = float(min(1.0, np.min(np.maximum(room[off], 0.0) / np.abs(alpha[off])))) if off.any() else 1.0
+    points = np.array([track.pose_at(si, k * ai)[:2] for si, ai in zip(s, alpha)])
+    return points, k
+
+
 def line_through(xy: np.ndarray, limits: SpeedLimits = SpeedLimits(), name: str = "line") -> RacingLine:
     """A closed line through the points `xy` (e.g. another planner's raceline) with racelab's
     friction-limited speed profile, so that two lines are compared for the same car."""

@@ -17,8 +17,8 @@ from racelab.control import (MPC, CONTROLLERS, FollowTheGap, PurePursuit, SpeedL
                              minimum_curvature_line, to_action)
 from racelab.sim.path import ClosedPath
 from racelab.rollout import Episode, rollout
-from racelab.control.racing_line import line_through
-from racelab.sim.track import load_track, raceline_points
+from racelab.control.racing_line import PointOffTrack, line_through, within_margin
+from racelab.sim.track import TrackFileError, load_track, read_raceline_csv
 from racelab.sim.vehicle import G, VehicleParams
 
 LINES = ("center", "race")
@@ -39,18 +39,31 @@ def speed_limits(car: VehicleParams) -> SpeedLimits:
 
 def reference_line(track, car: VehicleParams, line: str = "center"):
     """The line a controller follows: "center", "race" (racelab's minimum-curvature line) or the
-    path of a raceline CSV (F1TENTH / TUM format, e.g. the racetrack database's own), each with
-    racelab's speed profile for `car`."""
+    path of a raceline CSV (F1TENTH / TUM format, e.g. the racetrack database's own) drawn toward the
+    centerline just enough to keep `line_margin` (`within_margin`), each with racelab's speed
+    profile for `car`."""
     if line not in LINES and not is_line_file(line):
         raise ValueError(f"unknown line {line!r}; valid lines: {', '.join(LINES)} or a raceline CSV path")
     limits = speed_limits(car)
     if line == "center":
         return centerline(track, limits)
     if is_line_file(line):
-        return line_through(raceline_points(line), limits, name=Path(line).stem)
-    # Clearance beyond the car's half width: SAFETY_MARGIN_M, or half the free room on narrow tracks.
+        # A file's line keeps the clearance racelab's own keeps: the database's racelines pass within
+        # about 0.17 m of the edge, a hair beyond the car's half width, closer than pure pursuit tracks.
+        table, rows = read_raceline_csv(line)
+        try:
+            xy, _ = within_margin(track, table[:, 1:3], line_margin(track, car))
+        except PointOffTrack as exc:
+            raise TrackFileError(str(line), str(exc), rows[exc.index]) from None
+        return line_through(xy, limits, name=Path(line).stem)
+    return minimum_curvature_line(track, margin=line_margin(track, car), limits=limits)
+
+
+def line_margin(track, car: VehicleParams) -> float:
+    """A racing line's clearance from both edges: half the car's width and SAFETY_MARGIN_M, or half
+    the free room on tracks too narrow for that."""
     free = 0.5 * (track.min_width - car.width)
-    return minimum_curvature_line(track, margin=0.5 * car.width + min(SAFETY_MARGIN_M, 0.5 * free), limits=limits)
+    return 0.5 * car.width + min(SAFETY_MARGIN_M, 0.5 * free)
 
 
 def is_line_file(line: str) -> bool:

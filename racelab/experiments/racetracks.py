@@ -7,6 +7,8 @@ track, from the start line at rest, one lap each of
 - pure pursuit on racelab's minimum-curvature racing line,
 - Follow the Gap (lidar only),
 - the MPC on racelab's racing line,
+- pure pursuit on the database's raceline, where the track has one (drawn toward the centerline
+  until it keeps racelab's margin from the edges: `racelab.control.racing_line.within_margin`),
 
 with the settings every other command uses (`racelab.experiments.drive`). Beside them: the lap
 time racelab's speed profile plans for its line, t = sum_i 2 ds_i / (v_i + v_{i+1}), and the
@@ -25,12 +27,13 @@ from pathlib import Path
 
 from racelab.control.racing_line import RacingLine
 from racelab.experiments.drive import default_car, drive, reference_line
+from racelab.experiments.provenance import git_commit
 from racelab.sim.track import Track, TrackFileError
 from racelab.sim.vehicle import vehicle_preset
 
 CONTROLLERS = (("pure_pursuit", "race"), ("ftg", "center"), ("mpc", "race"))
-HEADER = ("| track | length m | pure pursuit s | Follow the Gap s | MPC s | racelab line planned s | "
-          "database raceline vx s |")
+HEADER = ("| track | length m | pure pursuit s | Follow the Gap s | MPC s | pure pursuit, database line s | "
+          "racelab line planned s | database raceline vx s |")
 
 
 def lap_cell(episode) -> str:
@@ -50,29 +53,31 @@ def drive_track(path: Path) -> dict:
     for controller, line in CONTROLLERS:
         row[controller] = lap_cell(drive(controller, track, line=line)[0])
     raceline = path.with_name(f"{name}_raceline.csv")
+    row["database_line"] = lap_cell(drive("pure_pursuit", track, line=str(raceline))[0]) if raceline.exists() else "-"
     row["database_s"] = RacingLine.from_csv(raceline).lap_time if raceline.exists() else None
     return row
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = [HEADER, "| --- " * 7 + "|"]
+    lines = [HEADER, "| --- " * 8 + "|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['track']} | refused: {r['error']} | | | | | |")
+            lines.append(f"| {r['track']} | refused: {r['error']} | | | | | | |")
             continue
         database = "-" if r["database_s"] is None else f"{r['database_s']:.2f}"
         lines.append(f"| {r['track']} | {r['length_m']:.1f} | {r['pure_pursuit']} | {r['ftg']} | {r['mpc']} | "
-                     f"{r['planned_s']:.2f} | {database} |")
+                     f"{r['database_line']} | {r['planned_s']:.2f} | {database} |")
     return "\n".join(lines) + "\n"
 
 
 def drive_all(directory: str | Path, out: str | Path | None = None, jobs: int = 1) -> list[dict]:
-    """Drive every ``*_centerline.csv`` in `directory` (`jobs` tracks at a time); write the Markdown
-    table to `out` each time a track finishes (rows in file-name order)."""
-    paths = sorted(Path(directory).glob("*_centerline.csv"))
+    """Drive every ``*_centerline.csv`` in `directory` or its folders (the f1tenth_racetracks layout has
+    one per track), `jobs` tracks at a time; write the Markdown table to `out` each time a track
+    finishes (rows in file-name order)."""
+    paths = sorted(Path(directory).rglob("*_centerline.csv"), key=lambda p: p.name)
     if not paths:
         raise ValueError(f"{directory}: no *_centerline.csv files (racetrack-database layout)")
-    rows, start = {}, time.perf_counter()
+    rows, start, commit = {}, time.perf_counter(), git_commit()
     with ProcessPoolExecutor(max_workers=jobs, initializer=_end_with_parent) as pool:
         futures = {pool.submit(tabulated_track, path): path for path in paths}
         for future in as_completed(futures):
@@ -81,8 +86,8 @@ def drive_all(directory: str | Path, out: str | Path | None = None, jobs: int = 
                 done = [rows[p] for p in paths if p in rows]
                 Path(out).write_text(f"{markdown(done)}\n*{len(done)} of {len(paths)} tracks, "
                                      f"{time.perf_counter() - start:.0f} s wall time; made by `racelab tracks "
-                                     f"--drive-all DIR --out {out} --jobs {jobs}`, DIR holding the database's "
-                                     "centerline and raceline CSVs.*\n")
+                                     f"--drive-all DIR --out {out} --jobs {jobs}` at commit {commit}, DIR holding "
+                                     "the database's centerline and raceline CSVs.*\n")
     return [rows[p] for p in paths]
 
 
