@@ -369,9 +369,10 @@ def test_a_failing_case_too_large_to_print_is_named_so_its_call_runs_as_printed(
 
     rows = {r["name"]: r for r in grade(4, _notebook_with(tmp_path, [PLANTED_BUGS[4]["stack_frames"]]))}
     message = rows["stack_frames"]["message"]
-    call = regex.search(r"stack_frames\(frames=failing_arrays\(\"stack_frames\"\)\[\"frames\"\], k=(\d+)\)", message)
+    call = regex.search(r"stack_frames\(frames=failing_arrays\(\"(stack_frames-[0-9a-f]{12})\"\)\[\"frames\"\], k=(\d+)\)",
+                        message)
     assert call and "from racelab.course.notebook import failing_arrays" in message, message
-    frames = failing_arrays("stack_frames")["frames"]
+    frames = failing_arrays(call.group(1))["frames"]
     assert frames.size > 12  # too large to print, and the very input that failed:
     expected = regex.search(r"expected (\S+), returned (\S+)", message)
-    assert str(np.asarray(stack_frames(frames, int(call.group(1)))).flat[0]) == expected.group(1)
+    assert str(np.asarray(stack_frames(frames, int(call.group(2)))).flat[0]) == expected.group(1)

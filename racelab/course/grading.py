@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import inspect
 import os
 import secrets
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from racelab.atomic import atomic_write
 from racelab.course.exercises import Exercise
 from racelab.course.sandbox import AnswerProcess, Other, Stopped, plain, with_gradients
 
@@ -304,12 +306,12 @@ def _slice(value, part: slice):
 
 def _call(exercise: Exercise, args, known) -> str:
     """The failing call as Python that runs: an array or tensor too large to print is saved by the grader
-    and named as ``failing_arrays("EXERCISE")["ARGUMENT"]`` (`racelab.course.notebook.failing_arrays`)."""
+    and named as ``failing_arrays("KEY")["ARGUMENT"]`` (`racelab.course.notebook.failing_arrays`), the
+    key being the exercise's name and a hash of the arrays, so that every failing case keeps its own."""
     names = _parameter_names(exercise)
     large = {n: a for n, a in zip(names, args) if _array_size(a) > MAX_PRINTED}
-    if large:
-        _save_failing_arrays(exercise.name, large)
-    text = f"{exercise.name}({', '.join(f'{n}={_argument(exercise, n, a, large, known)}' for n, a in zip(names, args))})"
+    key = _save_failing_arrays(exercise.name, large) if large else None
+    text = f"{exercise.name}({', '.join(f'{n}={_argument(n, a, key, large, known)}' for n, a in zip(names, args))})"
     call = textwrap.indent(textwrap.fill(text, 110, subsequent_indent="    ", break_long_words=False), "    ")
     if large:
         call += "\n    (after `from racelab.course.notebook import failing_arrays`)"
@@ -325,24 +327,28 @@ def _array_size(value) -> int:
     return 0
 
 
-def _argument(exercise: Exercise, name: str, value, large: dict, known) -> str:
-    return f'failing_arrays("{exercise.name}")["{name}"]' if name in large else show(value, known)
+def _argument(name: str, value, key: str | None, large: dict, known) -> str:
+    return f'failing_arrays("{key}")["{name}"]' if name in large else show(value, known)
 
 
-def _save_failing_arrays(exercise: str, large: dict) -> None:
-    """The case's large arrays (tensors marked as such) where `failing_arrays` reads them."""
+def _save_failing_arrays(exercise: str, large: dict) -> str:
+    """The case's large arrays (tensors marked as such) where `failing_arrays` reads them; returns their key."""
     from racelab.course.notebook import failing_arrays_file
 
-    path = failing_arrays_file(exercise)
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {}
     for name, value in large.items():
         if hasattr(value, "detach"):
             arrays[name], arrays[f"{name}.torch"] = np.asarray(value.detach().cpu()), np.ones(1)
         else:
             arrays[name] = np.asarray(value)
-    with open(path, "wb") as fh:
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        digest.update(name.encode() + str(arrays[name].dtype).encode() + str(arrays[name].shape).encode())
+        digest.update(np.ascontiguousarray(arrays[name]).tobytes())
+    key = f"{exercise}-{digest.hexdigest()[:12]}"
+    with atomic_write(failing_arrays_file(key), "wb") as fh:  # two graders failing one case write the same bytes
         np.savez(fh, **arrays)
+    return key
 
 
 def _stopped_message(answer: Answer, args, stopped: Stopped, known) -> str:

@@ -42,22 +42,22 @@ def rssm_with_seed(seed: int, embed_dim: int, act_dim: int, deter: int, stoch: i
     return RSSM(embed_dim, act_dim, deter, stoch, classes, hidden)
 
 
-def failing_arrays_file(exercise: str):
-    """Where the grader keeps the large arrays of an exercise's last failing case (a fixed path in the
-    temporary folder, written anew at each failure)."""
+def failing_arrays_file(key: str):
+    """Where the grader keeps the large arrays of a failing case: in the temporary folder, by the key its
+    message prints (the exercise's name and a hash of the arrays)."""
     import tempfile
     from pathlib import Path
 
-    return Path(tempfile.gettempdir()) / "racelab-failing-cases" / f"{exercise}.npz"
+    return Path(tempfile.gettempdir()) / "racelab-failing-cases" / f"{key}.npz"
 
 
-def failing_arrays(exercise: str) -> dict:
-    """The large arrays and tensors of the exercise's last failing case, by argument name, as the grader
-    passed them (a failure message names them as ``failing_arrays("NAME")["ARGUMENT"]``, so the call it
-    prints runs as it is). Read as data: no pickles."""
+def failing_arrays(key: str) -> dict:
+    """The large arrays and tensors of a failing case, by argument name, as the grader passed them (a
+    failure message names them as ``failing_arrays("KEY")["ARGUMENT"]``, so the call it prints runs as
+    it is). Read as data: no pickles."""
     import numpy as np
 
-    with np.load(failing_arrays_file(exercise), allow_pickle=False) as stored:
+    with np.load(failing_arrays_file(key), allow_pickle=False) as stored:
         arrays = {key: stored[key] for key in stored.files}
     out = {}
     for key, value in arrays.items():
