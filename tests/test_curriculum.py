@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import racelab.experiments.curriculum as curriculum
 from racelab.agents.ppo import PPO
@@ -96,7 +97,12 @@ def test_a_run_switches_stages_by_its_rule_and_records_each_switch_and_checkpoin
     assert len(log) == first["episodes"] + second["episodes"]
     assert record["steps"] == 160 and record["run"]["curriculum"] == "two" and record["stages"][0]["name"] == "first"
     assert sorted(p.name for p in out.iterdir()) == ["curriculum.json", "log.csv", "losses.csv", "model.json",
-                                                          "model.pt", "stage1_first.pt", "stage2_second.pt"]
+                                                          "model.pt", "stage1_first.pt", "stage2_second.pt",
+                                                          "tensorboard"]
+    events = EventAccumulator(str(out / "tensorboard"))  # the whole run's curves, steps counted from its start
+    events.Reload()
+    assert [e.step for e in events.Scalars("episode/return")] == steps
+    assert [e.value for e in events.Scalars("episode/return")] == pytest.approx([float(r["return"]) for r in log])
     # each checkpoint is evaluated by default on its stage's track and mode from the start line, forwards
     stage1 = PPO.load(out / "stage1_first.pt")
     assert stage1.metadata["env_kwargs"] == {"discrete_actions": True, "max_time_s": 2.0, "track": WIDE,

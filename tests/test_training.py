@@ -377,8 +377,11 @@ def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_r
     whole = tmp_path / "whole"
     shutil.copytree(ready, whole)
     record = training.commit(whole)
-    steps, expected = len(operations), {p.name: p.read_bytes() for p in whole.iterdir()}
-    assert steps >= 8 and "in_progress" not in expected, steps
+    def contents(run):  # every file, the TensorBoard events' folder's too
+        return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+    steps, expected = len(operations), contents(whole)
+    assert steps >= 8 and not any(name.startswith("in_progress") for name in expected), steps
+    assert any(name.startswith("tensorboard/events.out.tfevents.") for name in expected)
     kills = 0
     for cut in range(steps):
         for recovery in ("resume", "again"):
@@ -394,5 +397,5 @@ def test_a_kill_at_every_step_of_commit_resumes_or_reruns_to_the_uninterrupted_r
                 assert cli.main(["train", "--resume", str(run)]) == 0
             else:
                 assert train_run(*args, out=run, **kwargs) == record
-            assert {p.name: p.read_bytes() for p in run.iterdir()} == expected, f"cut before operation {cut}, {recovery}"
+            assert contents(run) == expected, f"cut before operation {cut}, {recovery}"
     assert kills >= 20, kills

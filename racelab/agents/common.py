@@ -37,6 +37,7 @@ import torch
 from torch import nn
 
 from racelab.atomic import append_line, atomic_write, truncate, write_text
+from racelab.events import EVENTS_DIR, Events
 from racelab.rollout import TRANSITION_KEYS, record_transitions, rollout
 
 DEMO_KEYS = (*TRANSITION_KEYS, "episode_id")
@@ -634,20 +635,29 @@ def _csv_line(columns, row: dict | None = None) -> str:
 
 class TrainingLogs:
     """``log.csv`` (`CSV_COLUMNS`) and ``losses.csv`` beside it (the agent's ``LOSS_COLUMNS``), appended
-    one whole line at a time; a resumed run cuts them back to the lengths its resume checkpoint recorded."""
+    one whole line at a time; a resumed run cuts them back to the lengths its resume checkpoint recorded.
+    The same rows go to TensorBoard (`Events`) in ``tensorboard/`` beside them; a resumed run drops the
+    events after its checkpoint's last rows, as it cuts the CSVs."""
 
     def __init__(self, log_csv, loss_columns):
         self.files = () if log_csv is None else ((Path(log_csv), CSV_COLUMNS),
                                                   (Path(log_csv).with_name("losses.csv"), tuple(loss_columns)))
+        self.events_dir = None if log_csv is None else Path(log_csv).with_name(EVENTS_DIR)
+        self.events = None
 
     def start(self) -> None:
         for path, columns in self.files:
             write_text(path, _csv_line(columns))
+        if self.events_dir is not None:
+            self.events = Events(self.events_dir, fresh=True)
 
     def write(self, row: dict, loss_row: dict | None) -> None:
         for (path, columns), values in zip(self.files, (row, loss_row)):
             if values is not None:
                 append_line(path, _csv_line(columns, values))
+        if self.events is not None:
+            self.events.add("episode", row)
+            self.events.add("loss", loss_row)
 
     def sizes(self) -> list[int]:
         return [path.stat().st_size for path, _ in self.files]
@@ -658,6 +668,21 @@ class TrainingLogs:
                 raise ValueError(f"{path} is shorter than resume checkpoint {resume_file} recorded ({size} bytes): "
                                  "the log was edited or replaced; start the run again")
             truncate(path, size)
+        if self.events_dir is not None:
+            last = max((_last_env_step(path) for path, _ in self.files), default=0)
+            self.events = Events(self.events_dir, purge_step=last + 1)
+
+    def close(self) -> None:
+        if self.events is not None:
+            self.events.close()
+            self.events = None
+
+
+def _last_env_step(path: Path) -> int:
+    """The env_step of a CSV log's last row (0 for a log with only its header)."""
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+    return int(float(rows[-1]["env_step"])) if rows else 0
 
 
 class Interruption:

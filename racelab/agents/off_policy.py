@@ -287,6 +287,7 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
     previous_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
+    logs = None
     with Interruption() as interruption:
         try:
             rng = seed_everything(seed)
@@ -336,4 +337,6 @@ def train(make_agent: Callable[[], OffPolicyAgent], env: gym.Env, total_steps: i
                     obs, info = env.reset()
             return agent, history
         finally:
+            if logs is not None:
+                logs.close()
             torch.set_num_threads(previous_threads)

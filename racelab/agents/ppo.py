@@ -647,6 +647,7 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
     if threads:
         torch.set_num_threads(threads)
     envs = make_vector_env(make_env, config)
+    logs = None
     with Interruption() as interruption:
         try:
             rng = seed_everything(seed)
@@ -715,4 +716,6 @@ def train(make_env: Callable[[], gym.Env], config: PPOConfig | None = None, tota
             return agent, history
         finally:
             envs.close()
+            if logs is not None:
+                logs.close()
             torch.set_num_threads(previous_threads)

@@ -49,7 +49,8 @@ Run directory: `racelab.experiments.training`'s (``model.pt``, ``model.json``, `
   change it); the stage's own spawn and direction are under ``stage``. ``model.pt`` is the last
   stage's agent;
 - ``log.csv`` and ``losses.csv``: every stage's rows in order, ``env_step``, ``episode`` and
-  ``wall_s`` counted from the run's start.
+  ``wall_s`` counted from the run's start; ``tensorboard/``: the same rows as TensorBoard events
+  (while a stage trains, its curves are in its folder under ``in_progress/``).
 
 Crash safety: in ``in_progress/`` each stage has its own folder (its logs and PPO's resume file,
 written every ``resume_every`` env steps); ``curriculum.json`` marks a stage finished only after its
@@ -71,6 +72,7 @@ import gymnasium as gym
 import numpy as np
 
 from racelab.atomic import remove_temporaries, write_json, write_text
+from racelab.events import EVENTS_DIR, Events
 from racelab.experiments.provenance import git_commit, provenance
 from racelab.experiments.records import read_csv
 from racelab.experiments.training import (IN_PROGRESS, RESUME_EVERY, RESUME_FILE, RUN_FILE, agent_config,
@@ -311,6 +313,11 @@ def join_logs(partial: Path, finished: list[dict]) -> list[dict]:
         writer.writeheader()
         writer.writerows(rows)
         write_text(partial / name, text.getvalue())
+    events = Events(partial / EVENTS_DIR, fresh=True)  # the whole run's curves, as the joined logs give them
+    for group, rows in (("episode", episodes), ("loss", losses)):
+        for row in rows:
+            events.add(group, row)
+    events.close()
     return episodes
 
 

@@ -8,6 +8,8 @@ shipped demonstrations and an agent meet. A run directory holds:
   lap (paper 000 evaluates each algorithm's best model), when any episode lapped;
 - ``log.csv``: one row per episode (env step, return, length, lap completed, lap time, wall time);
 - ``losses.csv``: one row per episode with gradient steps, the losses averaged over them;
+- ``tensorboard/``: both logs' rows as TensorBoard events (``tensorboard --logdir DIR``; while the
+  run trains they are in ``DIR/in_progress/tensorboard/``);
 - ``model.json``: the command, seed, steps, wall time, env steps per second, commit, and under
   ``run`` the run's configuration (algorithm, env, track, steps, seed, demonstrations, SACConfig).
 
@@ -39,6 +41,7 @@ from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
 from racelab.experiments.demos import load_demonstrations
+from racelab.events import EVENTS_DIR
 from racelab.paths import DATA_DIR, repo_relative
 from racelab.experiments.provenance import git_commit, machine, provenance
 from racelab.rollout import rollout
@@ -183,7 +186,9 @@ def commit(out: Path, extra_files: tuple[str, ...] = ()) -> dict:
     if record["fastest_training_lap"] is None:
         for name in ("best.pt", "best.json"):
             (out / name).unlink(missing_ok=True)
-    for name in (*extra_files, *RUN_FILES):
+    if (partial / EVENTS_DIR).exists():  # a folder: os.replace cannot move it onto the previous run's
+        shutil.rmtree(out / EVENTS_DIR, ignore_errors=True)
+    for name in (*extra_files, EVENTS_DIR, *RUN_FILES):
         if (partial / name).exists():
             os.replace(partial / name, out / name)
     shutil.rmtree(partial)  # what is left: run.json, resume.pt

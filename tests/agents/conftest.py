@@ -1,4 +1,5 @@
-"""Fixtures for the agent tests: a Pendulum demonstration set from a heuristic controller."""
+"""Fixtures for the agent tests: a Pendulum demonstration set from a heuristic controller, a tiny SAC config, a
+reader of a run's TensorBoard events."""
 import math
 
 import gymnasium as gym
@@ -6,8 +7,11 @@ import numpy as np
 import pytest
 import torch
 
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
 from racelab.agents.common import collect_demonstrations
 from racelab.agents.sac import SACConfig
+from racelab.events import EVENTS_DIR
 
 TINY = dict(hidden=(32, 32), disc_hidden=(32, 32), batch_size=64, learning_starts=100)
 
@@ -60,3 +64,15 @@ def save_tampered():
             data["checksum"] = content_digest(data)
         torch.save(data, path)
     return save
+
+
+@pytest.fixture
+def tensorboard_scalars():
+    """`read(run_dir)`: {tag: [(step, value), ...]} of the TensorBoard events beside a run's log.csv, as
+    TensorBoard shows them (events a resumed run purged are dropped); the wall-clock tag left out."""
+    def read(run_dir):
+        events = EventAccumulator(str(run_dir / EVENTS_DIR))
+        events.Reload()
+        return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
+                if tag != "episode/wall_s"}
+    return read

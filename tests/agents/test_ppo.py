@@ -125,7 +125,7 @@ def test_a_trained_agent_goes_on_training_in_a_next_stage():
         ppo.train(MatchTheObservation, total_steps=128, progress=False, agent=first)
 
 
-def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_path):
+def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_path, tensorboard_scalars):
     config = PPOConfig(num_envs=2, rollout_steps=128)
     common = dict(config=config, total_steps=1280, seed=5, progress=False, resume_every=256)
     whole, history = ppo.train(cartpole, log_csv=tmp_path / "whole" / "log.csv",
@@ -151,6 +151,10 @@ def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_pat
     assert next(csv.reader(open(tmp_path / "cut" / "log.csv"))) == list(CSV_COLUMNS)
     assert all(torch.equal(a, b) for a, b in zip(weights(whole), weights(resumed)))
     assert whole.n_updates == resumed.n_updates == 10 and extra == {}
+    events = tensorboard_scalars(tmp_path / "cut")  # what was written after step 768 before the crash is purged
+    assert events == tensorboard_scalars(tmp_path / "whole")
+    assert [step for step, _ in events["loss/value_loss"]] == [128 * k for k in range(1, 11)]
+    assert [v for _, v in events["episode/return"]] == [r["return"] for r in history]  # whole numbers: exact
 
 
 def test_a_resume_checkpoint_of_another_seed_or_a_broken_one_is_refused(tmp_path):

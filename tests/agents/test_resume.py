@@ -22,7 +22,8 @@ def weights(agent):
 
 
 @pytest.mark.parametrize("variant", ["sac", "sac_lambda"])
-def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_path, variant, demos, tiny_config):
+def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_path, variant, demos, tiny_config,
+                                                                         tensorboard_scalars):
     config = tiny_config(variant=variant, learning_starts=150)
     common = dict(config=config, total_steps=800, seed=5, demonstrations=demos, progress=False, resume_every=200)
     whole, history = train(gym.make("Pendulum-v1"), log_csv=tmp_path / "whole" / "log.csv",
@@ -48,6 +49,12 @@ def test_a_run_crashed_part_way_and_resumed_equals_the_uninterrupted_run(tmp_pat
     assert all(torch.equal(a, b) for a, b in zip(weights(whole), weights(resumed)))
     assert whole.eta == resumed.eta and whole.n_updates == resumed.n_updates == 650
     assert extra == {}  # refilled from the checkpoint (this run's callback state: none)
+    # TensorBoard shows the same curves: the rows of step 600 written before the crash are purged on resume
+    events = tensorboard_scalars(tmp_path / "cut")
+    assert events == tensorboard_scalars(tmp_path / "whole")
+    assert [step for step, _ in events["episode/return"]] == [200, 400, 600, 800]
+    assert [v for _, v in events["episode/return"]] == pytest.approx([r["return"] for r in history], rel=1e-6)
+    assert len(events["loss/loss_q"]) == 4 and ("loss/loss_disc" in events) == (variant == "sac_lambda")
 
 
 def test_a_resume_checkpoint_of_another_seed_or_a_broken_file_is_refused(tmp_path, tiny_config):
