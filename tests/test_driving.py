@@ -67,11 +67,18 @@ def test_a_raceline_file_that_hugs_the_edges_is_kept_clear_of_them_and_lapped(tm
     assert lap.completed and not lap.crashed
 
 
-def test_a_raceline_of_another_track_is_refused_naming_its_file_and_row(tmp_path):
+def test_a_raceline_of_another_track_is_refused_naming_its_file_and_row_one_a_little_off_is_drawn_in(tmp_path):
     random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(tmp_path / "X_centerline.csv")
     track = Track.from_csv(tmp_path / "X_centerline.csv")
-    line = minimum_curvature_line(track, margin=0.4)
-    line.xy = line.xy + [0.0, 50.0]  # the same shape, elsewhere
+    line = minimum_curvature_line(track, margin=0.1)
+    xy = line.xy.copy()
+    line.xy = xy + [0.0, 50.0]  # the same shape, elsewhere
     line.to_csv(tmp_path / "other_raceline.csv")
     with pytest.raises(TrackFileError, match=r"other_raceline.csv:\d+: point .* m outside the edges of track"):
         reference_line(track, F1TENTH, str(tmp_path / "other_raceline.csv"))
+    line.xy = xy + [0.0, 0.15]  # a little off, as the database's YasMarina line is: drawn in like the rest
+    line.to_csv(tmp_path / "near_raceline.csv")
+    offsets = [track.project(x, y)[1] for x, y in line.xy]
+    assert max(abs(d) for d in offsets) > 1.1  # outside the 1.1 m half width somewhere
+    drawn = reference_line(track, F1TENTH, str(tmp_path / "near_raceline.csv"))
+    assert max(abs(track.project(x, y)[1]) for x, y in drawn.xy) <= 1.1 - line_margin(track, F1TENTH) + 0.01

@@ -191,16 +191,17 @@ def within_margin(track: Track, xy: np.ndarray, margin: float) -> tuple[np.ndarr
     minimum-curvature line's bounds): each point's offset alpha from the centreline becomes k alpha,
     with the largest k <= 1 that meets the bounds. One factor for the whole line keeps its shape
     smooth; clipping points one by one would put a kink, a spike of curvature, wherever the line
-    meets a bound. Returns the points and k. Raises `PointOffTrack` for a point beyond the edges
-    (the line of another track, or another scale)."""
+    meets a bound. Returns the points and k. A point a little outside the edges is drawn in like the
+    rest (the F1TENTH database's YasMarina line leaves them by 0.05 m); one farther outside than the
+    road is wide raises `PointOffTrack` (the line of another track, or of another scale)."""
     s, alpha = np.empty(len(xy)), np.empty(len(xy))
     hint = -1
     for i, (x, y) in enumerate(xy):
         s[i], alpha[i], hint = track.project(x, y, hint)
     w_right, w_left = track.interpolate(track.w_right, s), track.interpolate(track.w_left, s)
     outside = np.maximum(alpha - w_left, -alpha - w_right)
-    if outside.max() > 0.0:
-        i = int(np.argmax(outside))
+    if (outside > w_left + w_right).any():
+        i = int(np.argmax(outside / (w_left + w_right)))
         raise PointOffTrack(i, f"point ({xy[i, 0]:g}, {xy[i, 1]:g}) is {outside[i]:.2f} m outside the edges of "
                                f"track {track.name!r}: a line must lie on the track it is driven on")
     lower, upper = _offset_bounds(w_right, w_left, track.interpolate(track.curvature, s), margin)

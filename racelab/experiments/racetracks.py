@@ -53,9 +53,17 @@ def drive_track(path: Path) -> dict:
     for controller, line in CONTROLLERS:
         row[controller] = lap_cell(drive(controller, track, line=line)[0])
     raceline = path.with_name(f"{name}_raceline.csv")
-    row["database_line"] = lap_cell(drive("pure_pursuit", track, line=str(raceline))[0]) if raceline.exists() else "-"
+    row["database_line"] = database_line_cell(track, raceline) if raceline.exists() else "-"
     row["database_s"] = RacingLine.from_csv(raceline).lap_time if raceline.exists() else None
     return row
+
+
+def database_line_cell(track: Track, raceline: Path) -> str:
+    """Pure pursuit's lap on the database's line, or why the line file is refused (the track still drives)."""
+    try:
+        return lap_cell(drive("pure_pursuit", track, line=str(raceline))[0])
+    except TrackFileError as exc:
+        return f"refused: {exc}"
 
 
 def markdown(rows: list[dict]) -> str:
