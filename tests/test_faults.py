@@ -12,6 +12,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+from racelab.events import EVENTS_DIR
 
 # A sweep of three tiny runs, two at a time (800 env steps, 100 gradient steps each, a resume checkpoint
 # at every episode's end), on a short track, evaluated over one episode, in its own process so it can be
@@ -62,6 +65,8 @@ def check_every_file_parses(runs_dir: Path) -> None:
             assert rows and all(len(row) == len(rows[0]) for row in rows), path
         elif path.suffix == ".pt":
             torch.load(path, weights_only=True)
+        elif path.parent.name == EVENTS_DIR and path.name.startswith("events.out.tfevents."):
+            list(EventFileLoader(str(path)).Load())  # reads to the end; a last record a kill cut short is skipped
         else:
             raise AssertionError(f"unexpected file {path}")
 

@@ -89,7 +89,7 @@ class PPOConfig:
     """All hyper-parameters. Paper 002's Table 3 gives ``clip_coef``, ``gamma``, ``gae_lambda``, ``lr``,
     ``minibatch_size`` (its "batch size"), ``rollout_steps`` (its n_steps), ``epochs``, ``vf_coef`` and
     ``ent_coef``; its Table 2 ``cnn_channels``, ``vector_hidden`` and ``fusion_dim``. The rest are
-    Stable-Baselines3's PPO defaults (``max_grad_norm``, ``normalize_advantage``, ``hidden``,
+    Stable-Baselines3's PPO defaults (``max_grad_norm``, ``normalize_advantage``, ``hidden``, ``target_kl``,
     ``log_std_init``) or choices of this implementation (``reward_scale``, ``num_envs``, ``vector``)."""
 
     rollout_steps: int = field(default=512, metadata={
@@ -112,6 +112,10 @@ class PPOConfig:
                 "own); below 1 it shrinks the value loss's gradient on a shared encoder (not in paper 002; chapter "
                 "05: 0.02)",
         "min": 1e-6, "max": 1e6})
+    target_kl: float | None = field(default=None, metadata={
+        "help": "an update stops at the first minibatch whose approximate KL from the rollout's policy exceeds 1.5 "
+                "times this (SB3's target_kl; not in paper 002); none: every epoch runs",
+        "min": 1e-6, "max": 100.0})
     max_grad_norm: float = field(default=0.5, metadata={
         "help": "gradients are rescaled to at most this global norm (SB3's default; not in paper 002)", "min": 0.0,
         "max": 10**6})
@@ -384,8 +388,9 @@ class PPO:
     def update(self, batch: dict, rng: np.random.Generator) -> dict[str, float]:
         """``epochs`` passes over the rollout ``batch`` (obs, actions, logprobs, advantages, returns; one
         row per transition) in random minibatches drawn with ``rng``, one gradient step of `ppo_loss`
-        each. Returns the policy and value losses, entropy, approximate KL (E[(r − 1) − log r]) and the
-        share of clipped ratios, averaged over the steps."""
+        each; with ``target_kl``, the update stops before the first minibatch whose approximate KL
+        exceeds 1.5 ``target_kl``. Returns the policy and value losses, entropy, approximate KL
+        (E[(r − 1) − log r]) and the share of clipped ratios, averaged over the steps taken."""
         c, n = self.config, len(batch["advantages"])
         stats = {k: [] for k in LOSS_COLUMNS[2:]}
         for _ in range(c.epochs):
@@ -393,6 +398,8 @@ class PPO:
                 dist, values = self.net(index(batch["obs"], idx))
                 log_ratio = self.net.log_prob(dist, batch["actions"][idx]) - batch["logprobs"][idx]
                 ratio = log_ratio.exp()
+                if c.target_kl is not None and ((ratio - 1) - log_ratio).mean().item() > 1.5 * c.target_kl:
+                    return self._finish_update(stats)  # the policy has moved far enough from π_θold
                 advantages = batch["advantages"][idx]
                 if c.normalize_advantage:
                     advantages = normalize_advantages(advantages)
@@ -408,8 +415,12 @@ class PPO:
                                        ("approx_kl", ((ratio - 1) - log_ratio).mean()),
                                        ("clip_fraction", ((ratio - 1).abs() > c.clip_coef).float().mean())):
                         stats[key].append(value.item())
+        return self._finish_update(stats)
+
+    def _finish_update(self, stats: dict[str, list[float]]) -> dict[str, float]:
+        """Count the update; its statistics averaged over the gradient steps it took (NaN if none)."""
         self.n_updates += 1
-        return {k: float(np.mean(v)) for k, v in stats.items()}
+        return {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
 
     # --- checkpoints --------------------------------------------------------------------------
     def training_state(self) -> dict:

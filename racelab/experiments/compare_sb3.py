@@ -30,7 +30,7 @@ hyper-parameters are mapped one to one (`sb3_model`):
   ``unscale_action``), where ours adds it too, so no rescaling by the action range.
 - PPO: ``n_steps`` = ``rollout_steps / num_envs`` per env (SB3's is per env, ours all envs together),
   ``batch_size`` = ``minibatch_size``, ``n_epochs`` = ``epochs``, ``gae_lambda``, ``clip_range``,
-  ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantage``, our ``reward_scale`` as Gymnasium's
+  ``ent_coef``, ``vf_coef``, ``max_grad_norm``, ``normalize_advantage``, ``target_kl``, our ``reward_scale`` as Gymnasium's
   ``TransformReward`` around SB3's training envs, Adam's ε = 1e-8 (ours, torch's
   default; SB3's default is 1e-5), ``num_envs`` envs in a DummyVecEnv (our ``vector="sync"``) or
   SubprocVecEnv ("async"). The network is the same: on a Dict observation SB3's MultiInputPolicy
@@ -174,7 +174,7 @@ def ppo_extras(config: ppo.PPOConfig, env: gym.Env) -> dict:
     return {**policy, "n_steps": config.rollout_steps // config.num_envs, "batch_size": config.minibatch_size,
             "n_epochs": config.epochs, "gae_lambda": config.gae_lambda, "clip_range": config.clip_coef,
             "ent_coef": config.ent_coef, "vf_coef": config.vf_coef, "max_grad_norm": config.max_grad_norm,
-            "normalize_advantage": config.normalize_advantage,
+            "normalize_advantage": config.normalize_advantage, "target_kl": config.target_kl,
             "policy_kwargs": {**network, "optimizer_kwargs": {"eps": 1e-8}}}
 
 

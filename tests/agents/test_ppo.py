@@ -285,3 +285,20 @@ def test_the_reward_scale_scales_the_value_targets_and_leaves_the_logged_returns
     first = [row["return"] for row in csv.DictReader(open(tmp_path / "a.csv"))][0]
     assert first == [row["return"] for row in csv.DictReader(open(tmp_path / "b.csv"))][0]  # the env's own rewards
     assert float(first) >= 1.0  # CartPole pays 1 a step: not scaled
+
+
+def test_target_kl_stops_an_update_at_the_first_minibatch_past_it():
+    """SB3's rule: before each gradient step, stop once the approximate KL from π_θold exceeds 1.5 target_kl."""
+    steps = {}
+    for target_kl in (None, 0.01):
+        env = cartpole()
+        torch.manual_seed(0)
+        agent = PPO(env.observation_space, env.action_space, PPOConfig(rollout_steps=256, epochs=10, lr=1e-2,
+                                                                       target_kl=target_kl))
+        counted, step = [], agent.optimizer.step
+        agent.optimizer.step = lambda *a, **k: (counted.append(1), step(*a, **k))[1]
+        _, history = ppo.train(cartpole, total_steps=256, seed=0, progress=False, agent=agent)
+        steps[target_kl] = len(counted)
+        assert agent.n_updates == 1
+    assert steps[None] == 10 * 256 // 64  # every minibatch of every epoch
+    assert 1 <= steps[0.01] < steps[None]
