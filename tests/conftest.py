@@ -1,5 +1,11 @@
 """Shared pytest settings (racelab itself is installed by requirements.txt: ``-e .``)."""
+import os
+
 import pytest
+
+# pytest-xdist runs one worker per core (pyproject.toml): each worker, and every process a test starts
+# (notebook kernels, graders, sweeps), computes on one thread, so that workers do not fight for the cores.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 DEFAULT_TIMEOUT_S = 300
 

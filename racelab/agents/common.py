@@ -646,10 +646,10 @@ class TrainingLogs:
         self.events = None
 
     def start(self) -> None:
+        if self.events_dir is not None:  # first: the writer's import is start-up, before the run writes anything
+            self.events = Events(self.events_dir, fresh=True)
         for path, columns in self.files:
             write_text(path, _csv_line(columns))
-        if self.events_dir is not None:
-            self.events = Events(self.events_dir, fresh=True)
 
     def write(self, row: dict, loss_row: dict | None) -> None:
         for (path, columns), values in zip(self.files, (row, loss_row)):

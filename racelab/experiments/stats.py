@@ -3,7 +3,7 @@
 
 A run is one training seed; its score is the mean of its evaluation episodes (one number per run and
 task). The aggregate over runs is the interquartile mean (IQM: the mean of the middle 50 % of the
-scores, `rliable.metrics.aggregate_iqm`) or the plain mean, with a 95 % percentile-bootstrap
+scores, `rliable.metrics.aggregate_iqm`, here `aggregate_iqm`) or the plain mean, with a 95 % percentile-bootstrap
 confidence interval that resamples runs within each task (``StratifiedBootstrap``, 2,000 replicates,
 a fixed seed: the same scores give the same interval). Beside it, the probability of improvement
 
@@ -29,7 +29,18 @@ SEED = 0  # the bootstrap's: an interval replays from the same scores
 MIN_SEEDS_HEADLINE = 5  # a row of a chapter's main table, or a sentence of the README
 MIN_SEEDS_ABLATION = 3
 TEST_NAME = "95 % stratified-bootstrap confidence intervals over runs (rliable)"
-AGGREGATES = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}
+
+
+def aggregate_iqm(scores: np.ndarray) -> float:
+    """rliable's `metrics.aggregate_iqm`, the 25 % trimmed mean over all runs and tasks, computed as its
+    scipy.stats.trim_mean does (the same partition, the same mean: the same bits) but without the
+    argument handling scipy wraps every call in, 0.2 ms of a bootstrap's 2,000 calls per interval."""
+    flat = np.ravel(np.asarray(scores, dtype=float))
+    cut = int(0.25 * flat.size)
+    return np.mean(np.partition(flat, (cut, flat.size - cut - 1))[cut:flat.size - cut])
+
+
+AGGREGATES = {"iqm": aggregate_iqm, "mean": metrics.aggregate_mean}
 
 
 @dataclass(frozen=True)
