@@ -19,7 +19,8 @@ class Events:
         if fresh:
             for old in Path(directory).glob("events.out.tfevents.*"):
                 old.unlink()
-        # Imported here, not at the top: with torch it adds 0.4 s, and this module's importers need neither.
+        # Imported here: with torch it costs 0.4 s, which this module's importers (reports, the CLI) need not
+        # pay; a training process has it loaded with the agents (racelab.agents.common).
         from torch.utils.tensorboard import SummaryWriter
         self.writer = SummaryWriter(str(directory), purge_step=purge_step)
 

@@ -11,10 +11,18 @@ DEFAULT_TIMEOUT_S = 300
 
 
 def pytest_collection_modifyitems(items):
-    """Every test gets a timeout, so an infinite loop fails that test only."""
+    """Every test gets a timeout, so an infinite loop fails that test only; the tests marked slow go first,
+    so that the workers share them out and finish together."""
     for item in items:
         if item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(DEFAULT_TIMEOUT_S))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: the rest keep their order
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: one worker more than the cores, since many tests wait (on kernels, graders and sweeps they
+    start, or a sleep) and a worker to spare keeps every core busy."""
+    return (os.cpu_count() or 1) + 1
 
 
 def pytest_addoption(parser):

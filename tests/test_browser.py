@@ -205,6 +205,7 @@ def drive(console):
     assert "speed 0.00 m/s" not in status_text(console), status_text(console)
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.timeout(600)
 def test_jupyterlab_runs_chapter00_and_the_console_drives(chromium, lab, tmp_path):

@@ -85,6 +85,7 @@ def test_grader_reports_pass_fail_and_the_students_own_errors(tmp_path):
     assert "undefined_name" in rows["steering_servo"]["message"]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_grader_survives_syntax_errors_and_infinite_loops(tmp_path):
     path = _notebook_with(tmp_path, [

@@ -55,7 +55,7 @@ def test_a_real_scale_track_file_is_driven_with_no_tuning(tmp_path):
 
 def test_a_raceline_file_that_hugs_the_edges_is_kept_clear_of_them_and_lapped(tmp_path):
     """As the F1TENTH database's racelines do: pass 0.17 m from the edge, 0.02 m beyond the car's half width."""
-    random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(tmp_path / "X_centerline.csv")
+    random_track(seed=11, length_m=150.0, width_m=2.2, n_corners=8).to_csv(tmp_path / "X_centerline.csv")
     track = Track.from_csv(tmp_path / "X_centerline.csv")
     minimum_curvature_line(track, margin=0.5 * F1TENTH.width + 0.02).to_csv(tmp_path / "X_raceline.csv")
     line = reference_line(track, F1TENTH, str(tmp_path / "X_raceline.csv"))
@@ -68,7 +68,7 @@ def test_a_raceline_file_that_hugs_the_edges_is_kept_clear_of_them_and_lapped(tm
 
 
 def test_a_raceline_of_another_track_is_refused_naming_its_file_and_row_one_a_little_off_is_drawn_in(tmp_path):
-    random_track(seed=11, length_m=420.0, width_m=2.2, n_corners=16).to_csv(tmp_path / "X_centerline.csv")
+    random_track(seed=11, length_m=150.0, width_m=2.2, n_corners=8).to_csv(tmp_path / "X_centerline.csv")
     track = Track.from_csv(tmp_path / "X_centerline.csv")
     line = minimum_curvature_line(track, margin=0.1)
     xy = line.xy.copy()

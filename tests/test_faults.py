@@ -121,6 +121,7 @@ def timed_sweep(runs_dir: Path) -> tuple[float, float]:
     return first, time.perf_counter() - t0
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_a_sweep_killed_20_times_at_random_moments_records_what_an_uninterrupted_sweep_does(tmp_path):
     # The kills' moments are in units of the uninterrupted sweep's start-up (launch to its first recorded

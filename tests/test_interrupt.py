@@ -21,6 +21,7 @@ def start(out, algorithm="sac", *extra):
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("algorithm, extra", [("sac", ("--batch", "8", "--learning-starts", "100")),
                                               ("ppo", ("--rollout-steps", "64", "--minibatch-size", "16"))])
+@pytest.mark.slow
 def test_ctrl_c_stops_training_in_one_line_and_the_run_resumes_to_its_end(tmp_path, algorithm, extra):
     out = tmp_path / "run"
     process = start(out, algorithm, *extra)

@@ -9,6 +9,7 @@ from racelab.paths import DATA_DIR
 SHIPPED = ("dqn_v1_generated_s0", "dqn_v1_generated_s1", "dqn_v1_generated_s2", "sac_v1_generated_s1")  # .gitignore
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("run", SHIPPED)
 def test_a_shipped_checkpoint_replays_its_held_out_evaluation(run):

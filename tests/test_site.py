@@ -21,6 +21,7 @@ def test_the_site_has_every_chapter_notebook_and_results_page(built):
     assert "clipped_double_q_target" in chapter  # the notebook's code is on the page, without outputs
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_broken_link_fails_the_build_naming_the_page(tmp_path):
     from mkdocs.commands.build import build

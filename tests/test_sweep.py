@@ -117,6 +117,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     assert "chapter04: 33 runs" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)

@@ -10,6 +10,7 @@ import racelab.experiments.sweep as sweep_module
 from racelab.experiments.sweep import Run, sweep
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_a_sweep_on_a_ray_cluster_records_its_runs_and_reports_a_failed_one(tmp_path, monkeypatch):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)  # the workers are told where, not patched

@@ -18,6 +18,7 @@ V1 = "racelab/TileRace-v1"
 CALIBRATION_TRACKS = range(5)
 
 
+@pytest.mark.slow
 def test_the_same_driver_scores_within_3_percent_on_carracing_and_tilerace_v1_both_at_least_900():
     scores = {}
     for name, drive in (("carracing", calibration.drive_carracing), ("tilerace", calibration.drive_tilerace)):

@@ -148,6 +148,7 @@ def tiny_checkpoint(path, metadata, obs_dim=None):
 GOOD_META = {"algorithm": "sac", "env_id": "racelab/SparseRace-v0", "env_kwargs": {"track": "default"}}
 
 
+@pytest.mark.slow
 def test_a_checkpoint_never_imports_a_module_or_chooses_a_file(tmp_path, monkeypatch):
     """Issue 11, finding 1: the metadata's env id must be a registered racelab id, its kwargs only those
     train records, its track a shipped one unless the user gives one."""

@@ -34,6 +34,7 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.utils.tensorboard  # noqa: F401  (TrainingLogs' writer: loaded with the agents, a run's start-up, not at its first row)
 from torch import nn
 
 from racelab.atomic import append_line, atomic_write, truncate, write_text

@@ -171,6 +171,7 @@ def test_dqn_learns_cartpole():
     assert agent.n_episodes == len(history) and agent.n_updates == (3000 - 300) // 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("track, update_every", [("carracing", 1), ("generated", 4)])  # chapter 04's: both
 def test_a_short_tile_race_run_is_the_same_run_for_the_same_seed_and_resumes_bit_for_bit(tmp_path, track, update_every):
     config = DQNConfig(batch_size=8, buffer_size=500, learning_starts=60, target_update_every=25,

@@ -18,6 +18,7 @@ def params_finite(agent):
     return all(torch.isfinite(p).all() for net in nets for p in net.parameters())
 
 
+@pytest.mark.slow
 def test_sac_learns_pendulum_a_little():
     # Tuned for speed: with these settings 2,500 steps gave evaluation returns between -631 and -144
     # over seeds 0-5 (a random policy: about -1250); the bar leaves a margin of about 270.
