@@ -21,18 +21,29 @@ def test_the_site_has_every_chapter_notebook_and_results_page(built):
     assert "clipped_double_q_target" in chapter  # the notebook's code is on the page, without outputs
 
 
-@pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_a_broken_link_fails_the_build_naming_the_page(tmp_path):
+def test_a_broken_link_fails_the_build_naming_the_page(tmp_path, caplog):
+    import shutil
+
+    import yaml
     from mkdocs.commands.build import build
     from mkdocs.config import load_config
     from mkdocs.exceptions import Abort
 
     config = site.assemble(tmp_path / "src")
+    # The site's own configuration without its notebooks (their conversion is most of a build's time, and
+    # the module's fixture builds them): the markdown pages and the strict link checks as they are.
+    settings = yaml.safe_load(config.read_text())
+    settings["nav"] = [entry for entry in settings["nav"] if "Chapters" not in entry]
+    settings["plugins"] = [p for p in settings["plugins"] if p == "search"]
+    shutil.rmtree(tmp_path / "src" / "notebooks")
+    config.write_text(yaml.safe_dump(settings, sort_keys=False))
+    build(load_config(config_file=str(config), site_dir=str(tmp_path / "clean"), strict=True))  # builds as it is
     with open(tmp_path / "src" / "docs" / "agents.md", "a") as page:
         page.write("\n[gone](no_such_page.md)\n")
     with pytest.raises(Abort, match="warning"):
         build(load_config(config_file=str(config), site_dir=str(tmp_path / "out"), strict=True))
+    assert "docs/agents.md" in caplog.text and "no_such_page.md" in caplog.text
 
 
 @pytest.mark.browser
