@@ -398,7 +398,8 @@ class PPO:
                 dist, values = self.net(index(batch["obs"], idx))
                 log_ratio = self.net.log_prob(dist, batch["actions"][idx]) - batch["logprobs"][idx]
                 ratio = log_ratio.exp()
-                if c.target_kl is not None and ((ratio - 1) - log_ratio).mean().item() > 1.5 * c.target_kl:
+                approx_kl = ((ratio - 1) - log_ratio).mean()
+                if c.target_kl is not None and approx_kl.item() > 1.5 * c.target_kl:
                     return self._finish_update(stats)  # the policy has moved far enough from π_θold
                 advantages = batch["advantages"][idx]
                 if c.normalize_advantage:
@@ -412,15 +413,16 @@ class PPO:
                 self.optimizer.step()
                 with torch.no_grad():
                     for key, value in (("policy_loss", loss_pi), ("value_loss", loss_v), ("entropy", entropy),
-                                       ("approx_kl", ((ratio - 1) - log_ratio).mean()),
+                                       ("approx_kl", approx_kl),
                                        ("clip_fraction", ((ratio - 1).abs() > c.clip_coef).float().mean())):
                         stats[key].append(value.item())
         return self._finish_update(stats)
 
     def _finish_update(self, stats: dict[str, list[float]]) -> dict[str, float]:
-        """Count the update; its statistics averaged over the gradient steps it took (NaN if none)."""
+        """Count the update; its statistics averaged over the gradient steps it took (at least one: the
+        first minibatch's ratio is 1, its KL 0)."""
         self.n_updates += 1
-        return {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+        return {k: float(np.mean(v)) for k, v in stats.items()}
 
     # --- checkpoints --------------------------------------------------------------------------
     def training_state(self) -> dict:

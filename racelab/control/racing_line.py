@@ -185,13 +185,13 @@ class PointOffTrack(ValueError):
         super().__init__(message)
 
 
-def within_margin(track: Track, xy: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
+def within_margin(track: Track, xy: np.ndarray, margin: float) -> np.ndarray:
     """The closed line `xy` on `track` (e.g. another planner's raceline) drawn toward the centreline
     until every point keeps `margin` inside both edges (and off the inside of tight turns, as the
     minimum-curvature line's bounds): each point's offset alpha from the centreline becomes k alpha,
     with the largest k <= 1 that meets the bounds. One factor for the whole line keeps its shape
     smooth; clipping points one by one would put a kink, a spike of curvature, wherever the line
-    meets a bound. Returns the points and k. A point a little outside the edges is drawn in like the
+    meets a bound. Returns the points. A point a little outside the edges is drawn in like the
     rest (the F1TENTH database's YasMarina line leaves them by 0.05 m); one farther outside than the
     road is wide raises `PointOffTrack` (the line of another track, or of another scale)."""
     s, alpha = np.empty(len(xy)), np.empty(len(xy))
@@ -208,8 +208,7 @@ def within_margin(track: Track, xy: np.ndarray, margin: float) -> tuple[np.ndarr
     room = np.where(alpha > 0.0, upper, -lower)
     off = np.abs(alpha) > 1e-9
     k = float(min(1.0, np.min(np.maximum(room[off], 0.0) / np.abs(alpha[off])))) if off.any() else 1.0
-    points = np.array([track.pose_at(si, k * ai)[:2] for si, ai in zip(s, alpha)])
-    return points, k
+    return np.array([track.pose_at(si, k * ai)[:2] for si, ai in zip(s, alpha)])
 
 
 def line_through(xy: np.ndarray, limits: SpeedLimits = SpeedLimits(), name: str = "line") -> RacingLine:

@@ -52,7 +52,7 @@ def reference_line(track, car: VehicleParams, line: str = "center"):
         # about 0.17 m of the edge, a hair beyond the car's half width, closer than pure pursuit tracks.
         table, rows = read_raceline_csv(line)
         try:
-            xy, _ = within_margin(track, table[:, 1:3], line_margin(track, car))
+            xy = within_margin(track, table[:, 1:3], line_margin(track, car))
         except PointOffTrack as exc:
             raise TrackFileError(str(line), str(exc), rows[exc.index]) from None
         return line_through(xy, limits, name=Path(line).stem)

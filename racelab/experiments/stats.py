@@ -34,7 +34,7 @@ TEST_NAME = "95 % stratified-bootstrap confidence intervals over runs (rliable)"
 def aggregate_iqm(scores: np.ndarray) -> float:
     """rliable's `metrics.aggregate_iqm`, the 25 % trimmed mean over all runs and tasks, computed as its
     scipy.stats.trim_mean does (the same partition, the same mean: the same bits) but without the
-    argument handling scipy wraps every call in, 0.2 ms of a bootstrap's 2,000 calls per interval."""
+    argument handling scipy wraps every call in (65 µs a call here, against 4.5 µs: an interval makes 2,000)."""
     flat = np.ravel(np.asarray(scores, dtype=float))
     cut = int(0.25 * flat.size)
     return np.mean(np.partition(flat, (cut, flat.size - cut - 1))[cut:flat.size - cut])
