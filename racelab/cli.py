@@ -3,13 +3,14 @@ replay,trace,grade,site,bench}`` (``--help`` on each); ``python -m racelab ...``
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 import os
 import sys
 import tempfile
 from pathlib import Path
+
+from racelab.agents.registry import ALGORITHMS
 
 
 # ----------------------------------------------------------------------------------------------
@@ -112,11 +113,11 @@ def input_file(text: str) -> str:
 
 
 def experiment_name(text: str) -> str:
-    """An argparse type: the name of an experiment of `racelab.experiments.sweep`."""
-    from racelab.experiments.sweep import EXPERIMENTS
+    """An argparse type: the name of a chapter's experiment (`racelab.experiments.chapters`)."""
+    from racelab.experiments.chapters import NAMES
 
-    if text not in EXPERIMENTS:
-        raise argparse.ArgumentTypeError(f"unknown experiment {text!r}; known: {', '.join(EXPERIMENTS)}")
+    if text not in NAMES:
+        raise argparse.ArgumentTypeError(f"unknown experiment {text!r}; known: {', '.join(NAMES)}")
     return text
 
 
@@ -298,27 +299,22 @@ def cmd_demos(args) -> int:
 
 
 def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """One option per field of `racelab.agents.sac.SACConfig`, `racelab.agents.td3.TD3Config`,
-    `racelab.agents.ppo.PPOConfig`, `racelab.agents.dqn.DQNConfig` and `racelab.agents.dreamer.DreamerConfig`
-    (but `variant`: the algorithm sets it), named after the field, with
-    the help text and bounds (or choices) of the field's metadata (a field several have, such as
-    ``gamma``, is one option, its help naming each default). An option left out keeps the dataclass
-    default; one the algorithm's agent lacks is refused by `train_run`."""
+    """One option per field of each registered algorithm's config dataclass (`racelab.agents.registry`:
+    SACConfig, TD3Config, PPOConfig, DQNConfig, DreamerConfig; but `variant`: the algorithm sets it), named
+    after the field, with the help text and bounds (or choices) of the field's metadata (a field several
+    have, such as ``gamma``, is one option, its help naming each default). An option left out keeps the
+    dataclass default; one the algorithm's agent lacks is refused by `train_run`."""
     import types
     import typing
     from dataclasses import fields
 
-    from racelab.agents.dqn import DQNConfig
-    from racelab.agents.dreamer import DreamerConfig
-    from racelab.agents.ppo import PPOConfig
-    from racelab.agents.sac import SACConfig
-    from racelab.agents.td3 import TD3Config
+    from racelab.agents.registry import ALGORITHMS, config_classes
 
-    group = parser.add_argument_group("agent options: the fields of SACConfig (racelab/agents/sac.py), TD3Config "
-                                      "(racelab/agents/td3.py), PPOConfig (racelab/agents/ppo.py), DQNConfig "
-                                      "(racelab/agents/dqn.py) and DreamerConfig (racelab/agents/dreamer.py); each defaults "
-                                      "to the dataclass' value")
-    classes = {SACConfig: "", TD3Config: "td3", PPOConfig: "ppo", DQNConfig: "dqn", DreamerConfig: "dreamer"}
+    users = config_classes()
+    # a config class one algorithm uses is labelled with its name in the help; SACConfig, which five share, is not
+    classes = {cls: names[0] if len(names) == 1 else "" for cls, names in users.items()}
+    where = ", ".join(f"{cls.__name__} ({ALGORITHMS[names[0]].module.replace('.', '/')}.py)" for cls, names in users.items())
+    group = parser.add_argument_group(f"agent options: the fields of {where}; each defaults to the dataclass' value")
     seen = {"variant"}
     for config_class, owner in classes.items():
         hints = typing.get_type_hints(config_class)
@@ -356,7 +352,8 @@ def config_from(args) -> dict:
 
 
 def cmd_train(args) -> int:
-    from racelab.experiments.training import resume_run, train_run
+    from racelab.experiments.resume import resume_run
+    from racelab.experiments.training import train_run
 
     every = {} if args.checkpoint_every is None else {"resume_every": args.checkpoint_every}
     if args.resume is not None:
@@ -458,27 +455,29 @@ def cmd_sim2real(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from racelab.experiments.sweep import sweep
+    from racelab.experiments import chapters
+    from racelab.experiments.runner import sweep
 
-    sweep(args.experiment, jobs=args.jobs, steps=args.steps, only=args.only, backend=args.backend,
-          dry_run=args.dry_run, replace=args.replace)
+    sweep(args.experiment, chapters.grid(args.experiment, args.steps), jobs=args.jobs, only=args.only,
+          backend=args.backend, dry_run=args.dry_run, replace=args.replace)
     return 0
 
 
 def cmd_report(args) -> int:
+    from racelab.experiments import chapters
     from racelab.experiments.records import RUNS_DIR, recorded_runs
 
     if args.reward_hack:
         if args.experiment != "chapter05":
             raise ValueError(f"--reward-hack measures paper 002's reward (chapter05), not {args.experiment}")
-        from racelab.experiments import chapter05
+        from racelab.experiments.chapters import chapter05
 
         print(f"wrote {chapter05.write_reward_hack()}")
         return 0
     if not recorded_runs(args.experiment):
         raise ValueError(f"no recorded run of {args.experiment} in {RUNS_DIR / args.experiment}; "
                          f"python -m racelab sweep {args.experiment} makes them")
-    chapter = importlib.import_module(f"racelab.experiments.{args.experiment}")  # each experiment's report module
+    chapter = chapters.chapter(args.experiment)
     print(chapter.report())
     if args.figures:
         for path in chapter.figures(args.figures).values():
@@ -596,7 +595,7 @@ def build_parser() -> Parser:
     p = sub.add_parser("train", help="train an agent of the SAC family (paper 000), TD3 or Dreamer (paper 001), PPO "
                        "(paper 002) or DQN (paper 003)",
                        late_options=add_config_options)
-    p.add_argument("algorithm", nargs="?", help="sac, sacfd, sacbc, sac_lambda, sac_d, td3, ppo, dqn or dreamer")
+    p.add_argument("algorithm", nargs="?", help=f"one of {', '.join(ALGORITHMS)} (racelab/agents/registry.py)")
     p.add_argument("--env", default="racelab/SparseRace-v0")
     p.add_argument("--track", help="track name or CSV path (default: silverstone1967); with --env "
                    "racelab/F1TenthGenerated-v0 only \"generated\", its default: a new track every episode (racelab/TileRace-v0 "

@@ -30,11 +30,6 @@ def test_pixel_training_cost_accounts_for_the_loops_time():
     assert result["ms_per_update_call"] >= parts["update"] and np.isfinite(result["ms_per_update_call"])
 
 
-def test_chapter04_config_reads_the_sweeps_options():
-    assert bench.chapter04_config("sac") == {"batch_size": 64, "buffer_size": 150_000, "update_every": 4}
-    assert bench.chapter04_config("ppo") == {}
-
-
 @pytest.mark.timeout(300)
 def test_bench_prints_the_pixel_cases_in_one_line_each(capsys, monkeypatch):
     from racelab import cli

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 import racelab.experiments.records as records_module
-import racelab.experiments.sweep as sweep_module
 from racelab import cli
-from racelab.experiments import chapter04
+from racelab.experiments.chapters import chapter04
 
 
 def write_run(root, name, algorithm, seed, returns, heldout=None, carracing=None, final=None, env_id="racelab/TileRace-v0",

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 
 import racelab.experiments.records as records_module
-import racelab.experiments.sweep as sweep_module
 from racelab.cli import main
 from racelab.envs.wrappers import TermTotals
-from racelab.experiments import chapter05
+from racelab.experiments.chapters import chapter05
 from racelab.experiments.curriculum import stage_converged
-from racelab.experiments.sweep import PAPER002_MODES, PAPER002_TRACKS
+from racelab.experiments.chapters.chapter05 import PAPER002_MODES, PAPER002_TRACKS
 
 
 def fake_run(root, name, curriculum, seed, laps, progress=0.5, switches=((5000, "budget"), (9000, "converged")),
@@ -204,7 +203,7 @@ def test_the_reward_hack_option_is_chapter05s(capsys):
 
 
 def test_hazards_against_paper_says_whether_the_seeds_intervals_are_apart():
-    from racelab.experiments import chapter05
+    from racelab.experiments.chapters import chapter05
 
     high, low = [{"progress": p} for p in (0.5, 0.6, 0.55)], [{"progress": p} for p in (0.1, 0.2, 0.15)]
     assert chapter05._change(high, low, "progress") == "+40 points ([50, 60] against [10, 20]: apart)"

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import racelab.experiments.records as records_module
-import racelab.experiments.sweep as sweep_module
-from racelab.experiments import chapter06
-from racelab.experiments.sweep import (HEADLINE_SEEDS, CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
-                                       PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, UNLIMITED_ENV,
-                                       chapter06 as grid, train_command)
+from racelab.experiments.chapters import chapter06
+from racelab.experiments.chapters.chapter06 import (CHAPTER06_ABLATIONS, CHAPTER06_ENV, CHAPTER06_VARIANTS, LIDAR_PREPROCESSING,
+                                                    PAPER001_TRACKS, SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, UNLIMITED_ENV,
+                                                    grid)
+from racelab.experiments.runner import HEADLINE_SEEDS, train_command
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 
@@ -20,7 +20,7 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
     main = [r for r in runs if not r.tag and r.track != "generated"]
     many, = [r for r in runs if r.track == "generated"]
     assert many.env_id == "racelab/F1TenthGenerated-v0" and many.cross_tracks == PAPER001_TRACKS
-    assert ("model.pt", "eval_heldout.json", None, '{"track_seeds": [0, 1000]}') in many.evaluations
+    assert ("model.pt", "eval_heldout.json", None, {"track_seeds": [0, 1000]}) in many.evaluations
     assert sorted((r.track, r.seed) for r in main) == sorted((t, s) for t in PAPER001_TRACKS for s in (0, 1))
     assert {r.tag for r in runs} == {"", "nolimit", SLOW_TAG, *CHAPTER06_VARIANTS, *CHAPTER06_ABLATIONS}
     slow = [r for r in runs if r.tag == SLOW_TAG]  # the same grid at the slower limit
@@ -42,7 +42,9 @@ def test_the_grid_trains_td3_on_each_paper_track_and_evaluates_it_on_all_four():
                                            "eval.json"]
     assert main[0].identity["env_kwargs"] == CHAPTER06_ENV and CHAPTER06_ENV["reward"] == "progress_crash"
     paper = next(r for r in runs if r.tag == "paper")
-    assert "--exploration-noise" in paper.options and paper.options[paper.options.index("--exploration-noise") + 1] == "0"
+    assert paper.config["exploration_noise"] == 0.0
+    command = train_command("chapter06", paper)
+    assert command[command.index("--exploration-noise") + 1] == "0.0"
 
 
 def test_td3_trains_then_evaluates_on_another_track_and_other_settings(tmp_path):

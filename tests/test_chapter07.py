@@ -8,13 +8,14 @@ import pytest
 import torch
 
 import racelab.experiments.records as records_module
-import racelab.experiments.sweep as sweep_module
 from racelab.agents.dreamer import Dreamer, DreamerConfig
 from racelab.cli import main
 from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
-from racelab.experiments import chapter06, chapter07, imagination, sim_to_real
-from racelab.experiments.sweep import (HEADLINE_SEEDS, CHAPTER07_TRACKS, DREAMER_ENV, PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_TAG,
-                                       chapter07 as chapter07_grid, train_command)
+from racelab.experiments import imagination, sim_to_real
+from racelab.experiments.chapters import chapter06, chapter07
+from racelab.experiments.chapters.chapter06 import PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_TAG
+from racelab.experiments.chapters.chapter07 import CHAPTER07_TRACKS, DREAMER_ENV, grid as chapter07_grid
+from racelab.experiments.runner import HEADLINE_SEEDS, train_command
 from racelab.experiments.training import evaluate_checkpoint, train_run
 
 TINY = dict(deter=8, stoch=4, units=8, batch_size=2, batch_length=8, horizon=4, learning_starts=40, update_every=20,
@@ -31,7 +32,7 @@ def test_the_grid_trains_dreamer_at_3mps_on_two_tracks_and_evaluates_everywhere_
     assert files[-1] == "eval.json" and {f"eval_on_{t}.json" for t in PAPER001_TRACKS} <= set(files)
     assert {f"eval_real_on_{t}.json" for t in PAPER001_TRACKS} <= set(files)
     real = next(e for e in dreamer[0].evaluations if e[1] == "eval_real_on_ciirc.json")
-    assert json.loads(real[3]) == REAL_CAR
+    assert real[3] == REAL_CAR
     randomized = [r for r in runs if r.tag.endswith("dr")]
     assert sorted(r.algorithm for r in randomized) == ["dreamer", "td3"]
     as_json = json.loads(json.dumps(DOMAIN_RANDOMIZED))  # the recorded form: ranges as lists

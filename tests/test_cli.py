@@ -90,7 +90,7 @@ WORK = {  # the function each command's work starts with
     "racelab.experiments.drive": "drive", "racelab.experiments.baseline": "baseline_table",
     "racelab.experiments.demos": "collect_mpc_demonstrations", "racelab.experiments.training": "train_run",
     "racelab.experiments.bench": "run", "racelab.experiments.quickstart": "quickstart",
-    "racelab.experiments.sweep": "sweep",
+    "racelab.experiments.runner": "sweep",
 }
 
 
@@ -148,7 +148,7 @@ def test_counts_out_of_range_are_refused_before_any_work(capsys, work, tmp_path,
 
 
 def test_report_of_an_unknown_experiment_names_the_known_ones(capsys, work):
-    assert "unknown experiment 'bogus'; known: chapter08" in refused(capsys, work, "report", "bogus")
+    assert "unknown experiment 'bogus'; known: chapter04, chapter05, chapter06, chapter07, chapter08" in refused(capsys, work, "report", "bogus")
     assert "unknown experiment" in refused(capsys, work, "sweep", "bogus")
 
 

@@ -14,7 +14,8 @@ from racelab.agents.ppo import PPO
 from racelab.cli import main
 from racelab.experiments.curriculum import (CURRICULA, NEW_YORK, PAPER, TRACK, WIDE, Stage, curriculum_stages,
                                             stage_budget, train_curriculum_run)
-from racelab.experiments.training import evaluate_checkpoint, resume_run
+from racelab.experiments.resume import resume_run
+from racelab.experiments.training import evaluate_checkpoint
 
 # A small network and short episodes (2 s, 33 steps at most), so a run of a few hundred steps is quick.
 TINY = dict(rollout_steps=32, minibatch_size=32, epochs=1, cnn_channels=(4, 8, 8), vector_hidden=(16, 16),

@@ -26,14 +26,12 @@ import sys
 from pathlib import Path
 
 import racelab.experiments.records as records
-import racelab.experiments.sweep as s
+import racelab.experiments.runner as s
 
 records.RUNS_DIR = Path(sys.argv[1])
 s.TRAIN_OPTIONS = ("--learning-starts", "700", "--checkpoint-every", "100")
-s.EVAL_EPISODES = 1
-s.EXPERIMENTS["faults"] = lambda steps=800: [s.Run("sac", "reinvent2019_wide", seed, steps,
-                                                   options=("--hidden", "8", "8", "--batch", "8")) for seed in {SEEDS}]
-s.sweep("faults", jobs=2)
+s.sweep("faults", [s.Run("sac", "reinvent2019_wide", seed, 800, config={{"hidden": (8, 8), "batch_size": 8}}, eval_episodes=1)
+                   for seed in {SEEDS}], jobs=2)
 """
 KILLS = 20
 

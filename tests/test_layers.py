@@ -5,6 +5,10 @@
                  experiments (all of the above)  <-  course  <-  cli
 
 The simulator stays free of Gymnasium and torch, and nothing below the agents knows they exist.
+Inside experiments, bottom to top (function-level imports included, and no cycle at all):
+
+    records (what a run directory holds)  <-  runner (processes, kills, resume)  <-  training
+        <-  curriculum  <-  resume, reporting  <-  chapters (each chapter's grid, report, figures)
 """
 import ast
 import subprocess
@@ -85,3 +89,63 @@ def test_making_an_env_loads_neither_torch_nor_the_agents():
             "print(bad); sys.exit(bool(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+EXPERIMENTS = PACKAGE / "experiments"
+# The ranked modules of experiments/, bottom to top; a module imports only from its rank and those below.
+EXPERIMENT_RANKS = {"racelab.experiments.records": 0, "racelab.experiments.runner": 1,
+                    "racelab.experiments.training": 2, "racelab.experiments.curriculum": 3,
+                    "racelab.experiments.resume": 4, "racelab.experiments.reporting": 4,
+                    "racelab.experiments.chapters": 5}
+# The tools above the chapters: the benchmarks time chapter 04's own settings.
+ABOVE_CHAPTERS = {"racelab.experiments.bench"}
+
+
+def experiment_imports(path: Path) -> set[str]:
+    """The experiments modules ``path`` imports anywhere (in functions too), as module names."""
+    found = set()
+    for name in imports(path):
+        if name.startswith("racelab.experiments."):
+            found.add(name)
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):  # `from racelab.experiments[.chapters] import x`
+        if isinstance(node, ast.ImportFrom) and node.module in ("racelab.experiments", "racelab.experiments.chapters"):
+            found.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return {name for name in found if (PACKAGE.parent / name.replace(".", "/")).with_suffix(".py").exists()
+            or (PACKAGE.parent / name.replace(".", "/")).is_dir()}
+
+
+def rank_of(module: str) -> int | None:
+    return next((rank for prefix, rank in EXPERIMENT_RANKS.items()
+                 if module == prefix or module.startswith(prefix + ".")), None)
+
+
+EXPERIMENT_MODULES = sorted(EXPERIMENTS.rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", EXPERIMENT_MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_experiments_import_down_their_ranks_and_only_the_chapters_import_a_chapter(path):
+    module, where = module_name(path), path.relative_to(PACKAGE)
+    for name in experiment_imports(path) - {module}:
+        if rank_of(module) is not None and rank_of(name) is not None:
+            assert rank_of(name) <= rank_of(module), f"{where} imports {name}, a layer above it"
+        if rank_of(name) == EXPERIMENT_RANKS["racelab.experiments.chapters"]:
+            assert rank_of(module) == rank_of(name) or module in ABOVE_CHAPTERS, f"{where} imports the chapter {name}"
+
+
+def test_the_experiments_modules_import_each_other_without_a_cycle():
+    graph = {module_name(p): experiment_imports(p) - {module_name(p)} for p in EXPERIMENT_MODULES}
+    done, path = set(), []
+
+    def visit(module):
+        if module in path:
+            raise AssertionError(f"an import cycle: {' -> '.join(path[path.index(module):] + [module])}")
+        if module in done:
+            return
+        path.append(module)
+        for name in graph.get(module, ()):
+            visit(name)
+        path.pop()
+        done.add(module)
+
+    for module in graph:
+        visit(module)

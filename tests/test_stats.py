@@ -63,6 +63,6 @@ def test_the_probability_of_improvement_is_rliables():
 
 
 def test_a_headline_grid_has_the_seeds_a_headline_claim_needs():
-    from racelab.experiments.sweep import HEADLINE_SEEDS
+    from racelab.experiments.runner import HEADLINE_SEEDS
 
     assert len(HEADLINE_SEEDS) == stats.MIN_SEEDS_HEADLINE

@@ -3,9 +3,11 @@ import json
 import pytest
 
 import racelab.experiments.records as records_module
-import racelab.experiments.sweep as sweep_module
-from racelab.experiments.chapter08 import figures, report
-from racelab.experiments.sweep import Run, chapter08, pending, sweep
+import racelab.experiments.runner as runner_module
+from racelab.experiments import chapters
+from racelab.experiments.chapters.chapter08 import CHAPTER08_ABLATIONS, NETWORK, figures, report
+from racelab.experiments.chapters.chapter08 import grid as chapter08
+from racelab.experiments.runner import Run, config_options, pending, sweep
 
 
 def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
@@ -19,15 +21,17 @@ def test_chapter08_grid_has_every_algorithm_track_and_seed_and_a_lambda_sweep():
     for algorithm in ("sac_lambda", "sacfd"):  # the must-show's pair: a headline's five seeds
         assert {f"{algorithm}_{t}_s{s}" for t in ("silverstone1967", "monza") for s in range(5)} <= names
     ablations = [r for r in runs if r.tag]
-    assert {r.tag for r in ablations} == set(sweep_module.CHAPTER08_ABLATIONS)
-    assert all(r.algorithm == "sac_lambda" and r.track == "silverstone1967" and r.options[:5] == sweep_module.NETWORK
-               for r in ablations) and len(ablations) == 3 * len(sweep_module.CHAPTER08_ABLATIONS)
+    assert {r.tag for r in ablations} == set(CHAPTER08_ABLATIONS)
+    assert all(r.algorithm == "sac_lambda" and r.track == "silverstone1967"
+               and r.config == {**NETWORK, **CHAPTER08_ABLATIONS[r.tag]} for r in ablations)
+    assert len(ablations) == 3 * len(CHAPTER08_ABLATIONS)
 
 
 def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_each_ablation_and_evaluates_the_3x3_table():
-    from racelab.experiments.sweep import (ABLATION_SEEDS, CHAPTER05_OPTIONS, CHAPTER05_VARIANTS, HEADLINE_SEEDS,
-                                           chapter05, evaluate_command, train_command)
-    from racelab.experiments.training import differences, run_config
+    from racelab.experiments.chapters.chapter05 import CHAPTER05_CONFIG, CHAPTER05_VARIANTS, grid as chapter05
+    from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, evaluate_command, train_command
+    from racelab.experiments.records import differences
+    from racelab.experiments.training import run_config
 
     runs = chapter05()
     names = [r.name for r in runs]
@@ -37,19 +41,19 @@ def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_each_ablation_a
     assert sorted(names) == sorted(f"ppo_{t}_s{s}" for t in ("paper", "hazards", "none", *CHAPTER05_VARIANTS)
                                    for s in HEADLINE_SEEDS)
     assert {r.steps for r in runs} == {20000}
-    assert {(r.env_id, r.options) for r in runs if r.tag == "paper_v0"} == {("racelab/DeepRacer-v0", CHAPTER05_OPTIONS)}
-    assert {(r.env_id, r.options) for r in runs if r.tag == "paper_unscaled"} == {("racelab/DeepRacer-v1", ())}
-    assert {(r.env_id, r.options) for r in runs if r.tag in ("paper", "hazards", "none")} == {
-        ("racelab/DeepRacer-v1", CHAPTER05_OPTIONS)}
+    assert all((r.env_id, r.config) == ("racelab/DeepRacer-v0", CHAPTER05_CONFIG) for r in runs if r.tag == "paper_v0")
+    assert all((r.env_id, r.config) == ("racelab/DeepRacer-v1", {}) for r in runs if r.tag == "paper_unscaled")
+    assert all((r.env_id, r.config) == ("racelab/DeepRacer-v1", CHAPTER05_CONFIG)
+               for r in runs if r.tag in ("paper", "hazards", "none"))
     command = train_command("chapter05", runs[0])
     assert command[command.index("--curriculum") + 1] == "paper" and "--track" not in command
     assert command[command.index("--steps") + 1] == "20000"
     grid = [e for e in runs[0].evaluations if e[0] == "model.pt" and e[1] != "eval.json"]
-    assert {(track, json.loads(kwargs)["mode"]) for _, _, track, kwargs in grid} == {
+    assert {(track, kwargs["mode"]) for _, _, track, kwargs in grid} == {
         (t, m) for t in ("reinvent2019_wide", "reinvent2019_track", "new_york")
         for m in ("time_trial", "obstacles", "head_to_bot")}
     assert "eval_obstacles_on_new_york.json" in {e[1] for e in grid}
-    assert all(json.loads(kwargs)["spawn"] == "random" for _, _, _, kwargs in grid)  # a new start every episode
+    assert all(kwargs["spawn"] == "random" for _, _, _, kwargs in grid)  # a new start every episode
     assert evaluate_command("m.pt", 5, "new_york", grid[0][3])[-3:] == [
         "--env-kwargs", '{"mode": "time_trial", "spawn": "random"}', "--json"]
     # what a curriculum run records is what the sweep asks for, so a recorded run is skipped
@@ -62,7 +66,8 @@ def test_chapter05_grid_trains_each_curriculum_on_five_seeds_and_each_ablation_a
 
 def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(capsys):
     from racelab import cli
-    from racelab.experiments.sweep import CHAPTER04_STEPS, chapter04, train_command
+    from racelab.experiments.chapters.chapter04 import CHAPTER04_STEPS, grid as chapter04
+    from racelab.experiments.runner import train_command
 
     runs = chapter04()
     names = {r.name for r in runs}
@@ -75,7 +80,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     v1 = [r for r in runs if r.tag == "v1"]
     action = [r for r in runs if r.tag == "v1fullgas"]
     assert [r.name for r in action] == ["dqn_v1fullgas_generated_s0", "dqn_v1fullgas_generated_s1"]
-    assert all(json.loads(r.env_kwargs) == {**json.loads(v1[0].env_kwargs), "action_table": "full_gas"}
+    assert all(r.env_kwargs == {**v1[0].env_kwargs, "action_table": "full_gas"}
                and (r.steps, r.env_id, r.distinct_tracks) == (v1[0].steps, v1[0].env_id, True) for r in action)
     assert [r.name for r in v1 if r.steps != 533_333 or r.algorithm == "dqn"] == [
         f"{a}_v1_generated_s{s}" for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
@@ -85,7 +90,7 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
     assert [r.name for r in v1 if r.steps == 533_333 and r.algorithm == "ppo"] == [
         f"ppo_v1_generated_s{s}_533333steps" for s in (0, 1)]
     v0_twin = {r.algorithm: r for r in runs if r.tag == "" and r.seed == 0}
-    assert all((r.env_kwargs, r.options) == (v0_twin[r.algorithm].env_kwargs, v0_twin[r.algorithm].options) for r in v1)
+    assert all((r.env_kwargs, r.config) == (v0_twin[r.algorithm].env_kwargs, v0_twin[r.algorithm].config) for r in v1)
     assert all(not r.distinct_tracks for r in runs if not r.tag.startswith("v1"))  # v0's evaluations replay as recorded
     assert {r.name for r in chapter04(1000)} == {f"{n}_1000steps" for n in names if "_v1" not in n and "steps" not in n} - {
         f"dqn_carracingv3_generated_s{s}_1000steps" for s in (0, 1)} | {
@@ -100,16 +105,16 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
                                                               "discrete_actions": True}
     assert "discrete_actions" not in json.loads(sac[sac.index("--env-kwargs") + 1])
     held_out = dict(by_name["ppo_generated_s1"].other_settings)["heldout"]
-    assert json.loads(held_out) == {"track_seeds": [0, 1000]}
-    assert json.loads(by_name["dqn_stack1_generated_s0"].env_kwargs)["frame_stack"] == 1
-    assert json.loads(by_name["dqn_noearlystop_generated_s1"].env_kwargs)["max_negative_steps"] == 0
+    assert held_out == {"track_seeds": [0, 1000]}
+    assert by_name["dqn_stack1_generated_s0"].env_kwargs["frame_stack"] == 1
+    assert by_name["dqn_noearlystop_generated_s1"].env_kwargs["max_negative_steps"] == 0
     early_stop = {e[1]: e[3] for e in by_name["dqn_noearlystop_generated_s1"].evaluations}["eval_heldoutearlystop.json"]
-    assert json.loads(early_stop) == {"track_seeds": [0, 1000], "max_negative_steps": 50}  # scored as the others are
+    assert early_stop == {"track_seeds": [0, 1000], "max_negative_steps": 50}  # scored as the others are
     assert "eval_heldoutearlystop.json" not in {e[1] for e in by_name["dqn_generated_s1"].evaluations}
     assert "--target-update-every" in train_command("chapter04", by_name["dqn_notarget_generated_s0"])
     carracing = by_name["dqn_carracingv3_generated_s0"]
     assert carracing.env_id == "racelab/CarRacingFrames-v0" and carracing.eval_episodes == 50
-    assert ("model.pt", "eval_fullepisodes.json", None, '{"max_negative_steps": 0}') in carracing.evaluations
+    assert ("model.pt", "eval_fullepisodes.json", None, {"max_negative_steps": 0}) in carracing.evaluations
     order = [r.name for r in runs]  # seed 0 of all, Table III's seeds 1 and 2, then the other seed-1 runs
     assert order.index("sac_generated_s2") < order.index("dqn_stack1_generated_s1") and order[:3] == [
         "dqn_generated_s0", "ppo_generated_s0", "sac_generated_s0"]
@@ -121,17 +126,17 @@ def test_chapter04_grid_is_table_iii_the_ablations_and_carracing_at_one_budget(c
 @pytest.mark.timeout(300)
 def test_sweep_records_runs_skips_recorded_ones_and_reports(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
-    monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
-    assert sweep("tiny", jobs=1) == ["sacfd_silverstone1967_s0"]
+    tiny = [Run("sacfd", "silverstone1967", 0, 150)]
+    assert sweep("tiny", tiny, jobs=1) == ["sacfd_silverstone1967_s0"]
     progress = capsys.readouterr().err
     assert "tiny: 100%" in progress and "1/1" in progress  # the progress bar
     run_dir = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
     assert (run_dir / "model.pt").exists() and (run_dir / "model.json").exists() and (run_dir / "eval.json").exists()
     assert not (run_dir / "eval_best.json").exists()  # 150 steps never lap: no best.pt to evaluate
     (run_dir / "best.pt").write_bytes((run_dir / "model.pt").read_bytes())  # as if one training episode lapped
-    assert sweep("tiny", jobs=1) == []  # recorded: not trained again, but its best.pt is evaluated
+    assert sweep("tiny", tiny, jobs=1) == []  # recorded: not trained again, but its best.pt is evaluated
     assert json.loads((run_dir / "eval_best.json").read_text())["checkpoint"].endswith("best.pt")
-    assert pending("tiny", sweep_module.EXPERIMENTS["tiny"]()) == []
+    assert pending("tiny", tiny) == []
     table = report("tiny")
     figures(tmp_path / "figures", "tiny")
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
@@ -173,10 +178,10 @@ def test_report_takes_the_best_model_of_the_best_seed(tmp_path, monkeypatch):
 
 
 def test_unknown_experiment_and_backend_are_clear_errors():
-    with pytest.raises(ValueError, match="known: chapter08"):
-        sweep("chapter09")
+    with pytest.raises(ValueError, match="known: chapter04, chapter05, chapter06, chapter07, chapter08"):
+        chapters.grid("chapter09")
     with pytest.raises(ValueError, match="local or 'ray'|'local' or 'ray'"):
-        sweep("chapter08", backend="slurm", only="no run has this name")
+        sweep("chapter08", chapter08(), backend="slurm", only="no run has this name")
 
 
 def test_another_budget_is_another_run():
@@ -204,13 +209,12 @@ def record_run(root, name, seed, steps, best_laps=(20.0,), final_laps=(None,)):
 
 def test_report_states_each_rows_budget_and_marks_missing_seeds(tmp_path, monkeypatch):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
-    monkeypatch.setitem(sweep_module.EXPERIMENTS, "grid", lambda steps=1000: [
-        Run("sacfd", "silverstone1967", s, steps, default_steps=1000) for s in (0, 1, 2)])
+    grid = [Run("sacfd", "silverstone1967", s, 1000, default_steps=1000) for s in (0, 1, 2)]
     record_run(tmp_path / "grid", "sacfd_silverstone1967_s0", 0, 1000)
     record_run(tmp_path / "grid", "sacfd_silverstone1967_s1", 1, 1000)
     record_run(tmp_path / "grid", "sacfd_silverstone1967_s0_300steps", 0, 300, best_laps=(None,))
     (tmp_path / "grid" / "sacfd_silverstone1967_s2" / "in_progress").mkdir(parents=True)
-    table = report("grid")
+    table = report("grid", grid)
     rows = [line for line in table.splitlines() if line.startswith("| silverstone1967 | sacfd |")]
     assert len(rows) == 2  # one row per budget, never mixed
     assert rows[0].startswith("| silverstone1967 | sacfd | 1000 | 2 of 3 (missing: s2 in progress) |")
@@ -221,11 +225,11 @@ def test_report_states_each_rows_budget_and_marks_missing_seeds(tmp_path, monkey
 
 def test_a_recorded_directory_of_another_configuration_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
-    monkeypatch.setitem(sweep_module.EXPERIMENTS, "one", lambda steps=500: [Run("sacfd", "silverstone1967", 0, steps)])
+    one = [Run("sacfd", "silverstone1967", 0, 500)]
     record_run(tmp_path / "one", "sacfd_silverstone1967_s0", 0, 1000)
     with pytest.raises(ValueError, match=r"record another configuration: .*\(steps 1000 != 500\); pass --replace"):
-        sweep("one", dry_run=True)
-    assert sweep("one", dry_run=True, replace=True) == ["sacfd_silverstone1967_s0"]
+        sweep("one", one, dry_run=True)
+    assert sweep("one", one, dry_run=True, replace=True) == ["sacfd_silverstone1967_s0"]
 
 
 def test_a_failed_run_is_one_clear_error_and_deletes_nothing(tmp_path, monkeypatch):
@@ -233,15 +237,14 @@ def test_a_failed_run_is_one_clear_error_and_deletes_nothing(tmp_path, monkeypat
     import sys
 
     monkeypatch.setattr(records_module, "RUNS_DIR", tmp_path)
-    monkeypatch.setitem(sweep_module.EXPERIMENTS, "tiny", lambda steps=150: [Run("sacfd", "silverstone1967", 0, steps)])
-    monkeypatch.setattr(sweep_module, "train_command", lambda experiment, run, replace=False, root=None: [
+    monkeypatch.setattr(runner_module, "train_command", lambda experiment, run, replace=False, root=None: [
         sys.executable, "-c", "import sys; print('error: no such demonstration file'); sys.exit(2)"])
     out = tmp_path / "tiny" / "sacfd_silverstone1967_s0"
     out.mkdir(parents=True)
     (out / "eval_best.json").write_text('{"episodes": []}')
     with pytest.raises(ValueError, match=r"run sacfd_silverstone1967_s0 failed \(train exited with 2\): error: no such "
                                          r"demonstration file \(see .*train.log\)"):
-        sweep("tiny", jobs=1)
+        sweep("tiny", [Run("sacfd", "silverstone1967", 0, 150)], jobs=1)
     assert (out / "eval_best.json").read_text() == '{"episodes": []}'
 
 
@@ -255,11 +258,10 @@ def test_the_sweeps_children_die_with_it_even_on_sigkill(tmp_path):
 
     pid_file = tmp_path / "child.pid"
     code = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
-    driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.sweep as s", "import racelab.experiments.records as records",
-                        f"records.RUNS_DIR = Path({str(tmp_path)!r})",
-                        "s.EXPERIMENTS['slow'] = lambda steps=1: [s.Run('sac', 'monza', 0, steps)]",
+    driver = "\n".join(["import sys", "from pathlib import Path", "import racelab.experiments.runner as s",
+                        "import racelab.experiments.records as records", f"records.RUNS_DIR = Path({str(tmp_path)!r})",
                         f"s.train_command = lambda e, r, replace=False, root=None: [sys.executable, '-c', {code!r}]",
-                        "s.sweep('slow', jobs=1)"])
+                        "s.sweep('slow', [s.Run('sac', 'monza', 0, 1)], jobs=1)"])
     sweep_process = subprocess.Popen([sys.executable, "-c", driver])
     deadline = time.time() + 120
     while not (pid_file.exists() and pid_file.read_text()) and time.time() < deadline:
@@ -277,3 +279,23 @@ def test_the_sweeps_children_die_with_it_even_on_sigkill(tmp_path):
         time.sleep(0.05)
     status = open(f"/proc/{child}/stat").read().split()[2] if os.path.exists(f"/proc/{child}") else "gone"
     assert status in ("gone", "Z"), f"the child outlived the sweep (state {status})"
+
+
+@pytest.mark.parametrize("name", chapters.NAMES)
+def test_each_chapters_grid_renders_its_typed_values_into_options_the_cli_reads_back(name):
+    """A grid holds typed values (agent config fields, env arguments as dicts); rendered into a
+    `racelab train` command line, the CLI parses the very same values back."""
+    from racelab import cli
+
+    parser = cli.build_parser()
+    for run in chapters.grid(name):
+        command = runner_module.train_command(name, run)
+        args = parser.parse_args(command[3:])  # after `python -m racelab`
+        config = cli.config_from(args)
+        assert config == {**run.config, **({} if run.lam is None else {"lam": run.lam})}, run.name
+        assert (args.env_kwargs or {}) == json.loads(json.dumps(run.env_kwargs)), run.name
+
+
+def test_config_options_renders_tuples_bools_and_numbers():
+    assert config_options({"hidden": (64, 64), "disc_normalize": True, "pu_nonnegative": False, "gamma": 0.999}) == [
+        "--hidden", "64", "64", "--disc-normalize", "--no-pu-nonnegative", "--gamma", "0.999"]

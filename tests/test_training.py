@@ -87,7 +87,7 @@ def test_the_fastest_training_lap_is_kept_as_best_pt(tmp_path, monkeypatch):
             saved.append((path.name, metadata, evaluation_only))
             path.write_bytes(b"checkpoint")
 
-    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
+    def fake_train(env, config, total_steps, seed, log_csv, progress, callback, demonstrations=None, **resume):
         rows = [{"env_step": 100, "length": 100, "lap_completed": 0, "lap_time_s": "", "wall_s": 1.0},
                 {"env_step": 200, "length": 100, "lap_completed": 1, "lap_time_s": 30.0, "wall_s": 2.0},
                 {"env_step": 300, "length": 100, "lap_completed": 1, "lap_time_s": 35.0, "wall_s": 3.0},
@@ -196,7 +196,7 @@ def fake_training(monkeypatch, laps, crash=False):
         def save(self, path, metadata=None, evaluation_only=False):
             path.write_bytes(b"checkpoint")
 
-    def fake_train(env, config, total_steps, seed, demonstrations, log_csv, progress, callback, **resume):
+    def fake_train(env, config, total_steps, seed, log_csv, progress, callback, demonstrations=None, **resume):
         rows = [{"env_step": 100 * (i + 1), "length": 100, "lap_completed": int(t is not None), "lap_time_s": t if t else "",
                  "wall_s": 1.0} for i, t in enumerate(laps)]
         log_csv.write_text("env_step\n")
@@ -306,7 +306,8 @@ def subprocess_result(stdout: str):
 ])
 def test_resuming_refuses_a_tampered_run_record_naming_the_file(tmp_path, capsys, change, message):
     from racelab import cli
-    from racelab.experiments.training import IN_PROGRESS, RUN_FILE, run_config
+    from racelab.experiments.records import IN_PROGRESS, RUN_FILE
+    from racelab.experiments.training import run_config
 
     record = {**run_config("td3", "racelab/F1Tenth-v0", "columbia", 1000, 0, hidden=[64, 64]), **change}
     (tmp_path / IN_PROGRESS).mkdir()
@@ -321,7 +322,8 @@ def test_a_commit_cut_short_after_model_json_moved_finishes_on_resume_or_rerun(t
     import shutil
 
     from racelab import cli
-    from racelab.experiments.training import IN_PROGRESS, RUN_FILE, run_config
+    from racelab.experiments.records import IN_PROGRESS, RUN_FILE
+    from racelab.experiments.training import run_config
 
     kwargs = dict(steps=300, seed=1, progress=False, hidden=(32, 32), batch_size=32, learning_starts=100)
     record = train_run("sac", "racelab/SparseRace-v0", "silverstone1967", out=tmp_path / "a", **kwargs)

@@ -312,6 +312,13 @@ def polyak_update(net: nn.Module, target: nn.Module, polyak: float) -> None:
             p_target.lerp_(p, 1 - polyak)
 
 
+def exploration_action(action: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """a = clip(π_φ(s) + ε, −1, 1), ε ~ N(0, σ²) per action dimension (σ = 0: no exploration)."""
+    if sigma == 0:
+        return action
+    return np.clip(action + rng.normal(0.0, sigma, action.shape), -1.0, 1.0).astype(np.float32)
+
+
 def flat_dim(space: gym.Space) -> int:
     """Length of a Box space's flattened vector."""
     return int(math.prod(space.shape))

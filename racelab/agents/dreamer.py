@@ -64,10 +64,10 @@ import torch
 from torch import nn
 
 from racelab.agents import off_policy
-from racelab.agents.common import adam, check_replay_bytes, frozen, load_replay_state, polyak_update, replay_state
+from racelab.agents.common import (adam, check_replay_bytes, exploration_action, frozen, load_replay_state, polyak_update,
+                                   replay_state)
 from racelab.agents.off_policy import OffPolicyAgent
 from racelab.agents.rssm import WorldModel, mlp_head
-from racelab.agents.td3 import exploration_action
 
 LOSS_COLUMNS = ("env_step", "episode", "updates", "loss_model", "loss_obs", "loss_reward", "loss_cont", "kl",
                 "loss_actor", "loss_critic", "entropy", "imagined_return", "return_scale")

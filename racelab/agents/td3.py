@@ -30,7 +30,7 @@ Where each equation lives:
 - the critic loss Σ_i E[(Q_θi(s, a) − y)²] ... `TD3.critic_loss`
 - eq. 1 / Algorithm 1, actor loss −Q_θ1 ...... `TD3.actor_loss` (critics frozen; + the penalty)
 - delayed update and θ' ← τθ + (1 − τ)θ' ..... `TD3.update`, `racelab.agents.common.polyak_update`
-- exploration a = π(s) + ε ................... `exploration_action`, `TD3.explore`
+- exploration a = π(s) + ε ................... `racelab.agents.common.exploration_action`, `TD3.explore`
 - Algorithm 1's outer loop ................... `train` (`racelab.agents.off_policy.train`)
 
 Spaces: any Gymnasium env with a Box observation (flattened) and a bounded Box action. The actor
@@ -50,7 +50,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from racelab.agents import off_policy
-from racelab.agents.common import QNet, ReplayBuffer, adam, frozen, mlp, polyak_update
+from racelab.agents.common import QNet, ReplayBuffer, adam, exploration_action, frozen, mlp, polyak_update
 from racelab.agents.off_policy import OffPolicyAgent
 
 LOSS_COLUMNS = ("env_step", "episode", "updates", "loss_q", "loss_pi", "q_mean")
@@ -109,13 +109,6 @@ def clipped_double_q_target(reward: torch.Tensor, terminated: torch.Tensor, q1_n
 def smoothed_target_action(target_action: torch.Tensor, noise: torch.Tensor, noise_clip: float) -> torch.Tensor:
     """Eq. 14-15: ã = clip(π_φ'(s') + clip(ε, −c, c), −1, 1) for ε = ``noise`` (drawn from N(0, σ̃²))."""
     return (target_action + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
-
-
-def exploration_action(action: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """a = clip(π_φ(s) + ε, −1, 1), ε ~ N(0, σ²) per action dimension (σ = 0: no exploration)."""
-    if sigma == 0:
-        return action
-    return np.clip(action + rng.normal(0.0, sigma, action.shape), -1.0, 1.0).astype(np.float32)
 
 
 class Actor(nn.Module):

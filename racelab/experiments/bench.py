@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
+from racelab.experiments.chapters.chapter04 import CHAPTER04_CONFIG, CHAPTER04_ENVS
 
 CASES = {
     "f1tenth_lidar1080": ("racelab/F1Tenth-v0", {}),
@@ -186,7 +187,7 @@ def dreamer_update_cost(rays: int, imagine_starts: int, updates: int, seed: int 
 
 
 # chapter 04's agents from pixels on TileRace-v1 (paper 003's set-up: 3 frames of 96x96, frame skip 3), with the
-# chapter's settings (`sweep.CHAPTER04_OPTIONS`, `sweep.CHAPTER04_ENVS`)
+# chapter's settings (`chapter04.CHAPTER04_CONFIG`, `chapter04.CHAPTER04_ENVS`)
 PIXEL_CASES = {"pixels_dqn": "dqn", "pixels_sac": "sac", "pixels_ppo": "ppo"}
 PIXEL_ENV_ID = "racelab/TileRace-v1"
 # Ways to run paper 003's CNN on this CPU (`cnn_cost`): the default, NHWC tensors, bfloat16 autocast,
@@ -292,14 +293,6 @@ AGENT_PARTS = {"dqn": {"explore": "act", "update": "update", "sample_batches": "
                "ppo": {"step": "act", "value": "act", "update": "update"}}
 
 
-def chapter04_config(algorithm: str) -> dict:
-    """The chapter's hyper-parameters of ``algorithm`` (`sweep.CHAPTER04_OPTIONS`: ``--name value`` pairs)."""
-    from racelab.experiments.sweep import CHAPTER04_OPTIONS
-
-    options = CHAPTER04_OPTIONS[algorithm]
-    return {name[2:].replace("-", "_"): int(value) for name, value in zip(options[::2], options[1::2])}
-
-
 def pixel_training_cost(algorithm: str, decisions: int, seed: int = 0) -> dict:
     """Where a chapter 04 training run's time goes on TileRace-v1: the agent's own training loop
     (`training.train_agent`, chapter 04's settings, one torch thread) runs past its warm-up (the
@@ -311,10 +304,9 @@ def pixel_training_cost(algorithm: str, decisions: int, seed: int = 0) -> dict:
     over env + act + update, less 1 (replay sampling counts as the loop's)."""
     import torch
 
-    from racelab.experiments.sweep import CHAPTER04_ENVS
     from racelab.experiments.training import agent_config, train_agent
 
-    config = agent_config(algorithm, {**chapter04_config(algorithm),
+    config = agent_config(algorithm, {**CHAPTER04_CONFIG[algorithm],
                                       **({"buffer_size": decisions + 5000} if algorithm != "ppo" else {})})
     clock = CallClock()
 
@@ -347,7 +339,7 @@ def pixel_training_cost(algorithm: str, decisions: int, seed: int = 0) -> dict:
                                 "loop": round(1e3 * wall / measured - network_and_env - per_decision["replay"], 3)},
             "ms_per_update_call": round(1e3 * clock.seconds["update"] / clock.calls["update"], 2),
             "loop_overhead": round(1e3 * wall / measured / network_and_env - 1, 3),
-            "decisions": measured, "warm_up_decisions": callback.from_step, "config": chapter04_config(algorithm),
+            "decisions": measured, "warm_up_decisions": callback.from_step, "config": CHAPTER04_CONFIG[algorithm],
             "torch_threads": 1, "load_average_1min": [load, load_average()]}
 
 

@@ -75,7 +75,8 @@ from racelab.atomic import remove_temporaries, write_json, write_text
 from racelab.events import EVENTS_DIR, Events
 from racelab.experiments.provenance import git_commit, provenance
 from racelab.experiments.records import read_csv
-from racelab.experiments.training import (IN_PROGRESS, RESUME_EVERY, RESUME_FILE, RUN_FILE, agent_config,
+from racelab.experiments.records import IN_PROGRESS, RUN_FILE
+from racelab.experiments.training import (RESUME_EVERY, RESUME_FILE, agent_config,
                                           check_recorded_env_kwargs, check_run_directory, commit, in_progress_config,
                                           run_config)
 

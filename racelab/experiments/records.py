@@ -2,17 +2,35 @@
 (provenance and budget), ``log.csv`` (one row per training episode), ``eval.json`` (the final model's
 evaluation, written last: a run is recorded once it exists), ``eval_best.json`` (the best model's) and,
 while it trains, ``in_progress/``. Every chapter's report reads runs through this module; the runner
-(`racelab.experiments.sweep`) writes them."""
+(`racelab.experiments.runner`) writes them."""
 from __future__ import annotations
 
 import csv
 import json
 from pathlib import Path
 
-from racelab.experiments.training import IN_PROGRESS, RUN_FILE, recorded_config
 from racelab.paths import DATA_DIR
 
 RUNS_DIR = DATA_DIR / "runs"
+IN_PROGRESS, RUN_FILE = "in_progress", "run.json"  # a run in training, and the record of what it trains
+
+
+def recorded_config(directory: Path) -> dict | None:
+    """The configuration of the run recorded in ``directory`` (model.json): its ``run`` entry, or for a
+    run recorded before that entry existed, its algorithm, env, track, steps and seed."""
+    path = Path(directory) / "model.json"
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    if "run" in record:
+        return record["run"]
+    return {"algorithm": record["algorithm"], "env_id": record["env_id"], "track": record["env_kwargs"]["track"],
+            "steps": record["steps"], "seed": record["seed"]}
+
+
+def differences(recorded: dict, wanted: dict) -> list[str]:
+    """The fields (of those ``recorded`` has) where the two configurations differ, e.g. 'steps 100000 != 3000'."""
+    return [f"{key} {value!r} != {wanted.get(key)!r}" for key, value in recorded.items() if wanted.get(key) != value]
 
 
 def read_json(path: Path) -> dict | None:
@@ -48,7 +66,7 @@ def eval_laps(evaluation: dict | None) -> list[float]:
 
 
 def unrecorded_runs(experiment: str, recorded: list[dict], grid: list) -> list[dict]:
-    """The runs of ``grid`` (the experiment's `racelab.experiments.sweep.Run` list) and any other run
+    """The runs of ``grid`` (the experiment's `racelab.experiments.runner.Run` list) and any other run
     directory with no eval.json; each as {name, track, algorithm, steps, seed, lam, state}, state saying
     how far it got."""
     done = {r["name"] for r in recorded}

@@ -1,4 +1,4 @@
-"""What the chapters' reports share (`racelab.experiments.chapter04` to `chapter08`): a sweep's runs with
+"""What the chapters' reports share (`racelab.experiments.chapters.chapter04` to `chapter08`): a sweep's runs with
 their evaluations on every track (`read_runs`, over `racelab.experiments.records`), the table cells (completion, progress, lap time over seeds), Follow the Gap's rows of a
 baseline table, percentages and lap times as text, learning curves, heat maps and saving figures."""
 from __future__ import annotations

@@ -30,12 +30,14 @@ import math
 import os
 import shutil
 import time
+from dataclasses import fields
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
+from racelab.agents import registry
 from racelab.atomic import remove_temporaries, run_lock, write_json
 from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
@@ -44,13 +46,12 @@ from racelab.experiments.demos import load_demonstrations
 from racelab.events import EVENTS_DIR
 from racelab.paths import DATA_DIR, repo_relative
 from racelab.experiments.provenance import git_commit, machine, provenance
+from racelab.experiments.records import IN_PROGRESS, RUN_FILE, differences, recorded_config
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
-ALGORITHMS = ("sac", "sacfd", "sacbc", "sac_lambda", "sac_d", "td3", "ppo", "dqn", "dreamer")
-WITHOUT_DEMOS = ("sac", "sac_d", "td3", "ppo", "dqn", "dreamer")
 DEMO_DIR = DATA_DIR / "demos"
-IN_PROGRESS, RESUME_FILE, RUN_FILE = "in_progress", "resume.pt", "run.json"
+RESUME_FILE = "resume.pt"
 # What a finished run moves from in_progress/ into its directory; model.json last, as it marks the run trained.
 RUN_FILES = ("log.csv", "losses.csv", "best.pt", "best.json", "model.pt", "model.json")
 RESUME_EVERY = 5000  # env steps between resume checkpoints
@@ -76,7 +77,7 @@ def env_arguments(algorithm: str, track: str, extra: dict | None = None) -> dict
     preprocessing), and for SAC-d (paper 000's dense baseline) the dense reward |v| (1 - beta e_y),
     e_y measured from the racing line."""
     kwargs = {"track": track, **(extra or {})}
-    if algorithm == "sac_d":
+    if registry.algorithm(algorithm).dense_reward:
         if track == generated_tracks.GENERATED:
             raise ValueError("sac_d measures its reward from one track's racing line; it cannot train on "
                              f"track={track!r} (a new track every episode)")
@@ -107,19 +108,6 @@ def run_config(algorithm: str, env_id: str, track: str, steps: int, seed: int, d
                                   "config": config}))
 
 
-def recorded_config(directory: Path) -> dict | None:
-    """The configuration of the run recorded in ``directory`` (model.json): its ``run`` entry, or for a
-    run recorded before that entry existed, its algorithm, env, track, steps and seed."""
-    path = Path(directory) / "model.json"
-    if not path.exists():
-        return None
-    record = json.loads(path.read_text())
-    if "run" in record:
-        return record["run"]
-    return {"algorithm": record["algorithm"], "env_id": record["env_id"], "track": record["env_kwargs"]["track"],
-            "steps": record["steps"], "seed": record["seed"]}
-
-
 def in_progress_config(directory: Path) -> dict | None:
     """The run in progress's record (``in_progress/run.json``), checked as a stranger's file (run
     directories are copied between machines): a racelab env id and algorithm, whole numbers, and
@@ -146,7 +134,7 @@ def _checked_run_record(path: Path, wanted) -> dict:
             raise ValueError(f"{path}: {name} {value!r} is not a whole number in [0, {high:,}]")
     if wanted.get("env_kwargs") is not None and not isinstance(wanted["env_kwargs"], dict):
         raise ValueError(f"{path}: env_kwargs {wanted['env_kwargs']!r} is not an object")
-    config_from_checkpoint(path, wanted["config"], config_class(wanted["algorithm"]))  # types and bounds, naming the field
+    config_from_checkpoint(path, wanted["config"], registry.algorithm(wanted["algorithm"]).config_class)  # types and bounds, naming the field
     return wanted
 
 
@@ -155,11 +143,6 @@ def has_progress(directory: Path) -> bool:
     or its finished model); one stopped before that is simply started again."""
     partial = Path(directory) / IN_PROGRESS
     return (partial / RESUME_FILE).exists() or (partial / "model.json").exists()
-
-
-def differences(recorded: dict, wanted: dict) -> list[str]:
-    """The fields (of those ``recorded`` has) where the two configurations differ, e.g. 'steps 100000 != 3000'."""
-    return [f"{key} {value!r} != {wanted.get(key)!r}" for key, value in recorded.items() if wanted.get(key) != value]
 
 
 def check_run_directory(out: Path, wanted: dict, replace: bool) -> None:
@@ -195,34 +178,17 @@ def commit(out: Path, extra_files: tuple[str, ...] = ()) -> dict:
     return record
 
 
-def config_class(algorithm: str):
-    """The agent's hyper-parameter dataclass for ``algorithm``."""
-    from racelab.agents.dqn import DQNConfig
-    from racelab.agents.dreamer import DreamerConfig
-    from racelab.agents.ppo import PPOConfig
-    from racelab.agents.sac import SACConfig
-    from racelab.agents.td3 import TD3Config
-
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; valid: {', '.join(ALGORITHMS)}")
-    return {"td3": TD3Config, "ppo": PPOConfig, "dqn": DQNConfig, "dreamer": DreamerConfig}.get(algorithm, SACConfig)
-
-
 def agent_config(algorithm: str, config: dict):
-    """The agent's hyper-parameter dataclass (SACConfig, TD3Config, PPOConfig, DQNConfig or DreamerConfig) from
-    ``config``; a field the algorithm's agent does not have (e.g. ``lam`` for td3) is an error naming it."""
-    from dataclasses import fields
-
-    from racelab.agents.sac import SACConfig
-
-    cls = config_class(algorithm)
+    """The agent's hyper-parameter dataclass (its registry entry's: SACConfig, TD3Config, PPOConfig, DQNConfig
+    or DreamerConfig) from ``config``; a field the algorithm's agent does not have (e.g. ``lam`` for td3) is
+    an error naming it."""
+    entry = registry.algorithm(algorithm)
+    cls = entry.config_class
     unknown = sorted(set(config) - {f.name for f in fields(cls)} | ({"variant"} & set(config)))
     if unknown:
         raise ValueError(f"{algorithm} has no option {', '.join('--' + k.replace('_', '-') for k in unknown)} "
                          f"({cls.__name__} fields: {', '.join(f.name for f in fields(cls) if f.name != 'variant')})")
-    if cls is SACConfig:
-        return SACConfig(variant="sac" if algorithm == "sac_d" else algorithm, **config)
-    return cls(**config)
+    return entry.make_config(**config)
 
 
 def follow_the_gap_prefill(env: gym.Env):
@@ -242,11 +208,10 @@ def follow_the_gap_prefill(env: gym.Env):
 def prefill_steps(algorithm: str, config: dict) -> int:
     """The env steps a controller drives before the agent does: Dreamer's Follow the Gap prefill (its
     ``learning_starts``). 0 for the other algorithms, whose warm-up is their own (uniform) actions."""
-    if algorithm != "dreamer":
+    entry = registry.algorithm(algorithm)
+    if not entry.prefill:
         return 0
-    from racelab.agents.dreamer import DreamerConfig
-
-    return int(config.get("learning_starts", DreamerConfig.learning_starts))
+    return int(config.get("learning_starts", entry.config_class.learning_starts))
 
 
 def driven_by_agent(row: dict, prefill: int) -> bool:
@@ -260,24 +225,20 @@ def first_lap_step(rows: list[dict], prefill: int = 0) -> int | None:
                 None)
 
 
-def train_agent(algorithm: str, make_env, config, **kwargs):
-    """The algorithm's training loop (`racelab.agents.sac.train`, `racelab.agents.td3.train`,
-    `racelab.agents.dqn.train`, `racelab.agents.dreamer.train` with `follow_the_gap_prefill` on one
-    ``make_env()``, or `racelab.agents.ppo.train` on a vector env of them)."""
-    from racelab.agents import dqn, dreamer, ppo, sac, td3
-
-    if algorithm == "ppo":
-        kwargs.pop("demonstrations")
-        return ppo.train(make_env, config, **kwargs)
+def train_agent(algorithm: str, make_env, config, demonstrations=None, **kwargs):
+    """The algorithm's training loop (its registry entry's ``train``): on a vector env of ``make_env``
+    for an on-policy agent (PPO), else on one ``make_env()``, with the demonstrations for those that
+    learn from them and `follow_the_gap_prefill` for those with a prefill (Dreamer)."""
+    entry = registry.algorithm(algorithm)
+    if entry.demonstrations:
+        kwargs["demonstrations"] = demonstrations
+    if entry.on_policy:
+        return entry.train(make_env, config, **kwargs)
     env = make_env()
     try:
-        if algorithm == "dreamer":
-            kwargs.pop("demonstrations")
-            return dreamer.train(env, config, prefill_policy=follow_the_gap_prefill(env), **kwargs)
-        if algorithm in ("td3", "dqn"):
-            kwargs.pop("demonstrations")
-            return (td3 if algorithm == "td3" else dqn).train(env, config, **kwargs)
-        return sac.train(env, config, **kwargs)
+        if entry.prefill:
+            kwargs["prefill_policy"] = follow_the_gap_prefill(env)
+        return entry.train(env, config, **kwargs)
     finally:
         env.close()
 
@@ -312,7 +273,7 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
         if (partial / "model.json").exists():  # trained; the commit was cut short
             return commit(out)
     demonstrations = None
-    if algorithm not in WITHOUT_DEMOS:
+    if registry.algorithm(algorithm).demonstrations:
         demonstrations = load_demonstrations(demos or default_demos(track))
     kwargs = env_arguments(algorithm, track, env_kwargs)
     gym.make(env_id, **kwargs).close()  # a bad argument fails here, before the run directory is written
@@ -355,25 +316,6 @@ def train_run(algorithm: str, env_id: str, track: str, steps: int, seed: int, ou
     return commit(out)
 
 
-def resume_run(out: str | Path, progress: bool = True, resume_every: int = RESUME_EVERY) -> dict:
-    """Continue the run in progress in ``out`` with its own configuration (``train --resume DIR``), a
-    curriculum's (`racelab.experiments.curriculum`) too."""
-    wanted = in_progress_config(Path(out))
-    if wanted is None:
-        raise FileNotFoundError(f"{out} has no run in progress to resume (no {Path(out) / IN_PROGRESS / RUN_FILE}); "
-                                "start one with racelab train ALGORITHM --out DIR")
-    config = {k: tuple(v) if isinstance(v, list) else v for k, v in wanted["config"].items()}
-    if "curriculum" in wanted:
-        from racelab.experiments.curriculum import train_curriculum_run
-
-        return train_curriculum_run(wanted["curriculum"], wanted["steps"], wanted["seed"], out, wanted["algorithm"],
-                                    wanted["env_id"], progress=progress, resume_every=resume_every,
-                                    env_kwargs=wanted.get("env_kwargs"), **config)
-    keys = ("algorithm", "env_id", "track", "steps", "seed")
-    return train_run(*(wanted[k] for k in keys), out=out, demos=wanted["demos"], progress=progress,
-                     resume_every=resume_every, env_kwargs=wanted.get("env_kwargs"), **config)
-
-
 # ----------------------------------------------------------------------------------------------
 # Checkpoints are data
 # ----------------------------------------------------------------------------------------------
@@ -406,12 +348,12 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
 
 def check_ids(source, env_id, algorithm) -> None:
     """A recorded env id must be a registered racelab id (``gym.make("module:Env-v0")`` would import
-    ``module``) and the algorithm one of `ALGORITHMS`; ValueError naming ``source`` otherwise."""
+    ``module``) and the algorithm one of `registry.ALGORITHMS`; ValueError naming ``source`` otherwise."""
     known = {**racelab.ENV_IDS, **racelab.EXTERNAL_IDS}
     if not isinstance(env_id, str) or env_id not in known:
         raise ValueError(f"{source}: env_id {env_id!r} is not a racelab env id (known: {', '.join(known)})")
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"{source}: algorithm {algorithm!r} is not one of {', '.join(ALGORITHMS)}")
+    if algorithm not in registry.ALGORITHMS:
+        raise ValueError(f"{source}: algorithm {algorithm!r} is not one of {', '.join(registry.ALGORITHMS)}")
 
 
 def env_from_metadata(source, meta: dict, track: str | None = None) -> tuple[str, dict]:
@@ -450,15 +392,10 @@ def check_spaces_fit(checkpoint, agent, env: gym.Env, env_id: str) -> None:
 
 
 def load_agent(checkpoint):
-    """The agent (SAC, TD3, PPO, DQN or Dreamer) a checkpoint holds, by its kind."""
+    """The agent (SAC, TD3, PPO, DQN or Dreamer: `registry.agent_classes`) a checkpoint holds, by its kind."""
     from racelab.agents.common import load_checkpoint
-    from racelab.agents.dqn import DQN
-    from racelab.agents.dreamer import Dreamer
-    from racelab.agents.ppo import PPO
-    from racelab.agents.sac import SAC
-    from racelab.agents.td3 import TD3
 
-    agents = {cls.kind: cls for cls in (SAC, TD3, PPO, DQN, Dreamer)}
+    agents = registry.agent_classes()
     data = load_checkpoint(checkpoint, kind=None)
     if data.get("kind") not in agents:
         raise ValueError(f"{checkpoint} holds a {data.get('kind')!r} checkpoint; racelab evaluate knows "

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from racelab.agents.common import evaluate
-from racelab.agents.td3 import (LOSS_COLUMNS, TD3, TD3Config, clipped_double_q_target, exploration_action,
+from racelab.agents.common import evaluate, exploration_action
+from racelab.agents.td3 import (LOSS_COLUMNS, TD3, TD3Config, clipped_double_q_target,
                                 smoothed_target_action, train)
 
 TINY = dict(hidden=(32, 32), batch_size=64, learning_starts=100)

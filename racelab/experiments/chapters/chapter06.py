@@ -22,10 +22,96 @@ from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cel
 from racelab.experiments.records import read_json as _read, unrecorded_runs
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
-from racelab.experiments.sweep import (ABLATION_STEPS, CHAPTER06_ABLATIONS, CHAPTER06_VARIANTS, PAPER001_TRACKS,
-                                       SLOW_LIMIT_MPS, SLOW_TAG, SPEED_LIMIT_MPS, chapter06 as grid_runs)
+from racelab.envs.rewards import PRESETS as REWARD_PRESETS
+from racelab.experiments.runner import HEADLINE_SEEDS, Run
 
 EXPERIMENT = "chapter06"
+
+# ----------------------------------------------------------------------------------------------
+# The grid (`python -m racelab sweep chapter06`)
+# ----------------------------------------------------------------------------------------------
+CHAPTER06_STEPS = 150_000
+COLLAPSE_STEPS = 40_000
+ABLATION_STEPS = 60_000
+GENERATED_STEPS = 300_000
+GENERATED_ID = "racelab/F1TenthGenerated-v0"
+HELD_OUT_TRACKS = {"track_seeds": [0, 1000]}  # generated tracks the many-track agent never saw
+PAPER001_TRACKS = ("columbia", "austria", "treitlstrasse", "ciirc")
+F1TENTH_ID = "racelab/F1Tenth-v0"
+# Chapter 06's set-up (each choice measured in the chapter): ranges as a share of the 10 m range, the
+# nearest of each 10 adjacent beams (108 of 1080), two scans stacked (the motion is visible), 25 Hz
+# control, random spawns (every part of the track is seen from the start), paper 001's reward with a
+# crash penalty (without it TD3 collapses to [1, 1]), and the car limited to 5 m/s as paper 001
+# limited its real one (without the limit no run lapped reliably in 150k steps).
+LIDAR_PREPROCESSING = {"lidar_pool": 10, "lidar_normalize": True, "frame_stack": 2, "action_repeat": 4,
+                       "spawn": "random"}
+SPEED_LIMIT_MPS = 5.0
+UNLIMITED_ENV = {**LIDAR_PREPROCESSING, "reward": "progress_crash"}
+CHAPTER06_ENV = {**UNLIMITED_ENV, "speed_limit_mps": SPEED_LIMIT_MPS}
+# The slower limit: below sqrt(mu g R) = 3.4 m/s, the grip limit of the tightest bends of Austria and
+# Treitlstrasse (R = 1.1-1.7 m), so the car never has to brake; at 5 m/s it must, and seeds 0 and 1
+# never lapped those two tracks in evaluation. Paper 001's real car ran at 1-3 m/s (its 7.6).
+SLOW_LIMIT_MPS = 3.0
+SLOW_TAG = f"{SLOW_LIMIT_MPS:g}mps"
+SLOW_ENV = {**UNLIMITED_ENV, "speed_limit_mps": SLOW_LIMIT_MPS}
+SLOW_STEPS = 100_000  # the pilot at 3 m/s lapped Treitlstrasse in training from about 25k steps
+# The TD3 paper's 10,000 warm-up steps (SB3's default is 100).
+TD3_CONFIG = {"hidden": (64, 64), "batch_size": 64, "learning_starts": 10_000}
+# Paper 001's set-up with SB3's TD3 defaults: the raw 1080 ranges in metres, 100 Hz control, the start
+# line, its reward, learning rates 1e-3, 100 warm-up steps and no exploration noise (SB3 adds none).
+PAPER001_ENV = {"spawn": "start", "reward": "progress"}
+PAPER001_CONFIG = {"hidden": (64, 64), "batch_size": 64, "lr_actor": 1e-3, "lr_critic": 1e-3, "learning_starts": 100,
+                   "exploration_noise": 0.0}
+# The [1, 1] collapse study on Austria, all with paper 001's car (no speed limit): chapter 06's
+# preprocessing with the crash penalty (the fix), without it (also with a penalty that keeps the
+# actor's tanh out of saturation), paper 001's set-up, and paper 001's set-up with the crash penalty.
+CHAPTER06_VARIANTS = {"fix": (UNLIMITED_ENV, TD3_CONFIG),
+                      "nocrash": ({**LIDAR_PREPROCESSING, "reward": "progress"}, TD3_CONFIG),
+                      "nocrashtanh": ({**LIDAR_PREPROCESSING, "reward": "progress"},
+                                      {**TD3_CONFIG, "preactivation_penalty": 1.0, "preactivation_free": 2.0}),
+                      "paper": (PAPER001_ENV, PAPER001_CONFIG),
+                      "papercrash": ({**PAPER001_ENV, "reward": "progress_crash"}, PAPER001_CONFIG)}
+# The ablations on Columbia: chapter 06's set-up with one choice undone each, the preprocessing's, and
+# the reward's standstill penalty, paper 001's answer to agents that stood still rather than crash
+# (its 7.7.1); without it, standing out the episode costs about what a crash does.
+CHAPTER06_ABLATIONS = {"rawbeams": {"lidar_pool": 1}, "metres": {"lidar_normalize": False},
+                       "onescan": {"frame_stack": 1}, "100hz": {"action_repeat": 1},
+                       "nostill": {"reward": {term: weight for term, weight in REWARD_PRESETS["progress_crash"].items()
+                                              if term != "standstill"}}}
+
+
+def grid(steps: int = CHAPTER06_STEPS) -> list[Run]:
+    """Paper 001's TD3 study on a CPU: TD3 on each of the four tracks x five seeds at 3 m/s
+    (`SLOW_ENV`), each evaluated on all four (5 episodes); the same at 5 m/s (`CHAPTER06_ENV`, two seeds:
+    a third was dropped for CPU time once seeds 0 and 1 showed the limit's effect) and without the
+    speed limit (seed 0); one TD3 on a new generated track every episode, evaluated zero-shot on the
+    four paper tracks and on held-out generated tracks; the [1, 1] collapse study on Austria (2 seeds,
+    `COLLAPSE_STEPS`); and the preprocessing ablations on Columbia (2 seeds, `ABLATION_STEPS`)."""
+    common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5)
+    main = [Run("td3", t, s, steps, env_kwargs=CHAPTER06_ENV, config=TD3_CONFIG, default_steps=CHAPTER06_STEPS,
+                **common) for s in (0, 1) for t in PAPER001_TRACKS]
+    unlimited = [Run("td3", t, 0, steps, env_kwargs=UNLIMITED_ENV, config=TD3_CONFIG, tag="nolimit",
+                     default_steps=CHAPTER06_STEPS, **common) for t in PAPER001_TRACKS]
+    collapse = [Run("td3", "austria", s, COLLAPSE_STEPS, env_kwargs=kwargs, config=config, tag=tag,
+                    default_steps=COLLAPSE_STEPS, **common)
+                for s in (0, 1) for tag, (kwargs, config) in CHAPTER06_VARIANTS.items()]
+    ablations = [Run("td3", "columbia", s, ABLATION_STEPS, env_kwargs={**CHAPTER06_ENV, **change}, config=TD3_CONFIG,
+                     tag=tag, default_steps=ABLATION_STEPS, **common)
+                 for s in (0, 1) for tag, change in CHAPTER06_ABLATIONS.items()]
+    many = Run("td3", "generated", 0, GENERATED_STEPS, env_id=GENERATED_ID, env_kwargs=CHAPTER06_ENV, config=TD3_CONFIG,
+               default_steps=GENERATED_STEPS, cross_tracks=PAPER001_TRACKS, eval_episodes=5,
+               other_settings=(("heldout", HELD_OUT_TRACKS),))
+    slow = [Run("td3", t, s, SLOW_STEPS, env_kwargs=SLOW_ENV, config=TD3_CONFIG, tag=SLOW_TAG,
+                default_steps=SLOW_STEPS, **common) for s in HEADLINE_SEEDS for t in PAPER001_TRACKS]
+    # In the order they were recorded or are to run: seed 0 of every track, the collapse study, seed 1,
+    # the many-track agent, the 3 m/s runs seed by seed and the ablations (the unlimited runs were
+    # recorded first, before the limit).
+    return main[:4] + collapse + main[4:] + [many] + slow + ablations + unlimited
+
+
+# ----------------------------------------------------------------------------------------------
+# The report (`python -m racelab report chapter06`)
+# ----------------------------------------------------------------------------------------------
 STRESS_FILE = DATA_DIR / "results" / "chapter06_stress.json"
 STRESS_COMMAND = ("python -m racelab stress data/runs/chapter06/td3_3mps_*_s[0-4]/model.pt --ftg "
                   "--out data/results/chapter06_stress.json")
@@ -125,15 +211,15 @@ def report() -> str:
              f"Chapter 06's set-up limits the car to {SPEED_LIMIT_MPS:g} m/s (`speed_limit_mps`); the runs "
              f"tagged {SLOW_TAG} are limited to {SLOW_LIMIT_MPS:g} m/s, those tagged {UNLIMITED} drive paper 001's "
              "unlimited car.", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += _budget(all_runs)
     for tag, limit in GRIDS.items():
-        grid, baselines = grid_of(all_runs, tag), ftg_baselines(None, limit)
-        if grid or not tag:
-            lines += (_own_track(grid, f"On the training track at {limit:g} m/s", baselines)
-                      + _cross_table(grid, f"Cross-track at {limit:g} m/s", baselines))
+        limit_runs, baselines = grid_of(all_runs, tag), ftg_baselines(None, limit)
+        if limit_runs or not tag:
+            lines += (_own_track(limit_runs, f"On the training track at {limit:g} m/s", baselines)
+                      + _cross_table(limit_runs, f"Cross-track at {limit:g} m/s", baselines))
     lines += stress.report_lines(_read(STRESS_FILE), STRESS_COMMAND)
     lines += (_many_tracks(all_runs)
               + (_own_track(unlimited, "Without the speed limit (paper 001's car)", ftg_baselines(None))
@@ -318,12 +404,12 @@ def figures(out: str | Path) -> dict[str, Path]:
     all_runs = runs()
     paths = {name: out / file for name, file in FIGURES.items()}
     for tag, limit in GRIDS.items():
-        grid, end = grid_of(all_runs, tag), suffix(tag)
-        if grid:
-            _plot_curves(grid, paths["curves" + end], f"TD3 on its training track ({limit:g} m/s)")
+        limit_runs, end = grid_of(all_runs, tag), suffix(tag)
+        if limit_runs:
+            _plot_curves(limit_runs, paths["curves" + end], f"TD3 on its training track ({limit:g} m/s)")
             plot_cross_track(paths["cross_track" + end], limit, *cross_track_rows(
-                {"TD3": grid}, PAPER001_TRACKS, ftg_baselines(limit)), PAPER001_TRACKS)
-            _plot_td3_vs_ftg(grid, paths["trajectories" + end])
+                {"TD3": limit_runs}, PAPER001_TRACKS, ftg_baselines(limit)), PAPER001_TRACKS)
+            _plot_td3_vs_ftg(limit_runs, paths["trajectories" + end])
     _plot_collapse([r for r in all_runs if r["tag"] in CHAPTER06_VARIANTS], paths["collapse"])
     _plot_ablations([r for r in all_runs if r["tag"] in CHAPTER06_ABLATIONS
                      or (r["tag"] == "" and r["track"] == ABLATION_TRACK)], paths["ablations"])

@@ -34,12 +34,62 @@ from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
 from racelab.experiments import stats
 from racelab.experiments.records import read_json, recorded_runs, unrecorded_runs
 from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, save_figure, smoothed
-from racelab.experiments.sweep import (CHAPTER05_CURRICULA, CHAPTER05_EVAL_EPISODES, CHAPTER05_STEPS, DEEPRACER_ID,
-                                       DEEPRACER_V0_ID, PAPER002_MODES, PAPER002_TRACKS, CHAPTER05_REWARD_SCALE,
-                                       CHAPTER05_VARIANTS, chapter05 as grid_runs)
+from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, Run
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
+
+# ----------------------------------------------------------------------------------------------
+# The grid (`python -m racelab sweep chapter05`)
+# ----------------------------------------------------------------------------------------------
+CHAPTER05_STEPS = 20_000  # paper 002's budget (Table 3)
+# DeepRacer-v1: v0 with AWS DeepRacer's "reversed" episode end (`racelab.envs.setups.DEEPRACER_V1_TERMINATE_ON`).
+DEEPRACER_ID = "racelab/DeepRacer-v1"
+DEEPRACER_V0_ID = "racelab/DeepRacer-v0"
+PAPER002_TRACKS = ("reinvent2019_wide", "reinvent2019_track", "new_york")
+PAPER002_MODES = ("time_trial", "obstacles", "head_to_bot")
+CHAPTER05_CURRICULA = ("paper", "none", "hazards")
+CHAPTER05_EVAL_EPISODES = 10  # per cell: 90 % is 9 of 10 (a lapping episode costs about 3 s of one core)
+# Paper 002's 3x3 evaluation (Fig. 4): every track in every mode, forwards, from a random start (from
+# the start line a deterministic policy drives one and the same time-trial lap every episode); the
+# obstacles at new places in every evaluation episode (its seed places them and the start).
+PAPER002_GRID = tuple((t, m, {"mode": m, "spawn": "random"}) for m in PAPER002_MODES for t in PAPER002_TRACKS)
+# PPO's one change from paper 002's set-up (issue 31's ablation, `_ablations`): rewards scaled by 0.02 for
+# learning, so that a discounted return (about 0.5 a step over the 1 / (1 - gamma) = 100 steps gamma looks
+# ahead) is about 1. Unscaled, the value loss's gradient on Table 2's shared encoder is 13 to 5,000 times
+# the policy loss's (an untrained agent, and the unscaled runs' final models:
+# data/results/chapter05_loss_gradients.json), so the encoder learns the critic's features.
+CHAPTER05_REWARD_SCALE = 0.02
+CHAPTER05_CONFIG = {"reward_scale": CHAPTER05_REWARD_SCALE}
+# The ablations of the chapter's set-up (the paper curriculum on DeepRacer-v1 with CHAPTER05_CONFIG), one
+# change each: tag -> (env id, agent config, what changes).
+CHAPTER05_VARIANTS = {
+    "paper_unscaled": (DEEPRACER_ID, {}, "paper 002's rewards unscaled (reward_scale 1)"),
+    "paper_v0": (DEEPRACER_V0_ID, CHAPTER05_CONFIG, "DeepRacer-v0: no reversed episode end"),
+}
+
+
+def grid(steps: int = CHAPTER05_STEPS) -> list[Run]:
+    """Paper 002's PPO study on a CPU at its 20k steps, on DeepRacer-v1 with `CHAPTER05_CONFIG`: its
+    curriculum and the curriculum with obstacles and bots (its future work;
+    `racelab.experiments.curriculum`) x five seeds, each final model evaluated on the 3x3 grid of tracks
+    and modes (`CHAPTER05_EVAL_EPISODES` each); then the ablations (`CHAPTER05_VARIANTS`) on three seeds,
+    the no-curriculum baseline and the ablations' last two seeds."""
+    def run(curriculum, seed, tag=None, env_id=DEEPRACER_ID, config=CHAPTER05_CONFIG):
+        return Run("ppo", "new_york", seed, steps, default_steps=CHAPTER05_STEPS, env_id=env_id, config=config,
+                   tag=tag or curriculum, curriculum=curriculum, eval_episodes=CHAPTER05_EVAL_EPISODES,
+                   cross_settings=PAPER002_GRID)
+    def variants(seeds):
+        return [run("paper", s, tag, env_id, config) for tag, (env_id, config, _) in CHAPTER05_VARIANTS.items()
+                for s in seeds]
+    later = [s for s in HEADLINE_SEEDS if s not in ABLATION_SEEDS]
+    return ([run("paper", s) for s in HEADLINE_SEEDS] + [run("hazards", s) for s in HEADLINE_SEEDS]
+            + variants(ABLATION_SEEDS) + [run("none", s) for s in HEADLINE_SEEDS] + variants(later))
+
+
+# ----------------------------------------------------------------------------------------------
+# The report (`python -m racelab report chapter05`)
+# ----------------------------------------------------------------------------------------------
 REWARD_HACK = DATA_DIR / "results" / "chapter05_reward_hack.json"
 LOSS_GRADIENTS = DATA_DIR / "results" / "chapter05_loss_gradients.json"
 FIGURES = {"grid": "chapter05_grid.png", "fig4": "chapter05_fig4.png", "curves": "chapter05_learning_curves.png",
@@ -92,7 +142,7 @@ def runs() -> list[dict]:
 
 def run_tag(name: str) -> str:
     """The sweep's tag in a run directory's name ``ppo_TAG_sSEED[_Nsteps]``: the curriculum, or the
-    curriculum and a change to the set-up (`racelab.experiments.sweep.CHAPTER05_VARIANTS`)."""
+    curriculum and a change to the set-up (`CHAPTER05_VARIANTS`)."""
     return re.sub(r"_s\d+(_\d+steps)?$", "", name.removeprefix("ppo_"))
 
 
@@ -104,7 +154,7 @@ def group_name(tag: str, steps: int) -> str:
 
 def groups(all_runs: list[dict]) -> list[str]:
     """The groups recorded (a tag at a budget), by budget, then in the sweep's order of tags."""
-    order = list(dict.fromkeys(r.tag for r in grid_runs()))
+    order = list(dict.fromkeys(r.tag for r in grid()))
     keys = {(r["record"]["steps"], order.index(t) if t in order else len(order), t)
             for r in all_runs for t in [run_tag(r["name"])]}
     return [group_name(t, steps) for steps, _, t in sorted(keys)]
@@ -166,7 +216,7 @@ def report() -> str:
              "(forwards; the obstacles placed anew in every episode). A cell: mean ± std over the seeds recorded of "
              "each seed's completion rate, mean progress (share of a lap) and mean lap time (s; over the seeds that "
              "lapped).", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += budget_lines(all_runs, {"curriculum": lambda r: r["curriculum"], "seed": lambda r: r["record"]["seed"]})
@@ -254,7 +304,7 @@ def loss_gradient_lines(result: dict | None) -> list[str]:
     ``result``; None: not measured yet)."""
     lines = ["## Why seeds split: the value loss on the shared encoder", ""]
     if result is None:
-        return lines + [f"Not measured yet: `python -c 'from racelab.experiments import chapter05; "
+        return lines + [f"Not measured yet: `python -c 'from racelab.experiments.chapters import chapter05; "
                         f"chapter05.write_loss_gradients()'` writes {LOSS_GRADIENTS.name}.", ""]
     lines += [f"`{result['command']}` (commit {result['commit'][:8]}): each final model drives one rollout of "
               "reinvent2019_wide from random starts; on its first minibatch, the gradient norm on the shared "
@@ -505,7 +555,7 @@ def write_loss_gradients(path: Path = LOSS_GRADIENTS, tags=("paper", "paper_unsc
         if run_tag(run["name"]) in tags and (run["directory"] / "model.pt").exists():
             row = loss_gradients(run["directory"] / "model.pt")
             rows.append({**row, "run": run["name"], "checkpoint": repo_relative(row["checkpoint"])})
-    call = f"racelab.experiments.chapter05.write_loss_gradients(tags={tuple(tags)!r})"
+    call = f"racelab.experiments.chapters.chapter05.write_loss_gradients(tags={tuple(tags)!r})"
     write_json(path, provenance(time.perf_counter() - start, call=call, rows=rows))
     return path
 
@@ -561,7 +611,7 @@ def reward_hack(speeds=HACK_SPEEDS_MPS, tracks=PAPER002_TRACKS) -> dict:
             x, y = np.array(laps).T
             fits[track] = {"slope": float(np.polyfit(x, y, 1)[0]), "laps": len(laps),
                            "slowest_over_fastest": float(y[np.argmax(x)] / y[np.argmin(x)])}
-    call = f"racelab.experiments.chapter05.reward_hack(speeds={tuple(speeds)!r}, tracks={tuple(tracks)!r})"
+    call = f"racelab.experiments.chapters.chapter05.reward_hack(speeds={tuple(speeds)!r}, tracks={tuple(tracks)!r})"
     return provenance(time.perf_counter() - start, call=call, env_id=DEEPRACER_ID, env_kwargs=HACK_ENV, rows=rows,
                       fits=fits)
 

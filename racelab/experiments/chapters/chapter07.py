@@ -17,17 +17,64 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.experiments import chapter06, stress
+from racelab.envs.setups import DOMAIN_RANDOMIZED, REAL_CAR
+from racelab.experiments import stress
+from racelab.experiments.chapters import chapter06
+from racelab.experiments.chapters.chapter06 import (F1TENTH_ID, PAPER001_TRACKS, SLOW_ENV, SLOW_LIMIT_MPS, SLOW_STEPS,
+                                                    SLOW_TAG, TD3_CONFIG)
 from racelab.experiments.records import read_json, unrecorded_runs
 from racelab.experiments.reporting import (budget_lines, cell, cross_track_lines, cross_track_rows, plot_cross_track,
                                            percent, read_runs, save_figure, smoothed, summary)
+from racelab.experiments.runner import HEADLINE_SEEDS, Run
 from racelab.experiments.sim_to_real import PAPER001_TABLE71
-from racelab.experiments.sweep import (DOMAIN_RANDOMIZED_TAG, PAPER001_TRACKS, SLOW_LIMIT_MPS,
-                                       SLOW_TAG, chapter07 as grid_runs)
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter07"
 REAL = "real"  # the evaluation setting name of the real-car variant (eval_real_on_TRACK.json)
+
+# ----------------------------------------------------------------------------------------------
+# The grid (`python -m racelab sweep chapter07`)
+# ----------------------------------------------------------------------------------------------
+# Dreamer's budget: the first Dreamer (Treitlstrasse, seed 0, a 50k-step run lost with its session's
+# machine at 47k) lapped its track from 14,000 env steps, in 16.8 s by 17,000. A run must finish within
+# one working session: 20k env steps and the evaluation took 14-24 minutes of one core on session 11's
+# machine, and would take about 100 on the earlier, slower one.
+CHAPTER07_STEPS = 20_000
+# Dreamer on chapter 06's 3 m/s set-up (`SLOW_ENV`, so the tables compare with its TD3), but one scan:
+# Dreamer's recurrent state sees the motion, and its Follow the Gap prefill reads the lidar alone.
+DREAMER_ENV = {k: v for k, v in SLOW_ENV.items() if k != "frame_stack"}
+# The compact CPU configuration (DreamerConfig's defaults), imagining from 128 of the batch's 512
+# posterior states, and one update per 4 env steps (250 every 1,000) after the 5,000-step prefill: 3,750
+# updates in 20k steps.
+DREAMER_CONFIG = {"imagine_starts": 128, "gradient_steps": 250}
+# Paper 001's Dreamers that did most: Treitlstrasse's lapped Columbia (its 7.4.2), CIIRC's drove the real car.
+CHAPTER07_TRACKS = ("treitlstrasse", "ciirc")
+DOMAIN_RANDOMIZED_TAG = f"{SLOW_TAG}dr"
+
+
+def grid(steps: int = CHAPTER07_STEPS) -> list[Run]:
+    """Paper 001's Dreamer study on a CPU: Dreamer on two of the four tracks x five seeds at 3 m/s,
+    ``steps`` env steps each, evaluated on all four tracks in the nominal sim and in the real-car
+    variant (`racelab.envs.setups.REAL_CAR`, 5 episodes each); then Dreamer and TD3 trained with domain
+    randomisation (`racelab.envs.setups.DOMAIN_RANDOMIZED`) on CIIRC, evaluated the same way, TD3 with
+    chapter 06's 3 m/s budget (`SLOW_STEPS`) so that it compares with td3_3mps_ciirc_s0."""
+    real = tuple((t, REAL, REAL_CAR) for t in PAPER001_TRACKS)
+    common = dict(env_id=F1TENTH_ID, cross_tracks=PAPER001_TRACKS, eval_episodes=5, cross_settings=real,
+                  default_steps=CHAPTER07_STEPS)
+    dreamer = [Run("dreamer", t, s, steps, env_kwargs=DREAMER_ENV, config=DREAMER_CONFIG, tag=SLOW_TAG, **common)
+               for s in HEADLINE_SEEDS for t in CHAPTER07_TRACKS]
+    randomized = [Run("dreamer", "ciirc", 0, steps, env_kwargs={**DREAMER_ENV, **DOMAIN_RANDOMIZED},
+                      config=DREAMER_CONFIG, tag=DOMAIN_RANDOMIZED_TAG, **common),
+                  Run("td3", "ciirc", 0, SLOW_STEPS, env_kwargs={**SLOW_ENV, **DOMAIN_RANDOMIZED},
+                      config=TD3_CONFIG, tag=DOMAIN_RANDOMIZED_TAG, **{**common, "default_steps": SLOW_STEPS})]
+    # Seed 0 of both tracks first, so a sweep cut short has both; then the randomised runs (TD3's, an
+    # hour of CPU, before Dreamer's, about two), then seeds 1-4.
+    return dreamer[:2] + randomized[::-1] + dreamer[2:]
+
+
+# ----------------------------------------------------------------------------------------------
+# The report (`python -m racelab report chapter07`)
+# ----------------------------------------------------------------------------------------------
 TAGS = (DOMAIN_RANDOMIZED_TAG, SLOW_TAG)
 SIM_TO_REAL = DATA_DIR / "results" / "sim_to_real.json"
 STRESS_FILE = DATA_DIR / "results" / "chapter07_stress.json"
@@ -76,7 +123,7 @@ def report(diagnostics: bool = True) -> str:
     td3 = td3_runs()
     lines = [f"# Chapter 07: Dreamer on lidar ({len(all_runs)} recorded runs)", "",
              f"Every car is limited to {SLOW_LIMIT_MPS:g} m/s, as chapter 06's 3 m/s grid and paper 001's real car.", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     lines += budget_lines(all_runs, {"best.pt on its own track": best_on_own_track})

@@ -12,6 +12,7 @@ frame, so a score of at least 900 means the whole lap within the 1,000 frames (2
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,12 +20,119 @@ import numpy as np
 from racelab.experiments import stats
 from racelab.experiments.records import read_csv, read_json, recorded_runs, unrecorded_runs
 from racelab.experiments.reporting import budget_lines, plot_groups, save_figure
-from racelab.experiments.sweep import (CARRACING_EVAL_EPISODES, CARRACING_FULL_EPISODES, CHAPTER04_ABLATIONS, HELD_OUT_EARLY_STOP, V1_ACTION_TAG,
-                                      V1_TAG, chapter04 as grid_runs)
+from racelab.experiments.runner import Run, config_options
 
 EXPERIMENT = "chapter04"
-ALGORITHMS = ("dqn", "ppo", "sac")
 CARRACING_TAG = "carracingv3"
+
+# ----------------------------------------------------------------------------------------------
+# The grid (`python -m racelab sweep chapter04`)
+# ----------------------------------------------------------------------------------------------
+# Paper 003: DQN, PPO and SAC from TileRace-v0's frames, on a new generated track every episode (as
+# CarRacing draws one), greedy evaluation on held-out track seeds.
+# The budget (README, "DQN from pixels"): env steps (decisions of 3 frames) per run, 600,000 frames. On one core
+# about 1.2 CPU-hours for DQN and 2.2 for SAC, the slowest (22 and 39 ms of CPU per env step measured with
+# `update_every` 4, resets of the generated tracks included); Table III's 9 runs about 12. CarRacing-v3 cost
+# about 3x TileRace's CPU per frame (Box2D and pygame), so its first DQN runs got half the env steps. Since
+# `UndrawnFrameSkip` draws only the frames the agent sees, a CarRacing decision costs 4.6 ms (`racelab bench
+# carracing_frames`), and its DQN gets 4x that budget (paper 003's is 1.6 M timesteps): three seeds, run at
+# once on 2 cores, took 106-108 minutes.
+CHAPTER04_STEPS = 200_000
+CARRACING_STEPS = CHAPTER04_STEPS // 2
+CARRACING_LONG_STEPS = 4 * CARRACING_STEPS
+TILES_ID = "racelab/TileRace-v0"
+# TileRace-v1 (CarRacing-v3's rules, `racelab calibrate`): paper 003's DQN budget, 1.6 M timesteps read
+# as frames (its ~4,000 episodes of at most 1,000 frames cannot hold 1.6 M decisions of 3 frames), so
+# 533,333 decisions; about 50 minutes a run at the ~180 decisions/s measured with two runs at a time.
+V1_ID = "racelab/TileRace-v1"
+V1_TAG = "v1"
+V1_DQN_STEPS = 1_600_000 // 3
+# PPO at v0's budget (the same agent, decisions and settings on both envs); SAC, which costs about twice
+# as much per decision as PPO (`racelab bench pixels_sac pixels_ppo`), at 300,000, what fits in one session
+# beside them and the action ablation.
+V1_BUDGETS = {"dqn": V1_DQN_STEPS, "ppo": CHAPTER04_STEPS, "sac": 300_000}
+# The v1 DQN's ablation of the action set (seeds 0 and 1, its budget): CarRacing-v3's five actions give
+# gas 0.2; with full gas (`action_table="full_gas"`) the calibration's discrete driver scores 878.9 on
+# v1's tracks 0-9 against 754.8 (`racelab calibrate --discrete`).
+V1_ACTION_TAG = "v1fullgas"
+V1_ACTION_ABLATION = {"action_table": "full_gas"}
+CARRACING_ID = "racelab/CarRacingFrames-v0"
+GENERATED_TRACK = "generated"
+# Paper 003's set-up: 3 frames stacked (TileRace's default), frame skip 3, its early termination after a
+# run of 50 negative rewards (its value is not given; 50 decisions = 3 s of standing or driving off the road).
+PAPER003_ENV = {"frame_skip": 3, "max_negative_steps": 50}
+DISCRETE_ENV = {**PAPER003_ENV, "discrete_actions": True}
+# One gradient step every 4 env steps (CleanRL's and SB3's DQN train_freq 4, Mnih et al. 2015's update
+# frequency): a paper-003 update on a batch of 64 costs about 7x an env step on one core (`racelab bench
+# pixels_dqn pixels_sac`), so one per decision would cut the budget's env steps to a fifth.
+UPDATE_EVERY = {"update_every": 4}
+CHAPTER04_CONFIG = {"dqn": UPDATE_EVERY, "ppo": {}, "sac": {"batch_size": 64, "buffer_size": 150_000, **UPDATE_EVERY}}
+CHAPTER04_ENVS = {"dqn": DISCRETE_ENV, "ppo": DISCRETE_ENV, "sac": PAPER003_ENV}
+CHAPTER04_HELD_OUT = {"track_seeds": [0, 1000]}  # generated tracks no training episode drives
+CHAPTER04_EVAL_EPISODES = 20
+CARRACING_EVAL_EPISODES = 50  # reset seeds 10,000-10,049: CarRacing tracks training never drew
+# Public CarRacing scores are of whole episodes (1,000 frames): the final model is also evaluated without
+# the early stop it trained with (eval_fullepisodes.json).
+CARRACING_FULL_EPISODES = ("fullepisodes", {"max_negative_steps": 0})
+# The DQN ablations (paper 003's choices undone one at a time): one frame instead of 3, no target network
+# (θ⁻ copied every gradient step), no early termination.
+CHAPTER04_ABLATIONS = {"stack1": ({"frame_stack": 1}, {}), "notarget": ({}, {"target_update_every": 1}),
+                       "noearlystop": ({"max_negative_steps": 0}, {})}
+# A run trained without the early stop is also scored with it on the held-out tracks (eval_heldoutearlystop.json):
+# without it a car stuck at 10 % of the lap pays the time penalty to the 1,000th frame, and the
+# ablation's score would measure the evaluation as much as the training.
+HELD_OUT_EARLY_STOP = ("heldoutearlystop", {**CHAPTER04_HELD_OUT, "max_negative_steps": PAPER003_ENV["max_negative_steps"]})
+
+
+def grid(steps: int = CHAPTER04_STEPS) -> list[Run]:
+    """Paper 003's Table III on a CPU: DQN, PPO (discrete) and SAC (continuous) on TileRace-v0's frames x
+    three seeds, each final model evaluated greedily on 20 held-out generated tracks (eval_heldout.json),
+    on the carracing track (itself generated track 3, held out) and on 20 training-range tracks
+    (eval.json); the DQN ablations (`CHAPTER04_ABLATIONS`, seeds 0 and 1), all of ``steps`` env steps;
+    the same DQN on Gymnasium's CarRacing-v3 (seeds 0 and 1, half the env steps, 50 evaluation
+    episodes with and without the early stop; needs Box2D, in requirements.txt). Seed 0 of everything
+    first, then Table III's seeds 1 and 2, then the ablations' and CarRacing's seed 1: a sweep cut
+    short has Table III whole. Last, TileRace-v1's DQN, SAC and PPO (tag "v1", seeds 0-2, budgets
+    `V1_BUDGETS` scaled as ``steps`` is), the DQN's action ablation (`V1_ACTION_TAG`, seeds 0 and 1,
+    after SAC's seeds 0 and 1, so that the longest runs start first) and PPO at the DQN's budget too,
+    evaluated on 20 distinct held-out and training-range tracks; and the CarRacing-v3 DQN again at 4x
+    its first budget (`CARRACING_LONG_STEPS`), seeds 0-2."""
+    def tiles(algorithm, seed, tag="", change=None, config=None):
+        env = {**CHAPTER04_ENVS[algorithm], **(change or {})}
+        early_stop = () if env["max_negative_steps"] == PAPER003_ENV["max_negative_steps"] else (HELD_OUT_EARLY_STOP,)
+        return Run(algorithm, GENERATED_TRACK, seed, steps, env_id=TILES_ID, default_steps=CHAPTER04_STEPS, tag=tag,
+                   env_kwargs=env, config={**CHAPTER04_CONFIG[algorithm], **(config or {})},
+                   eval_episodes=CHAPTER04_EVAL_EPISODES, cross_tracks=("carracing",),
+                   other_settings=(("heldout", CHAPTER04_HELD_OUT), *early_stop))
+    main = [tiles(a, s) for s in (0, 1, 2) for a in ("dqn", "ppo", "sac")]
+    ablations = [tiles("dqn", s, tag, change, config) for s in (0, 1)
+                 for tag, (change, config) in CHAPTER04_ABLATIONS.items()]
+    carracing = [Run("dqn", GENERATED_TRACK, s, steps // 2, env_id=CARRACING_ID, default_steps=CARRACING_STEPS,
+                     tag=CARRACING_TAG, config=UPDATE_EVERY,
+                     env_kwargs={"max_negative_steps": PAPER003_ENV["max_negative_steps"]},
+                     eval_episodes=CARRACING_EVAL_EPISODES, other_settings=(CARRACING_FULL_EPISODES,)) for s in (0, 1)]
+    # TileRace-v1's Table III: 20 distinct held-out tracks per run (drawn without replacement)
+    def v1(algorithm, seed):
+        budget = V1_BUDGETS[algorithm]
+        return Run(algorithm, GENERATED_TRACK, seed, steps * budget // CHAPTER04_STEPS, env_id=V1_ID,
+                   default_steps=budget, tag=V1_TAG, env_kwargs=CHAPTER04_ENVS[algorithm],
+                   config=CHAPTER04_CONFIG[algorithm], eval_episodes=CHAPTER04_EVAL_EPISODES,
+                   other_settings=(("heldout", CHAPTER04_HELD_OUT),), distinct_tracks=True)
+    v1_runs = [v1(a, s) for a in ("dqn", "sac", "ppo") for s in (0, 1, 2)]
+    action_ablation = [replace(v1("dqn", s), tag=V1_ACTION_TAG, env_kwargs={**DISCRETE_ENV, **V1_ACTION_ABLATION})
+                       for s in (0, 1)]
+    # PPO again at the DQN's budget, seeds 0 and 1: is its shortfall the budget's?
+    ppo_long = [replace(v1("ppo", s), steps=steps * V1_DQN_STEPS // CHAPTER04_STEPS) for s in (0, 1)]
+    carracing_long = [replace(carracing[0], seed=s, steps=steps * CARRACING_LONG_STEPS // CHAPTER04_STEPS)
+                      for s in (0, 1, 2)]
+    return (main[:3] + ablations[:3] + carracing[:1] + main[3:] + ablations[3:] + carracing[1:] + v1_runs[:5]
+            + action_ablation + v1_runs[5:] + ppo_long + carracing_long)
+
+
+# ----------------------------------------------------------------------------------------------
+# The report (`python -m racelab report chapter04`)
+# ----------------------------------------------------------------------------------------------
+ALGORITHMS = ("dqn", "ppo", "sac")
 TAGS = (*CHAPTER04_ABLATIONS, CARRACING_TAG, V1_TAG, V1_ACTION_TAG)
 # Paper 003's Table III: average score (the mean of the last 100 training episodes, §VII-B) and the
 # episodes to convergence; its DQN trained on 1.6 M timesteps (§IV-C-3).
@@ -123,7 +231,7 @@ def _reach_text(members: list[dict], score: float) -> str:
 def report() -> str:
     all_runs = runs()
     lines = [f"# Chapter 04: DQN, PPO and SAC from pixels ({len(all_runs)} recorded runs)", ""]
-    missing = unrecorded_runs(EXPERIMENT, all_runs, grid_runs())
+    missing = unrecorded_runs(EXPERIMENT, all_runs, grid())
     if missing:
         lines += [f"Not recorded yet: {', '.join(m['name'] + ' (' + m['state'] + ')' for m in missing)}.", ""]
     return "\n".join(lines + budget_lines(all_runs) + EVALUATION_SEEDS + table3(all_runs, V1_TAG) + table3(all_runs)
@@ -340,8 +448,8 @@ def _ablations(all_runs: list[dict]) -> list[str]:
              "training average (last 100) | episodes |", "| --- | --- | --- | --- | --- | --- |"]
     for tag, members in groups.items():
         if members:
-            change, options = CHAPTER04_ABLATIONS.get(tag, ({}, ()))
-            changed = ", ".join([f"{k}={v}" for k, v in change.items()] + [" ".join(options)]).strip(", ") or "-"
+            change, config = CHAPTER04_ABLATIONS.get(tag, ({}, {}))
+            changed = ", ".join([f"{k}={v}" for k, v in change.items()] + [" ".join(config_options(config))]).strip(", ") or "-"
             lines.append(f"| {tag} | {changed} | {spread([greedy_score(r['heldout']) for r in members])} | "
                          f"{spread([greedy_score(r['heldout_early_stop']) for r in members])} | "
                          f"{spread([training_average(r) for r in members])} | "

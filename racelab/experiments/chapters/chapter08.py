@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import stats
+from racelab.experiments.demos import ENV_ID
 from racelab.experiments.records import eval_laps, recorded_runs, seeds_text, unrecorded_runs
 from racelab.experiments.reporting import save_figure as _save
-from racelab.experiments.sweep import CHAPTER08_ABLATIONS, CHAPTER08_STEPS, ENV_ID, EXPERIMENTS, PAPER000_TRACKS
+from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, Run, config_options
 from racelab.rollout import rollout
 
 EXPERIMENT = "chapter08"
@@ -33,6 +34,45 @@ ALGORITHM_ORDER = ("sac_lambda", "sacfd", "sacbc", "sac", "sac_d")
 FIGURES = {"fig4": "chapter08_fig4_learning_curves.png", "fig5b": "chapter08_fig5b_lambda_sweep.png",
            "laps": "chapter08_fig5b_laps_over_seeds.png",
            "fig6": "chapter08_fig6_best_laps.png", "fig6_speed": "chapter08_fig6_speed_along_track.png"}
+
+
+# ----------------------------------------------------------------------------------------------
+# The grid (`python -m racelab sweep chapter08`)
+# ----------------------------------------------------------------------------------------------
+# Networks and batch scaled to a 2-core CPU (paper 000: [2048, 2048, 1024, 512], batch 1024, on a GPU).
+NETWORK = {"hidden": (64, 64), "batch_size": 64}
+CHAPTER08_STEPS = 100_000
+PAPER000_TRACKS = ("silverstone1967", "monza")
+CHAPTER08_HEADLINE = ("sac_lambda", "sacfd")  # the must-show's pair: five seeds each
+CHAPTER08_OTHERS = ("sac", "sacbc", "sac_d")  # three seeds each
+# SAC(λ)'s suspected causes (issue 32), one change each over chapter 08's set-up, on Silverstone 1967
+# with seeds 0-2: the discriminator's observations standardised, its log π input bounded, the
+# non-negative PU risk (Kiryo et al.), a discriminator the actor's size, paper 000's update schedule
+# (300 updates every 2,000 env steps, a discriminator step every third) and a discount that keeps
+# the lap's reward (γ^500 = 0.0066 at 0.99 over a 20 s lap at 25 Hz, 0.61 at 0.999; paper 000: 1.0).
+CHAPTER08_ABLATIONS = {"discnorm": {"disc_normalize": True}, "logpbound": {"disc_logp": "bounded"},
+                       "nnpu": {"pu_nonnegative": True}, "disc64": {"disc_hidden": (64, 64)},
+                       "schedule": {"update_every": 2000, "gradient_steps": 300, "disc_every": 3},
+                       "gamma999": {"gamma": 0.999}}
+
+
+def grid(steps: int = CHAPTER08_STEPS) -> list[Run]:
+    """Paper 000's comparison scaled to a CPU: SAC(λ) and SACfD x two tracks x five seeds, SAC, SACBC and
+    SAC-d x three seeds, SAC(λ)'s ablations (`CHAPTER08_ABLATIONS`, Silverstone 1967, three seeds) and
+    a λ sweep (seed 0)."""
+    # Seed by seed, so a sweep cut short still has the headline pair on both tracks: its seeds 0-2, the
+    # ablations on the same seeds (the comparison they make), the pair's seeds 3 and 4, the others.
+    def run(algorithm, track, seed, **extra):
+        return Run(algorithm, track, seed, steps, default_steps=CHAPTER08_STEPS, env_id=ENV_ID,
+                   **{"config": NETWORK, **extra})
+    headline = [run(a, t, s) for s in HEADLINE_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_HEADLINE]
+    first = [r for r in headline if r.seed in ABLATION_SEEDS]
+    runs = first + [run("sac_lambda", "silverstone1967", s, tag=tag, config={**NETWORK, **change})
+                    for s in ABLATION_SEEDS for tag, change in CHAPTER08_ABLATIONS.items()]
+    runs += [r for r in headline if r not in first]
+    runs += [run(a, t, s) for s in ABLATION_SEEDS for t in PAPER000_TRACKS for a in CHAPTER08_OTHERS]
+    runs += [run("sac_lambda", "silverstone1967", 0, lam=lam) for lam in (0.0, 0.01, 1.0, 20.0)]
+    return runs
 
 
 # ----------------------------------------------------------------------------------------------
@@ -107,13 +147,15 @@ def demonstrations(tracks) -> dict[str, dict]:
     return {t: lap_time_stats(load_demonstrations(default_demos(t))) for t in tracks}
 
 
-def report(experiment: str = EXPERIMENT) -> str:
+def report(experiment: str = EXPERIMENT, runs_grid: list[Run] | None = None) -> str:
     """Markdown: Table I's analog under both protocols (a row per budget), the claims the intervals
-    support, the ablations, every run's cost and outcome, and the λ sweep."""
+    support, the ablations, every run's cost and outcome, and the λ sweep. ``runs_grid``: the grid whose
+    unrecorded runs the report lists (default: `grid()` for chapter 08, none for another experiment)."""
     all_runs = runs(experiment)
-    grid = EXPERIMENTS[experiment]() if experiment in EXPERIMENTS else []
-    missing = unrecorded_runs(experiment, all_runs, grid)
-    budget = grid[0].steps if grid else max((r["steps"] for r in all_runs), default=CHAPTER08_STEPS)
+    if runs_grid is None:
+        runs_grid = grid() if experiment == EXPERIMENT else []
+    missing = unrecorded_runs(experiment, all_runs, runs_grid)
+    budget = runs_grid[0].steps if runs_grid else max((r["steps"] for r in all_runs), default=CHAPTER08_STEPS)
     tracks = [t for t in PAPER000_TRACKS if any(r["track"] == t for r in all_runs)]
     demos = demonstrations(tracks)
     out = [f"# Chapter 08: SAC(λ) and its baselines ({len(all_runs)} recorded runs)", ""]
@@ -228,7 +270,7 @@ def _ablations(all_runs, budget: int) -> list[str]:
            "| variant | change | seeds | first lap per seed | first lap: mean [95 % CI] | training laps per seed "
            "| best.pt laps per seed | final model: completion per seed | final completion: mean [95 % CI] | against SAC(λ) |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    rows = [("chapter 08", "-", base)] + [(tag, " ".join(change), [r for r in tagged if r["tag"] == tag])
+    rows = [("chapter 08", "-", base)] + [(tag, " ".join(config_options(change)), [r for r in tagged if r["tag"] == tag])
                                            for tag, change in CHAPTER08_ABLATIONS.items()]
     for tag, change, chosen in rows:
         if not chosen:
@@ -257,7 +299,7 @@ def figures(out: str | Path, experiment: str = EXPERIMENT) -> dict[str, Path]:
     in `FIGURES`, from the runs at the experiment's budget; returns {name: path} of those drawn."""
     out = Path(out)
     recorded = runs(experiment)
-    budget = (EXPERIMENTS[experiment]()[0].steps if experiment in EXPERIMENTS
+    budget = (CHAPTER08_STEPS if experiment == EXPERIMENT
               else max((r["steps"] for r in recorded), default=CHAPTER08_STEPS))
     all_runs = [r for r in recorded if r["steps"] == budget]
     main = [r for r in all_runs if not r["tag"] and r["lam"] is None]
