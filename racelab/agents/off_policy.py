@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import random
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
@@ -25,11 +24,9 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (CSV_COLUMNS, Interruption, TrainingLogs, box_from_checkpoint,  # noqa: F401
-                                   build_checked, check_network_size, check_weights, config_from_checkpoint,
-                                   episode_row, first_lap_time, flat_dim,
-                                   load_checkpoint, read_tagged, save_checkpoint, seed_everything,
-                                   space_from_checkpoint, space_spec)
+from racelab.agents.base import Agent
+from racelab.agents.common import (CSV_COLUMNS, Interruption, TrainingLogs, episode_row, first_lap_time,  # noqa: F401
+                                   flat_dim, read_tagged, seed_everything)
 from racelab.atomic import atomic_write
 
 # ----------------------------------------------------------------------------------------------
@@ -43,24 +40,16 @@ def finite_number(value) -> bool:
 # ----------------------------------------------------------------------------------------------
 # The agent's plumbing
 # ----------------------------------------------------------------------------------------------
-class OffPolicyAgent:
-    """Spaces, action scaling, checkpoints and training state of an off-policy agent.
+class OffPolicyAgent(Agent):
+    """Spaces, action scaling and training state of an off-policy agent; its checkpoints are
+    `racelab.agents.base.Agent`'s, its training state adds the replay buffer.
 
-    A subclass sets ``kind`` (the checkpoint's kind), ``CONFIG`` (its hyper-parameter dataclass),
-    ``MODULES`` (the state dicts a training checkpoint holds), ``NETWORKS`` (whose weights must be finite),
-    ``TARGETS`` (each target network and the network it trails: an evaluation-only checkpoint leaves them
-    out, and loading one starts each from its online network), ``LOSS_COLUMNS`` (its losses.csv header) and ``SCALARS`` (the numbers beside the state dicts, which
-    `scalars` returns and `load_scalars` checks and restores); it builds ``self.buffer`` and its
+    A subclass sets what `Agent` asks for (``kind``, ``CONFIG``, ``MODULES``, ``NETWORKS``, ``TARGETS``,
+    ``SCALARS``) and ``LOSS_COLUMNS`` (its losses.csv header); it builds ``self.buffer`` and its
     networks, and writes `policy`, `explore` and `update`.
     """
 
-    kind: str
-    CONFIG: type
-    MODULES: tuple[str, ...]
-    NETWORKS: tuple[str, ...]
-    TARGETS: dict[str, str] = {}
     LOSS_COLUMNS: tuple[str, ...]
-    SCALARS: tuple[str, ...] = ("n_updates",)
     ACTION_SPACE: type = gym.spaces.Box  # the kind of action space the agent acts in (DQN: Discrete)
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config):
@@ -127,79 +116,18 @@ class OffPolicyAgent:
         """Called at each episode's end with its lap time (None: no lap)."""
         return 0
 
-    # --- checkpoints --------------------------------------------------------------------------
-    def _modules(self) -> tuple[str, ...]:
-        return self.MODULES
-
-    def scalars(self) -> dict:
-        return {"n_updates": self.n_updates}
-
-    def load_scalars(self, state: dict, path) -> None:
-        if not (isinstance(state["n_updates"], int) and state["n_updates"] >= 0):
-            raise ValueError(f"checkpoint {path}: n_updates must be a count, got {state['n_updates']!r}")
-        self.n_updates = state["n_updates"]
-
-    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False, half: bool = False) -> Path:
-        """Save config, networks, optimisers, `scalars` and spaces (not the replay buffer). ``evaluation_only``
-        (and ``half``) leaves out the optimisers and the `TARGETS`: acting reads neither (`save_checkpoint`)."""
-        spaces = {"observation": space_spec(self.observation_space), "action": space_spec(self.action_space)}
-        left_out = self.TARGETS if evaluation_only or half else {}
-        return save_checkpoint(path, self.kind, asdict(self.config),
-                               {n: getattr(self, n).state_dict() for n in self._modules() if n not in left_out},
-                               metadata, evaluation_only=evaluation_only, half=half, spaces=spaces, **self.scalars())
-
-    @classmethod
-    def load(cls, path, data: dict | None = None):
-        """Rebuild an agent saved by `save` (``data``: the file as `load_checkpoint` read it, if it
-        was). A checkpoint is data: its config and spaces are checked (types and bounds) before any
-        network is built, and its weights must be finite; errors name the file and what is wrong."""
-        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", *cls.SCALARS), data=data)
-        config = config_from_checkpoint(path, ckpt["config"], cls.CONFIG)
-        if not isinstance(ckpt["spaces"], dict):
-            raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
-        spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
-        check_network_size(path, spaces["observation"], config)
-        try:
-            agent = build_checked(path, lambda: cls(spaces["observation"], spaces["action"], config),
-                                  ckpt["state_dicts"])
-        except ValueError as err:  # a replay or a network too large for this machine: the file is the stranger
-            if str(err).startswith(f"checkpoint {path}"):
-                raise
-            raise ValueError(f"checkpoint {path}: {err}") from None
-        unknown = set(ckpt["state_dicts"]) - set(agent._modules())
-        if unknown:
-            raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that this {cls.kind} agent "
-                             f"does not have (it has {list(agent._modules())})")
-        optional = {name for name in agent._modules() if name in agent.TARGETS
-                    or isinstance(getattr(agent, name), torch.optim.Optimizer)} if ckpt.get("evaluation_only") else set()
-        missing = [name for name in agent._modules() if name not in ckpt["state_dicts"] and name not in optional]
-        if missing:
-            raise ValueError(f"checkpoint {path} is missing the key {', '.join(repr('state_dicts.' + m) for m in missing)}"
-                             " that its config and spaces call for")
-        agent.load_training_state({**ckpt, "buffer": None}, path)
-        for target, online in agent.TARGETS.items():  # left out of an evaluation-only file: start from the online net
-            if target in agent._modules() and target not in ckpt["state_dicts"]:
-                getattr(agent, target).load_state_dict(getattr(agent, online).state_dict())
-        agent.metadata = ckpt["metadata"]
-        return agent
+    # --- checkpoints (`racelab.agents.base.Agent`), with the replay buffer in the training state ----
+    def checkpoint_state(self, ckpt: dict) -> dict:
+        return {**ckpt, "buffer": None}  # a checkpoint file holds no replay buffer: keep this agent's
 
     def training_state(self) -> dict:
         """Everything `act` and `update` depend on, the replay buffer included (what resuming needs)."""
-        return {"state_dicts": {n: getattr(self, n).state_dict() for n in self._modules()}, **self.scalars(),
-                "buffer": self.buffer.state_dict()}
+        return {**super().training_state(), "buffer": self.buffer.state_dict()}
 
     def load_training_state(self, state: dict, path) -> None:
         """Restore `training_state` (``buffer`` None: keep this agent's buffer); ``path`` names the file
         in errors. Refuses non-finite weights."""
-        for name, values in state["state_dicts"].items():
-            try:
-                getattr(self, name).load_state_dict(values)
-            except (AttributeError, RuntimeError, ValueError, KeyError, TypeError) as err:
-                raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
-        for name in self.NETWORKS:
-            if getattr(self, name) is not None:
-                check_weights(path, name, state["state_dicts"].get(name, {}), getattr(self, name).state_dict())
-        self.load_scalars(state, path)
+        super().load_training_state(state, path)
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
 

@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -73,9 +73,8 @@ from torch import nn
 from torch.distributions import Categorical, Normal
 from tqdm.auto import tqdm
 
-from racelab.agents.common import (Interruption, TrainingLogs, build_checked, adam, check_network_size, check_weights, config_from_checkpoint,
-                                   episode_row, flat_dim, load_checkpoint, read_tagged, save_checkpoint, seed_everything,
-                                   space_from_checkpoint, space_spec)
+from racelab.agents.base import Agent
+from racelab.agents.common import Interruption, TrainingLogs, adam, episode_row, flat_dim, read_tagged, seed_everything
 from racelab.agents.frames import PaperCNN, is_image
 from racelab.atomic import atomic_write
 
@@ -342,11 +341,14 @@ def index(obs, idx):
 # ----------------------------------------------------------------------------------------------
 # Agent
 # ----------------------------------------------------------------------------------------------
-class PPO:
-    """The actor-critic, its optimiser and PPO's update; checkpoints (`save` / `load`) like the
-    off-policy agents': every field of a stranger's file is checked before a network is built."""
+class PPO(Agent):
+    """The actor-critic, its optimiser and PPO's update; checkpoints and training state are
+    `racelab.agents.base.Agent`'s, as the off-policy agents' are."""
 
     kind = "ppo"
+    CONFIG = PPOConfig
+    MODULES = ("net", "optimizer")
+    NETWORKS = ("net",)
     LOSS_COLUMNS = LOSS_COLUMNS
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: PPOConfig | None = None):
@@ -423,63 +425,6 @@ class PPO:
         first minibatch's ratio is 1, its KL 0)."""
         self.n_updates += 1
         return {k: float(np.mean(v)) for k, v in stats.items()}
-
-    # --- checkpoints --------------------------------------------------------------------------
-    def training_state(self) -> dict:
-        return {"state_dicts": {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict()},
-                "n_updates": self.n_updates}
-
-    def load_training_state(self, state: dict, path) -> None:
-        """Restore `training_state`; ``path`` names the file in errors. Refuses non-finite weights."""
-        unknown = set(state["state_dicts"]) - {"net", "optimizer"}
-        if unknown:
-            raise ValueError(f"checkpoint {path} holds state dicts {sorted(unknown)} that a ppo agent does not have "
-                             "(it has net, optimizer)")
-        if "optimizer" not in state["state_dicts"] and not state.get("evaluation_only"):
-            raise ValueError(f"checkpoint {path} is missing the key 'state_dicts.optimizer'")
-        for name, module in (("net", self.net), ("optimizer", self.optimizer)):
-            if name not in state["state_dicts"]:
-                continue  # an evaluation-only checkpoint (`save_checkpoint`) has no optimiser state
-            try:
-                module.load_state_dict(state["state_dicts"][name])
-            except (AttributeError, RuntimeError, ValueError, KeyError, TypeError, IndexError) as err:
-                raise ValueError(f"checkpoint {path}: state dict {name!r} does not fit the agent: {err}") from err
-        check_weights(path, "net", state["state_dicts"]["net"], self.net.state_dict())
-        n = state["n_updates"]
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"checkpoint {path}: n_updates must be a count, got {n!r}")
-        self.n_updates = n
-
-    def save(self, path, metadata: dict | None = None, evaluation_only: bool = False, half: bool = False) -> Path:
-        """Config, network, optimiser (not with ``evaluation_only`` or ``half``), update count and spaces
-        (`racelab.agents.common.save_checkpoint`)."""
-        state = self.training_state()
-        return save_checkpoint(path, self.kind, asdict(self.config), state["state_dicts"], metadata,
-                               evaluation_only=evaluation_only, half=half,
-                               spaces={"observation": space_spec(self.observation_space),
-                                       "action": space_spec(self.action_space)}, n_updates=self.n_updates)
-
-    @classmethod
-    def load(cls, path, data: dict | None = None) -> "PPO":
-        """Rebuild an agent saved by `save` (``data``: the file as `load_checkpoint` read it, if it was).
-        Config and spaces are checked (types and bounds) before the network is built."""
-        ckpt = load_checkpoint(path, cls.kind, keys=("spaces", "n_updates"), state_dicts=("net",), data=data)
-        config = config_from_checkpoint(path, ckpt["config"], PPOConfig)
-        if not isinstance(ckpt["spaces"], dict):
-            raise ValueError(f"checkpoint {path}: 'spaces' is not a dict of the observation and action spaces")
-        spaces = {k: space_from_checkpoint(path, k, ckpt["spaces"].get(k)) for k in ("observation", "action")}
-        check_network_size(path, spaces["observation"], config)
-        try:
-            agent = build_checked(path, lambda: cls(spaces["observation"], spaces["action"], config),
-                                  ckpt["state_dicts"])
-        except ValueError as err:
-            if str(err).startswith(f"checkpoint {path}"):
-                raise
-            raise ValueError(f"checkpoint {path}: {err}") from err
-        agent.load_training_state(ckpt, path)
-        agent.metadata = ckpt["metadata"]
-        return agent
-
 
 def check_spaces(observation_space: gym.Space, action_space: gym.Space) -> None:
     """PPO here takes a flat Box, an image Box (uint8 frames) or a Dict of Boxes observation, and a Discrete

@@ -9,6 +9,7 @@ from dataclasses import fields
 import pytest
 
 from racelab.agents import registry
+from racelab.agents.base import Agent
 from racelab.agents.registry import ALGORITHMS, Algorithm
 from racelab.experiments import training
 
@@ -17,7 +18,8 @@ from racelab.experiments import training
 def test_each_entry_names_an_agent_a_config_and_a_training_loop_that_take_what_it_needs(name):
     entry = ALGORITHMS[name]
     agent, config = entry.agent_class, entry.make_config()
-    assert isinstance(agent.kind, str) and callable(agent.load) and callable(agent.save)
+    assert issubclass(agent, Agent) and isinstance(agent.kind, str)  # one base: save, load, resume state, checks
+    assert agent.CONFIG is type(config)
     assert type(config).__name__ == entry.config
     if entry.variant:
         assert config.variant == entry.variant
