@@ -1,18 +1,19 @@
 """Soft Actor-Critic and its learning-from-demonstration variants SACfD, SACBC and SAC(λ).
 
-One agent, one update; the variant (``SACConfig.variant``) only adds terms:
+One class per variant (``SACConfig.variant``; ``SAC(..., config)`` builds the variant's class), each
+a subclass that overrides what it changes, so that each reads as one update path:
 
-- ``"sac"``: SAC (Haarnoja et al. 2018) with twin Q critics, Polyak-averaged target critics, a
+- ``"sac"``, `SAC`: SAC (Haarnoja et al. 2018) with twin Q critics, Polyak-averaged target critics, a
   reparameterised tanh-Gaussian actor and a fixed or learned temperature α (target entropy
   −|A|). Paper 000's "SAC-d" is this agent on a dense-reward env; it has no code of its own.
-- ``"sacfd"``: the replay buffer starts out holding the demonstrations, which are overwritten
+- ``"sacfd"``, `SACfD`: the replay buffer starts out holding the demonstrations, which are overwritten
   like any other transition once the buffer is full (paper 000, Table II note). SACBC and
   SAC(λ) start from the same buffer (the paper uses one set-up for every method).
-- ``"sacbc"``: the actor loss gains a behaviour-cloning term on a demonstration batch (from a
+- ``"sacbc"``, `SACBC` (a SACfD): the actor loss gains a behaviour-cloning term on a demonstration batch (from a
   fixed copy of the demonstrations),
   ``bc_weight · mean (tanh(μ_θ(o_D)) − a_D)²`` (the deterministic action against the demo's,
   averaged over the batch and the action dimensions).
-- ``"sac_lambda"``: SAC(λ) of paper 000 (Lee et al.). A discriminator D_w(o, a, log π_θ(a|o))
+- ``"sac_lambda"``, `SACLambda` (a SACfD): SAC(λ) of paper 000 (Lee et al.). A discriminator D_w(o, a, log π_θ(a|o))
   augments the critics, Q̃ = Q − λ·log(1 − D) (eq. 4), in both the critic target and the actor
   loss (Sec. IV-C); D is trained with the positive-unlabeled objective of eq. (5), demonstrations
   being the positives and the replay buffer the unlabeled data; the positive set and the
@@ -20,13 +21,13 @@ One agent, one update; the variant (``SACConfig.variant``) only adds terms:
 
 Where each equation of paper 000 lives:
 
-- eq. (4), augmented critic Q̃ ............ `augmented_q_value` (used by `SAC.augmented_q`)
-- eq. (5), PU discriminator objective L_D .. `pu_objective` (used by `SAC.discriminator_loss`)
+- eq. (4), augmented critic Q̃ ............ `augmented_q_value` (used by `SACLambda.augmented_q`)
+- eq. (5), PU discriminator objective L_D .. `pu_objective` (used by `SACLambda.discriminator_loss`)
 - Sec. IV-C step 2, critic loss L_Q, ỹ .... `augmented_critic_target`, `SAC.critic_loss`
-- Sec. IV-C step 3, actor loss L_π ........ `SAC.actor_loss`
+- Sec. IV-C step 3, actor loss L_π ........ `SAC.actor_loss` (`SACBC.actor_loss` adds its term)
 - Sec. IV-B, adaptive prior ............... `beats_threshold`, `class_prior`, `adaptive_prior`;
-  `SAC.end_episode` (promotion), `SAC.update_prior` (η)
-- Algorithm 1, one gradient step ......... `SAC.update`; the outer loop is `train`
+  `SACLambda.end_episode` (promotion), `SACLambda.update_prior` (η)
+- Algorithm 1, one gradient step ......... `SAC.update` (`SACLambda.update`: D first); the outer loop is `train`
 
 Spaces: any Gymnasium env with a Box observation (flattened) and a bounded Box action. The
 actor acts in [-1, 1]^|A|; `SAC.act` rescales to the env's bounds, and the replay buffer stores
@@ -281,7 +282,10 @@ def adaptive_prior(lap_times, lengths, threshold: float | None, n_demo: int) -> 
 # Agent
 # ----------------------------------------------------------------------------------------------
 class SAC(OffPolicyAgent):
-    """SAC and its demonstration variants; see the module docstring.
+    """SAC: twin critics, their Polyak targets, the tanh-Gaussian actor and the temperature α; see
+    the module docstring. Its demonstration variants (`SACfD`, `SACBC`, `SACLambda`) each override
+    what they change. ``SAC(..., config)`` builds the class of ``config.variant`` (`VARIANT_CLASSES`),
+    so that a config, a checkpoint or the command line choose the variant.
 
     ``demonstrations`` (module docstring format) are needed for every variant but "sac" when
     training; an agent built without them (e.g. by `SAC.load`) can still act.
@@ -291,24 +295,35 @@ class SAC(OffPolicyAgent):
     CONFIG = SACConfig
     LOSS_COLUMNS = LOSS_COLUMNS
     SCALARS = ("log_alpha", "eta", "n_updates", "lap_time_threshold")
+    DEMONSTRATIONS = False  # whether training needs demonstrations (they start out in the replay buffer)
+    DEMO_BATCH: str | None = None  # the buffer part each update samples a second batch from, if any
+
+    def __new__(cls, *args, **kwargs):
+        if cls is SAC:  # SAC(..., config) is the variant's class (an unknown variant is refused in __init__)
+            config = kwargs.get("config", args[2] if len(args) > 2 else None) or SACConfig()
+            cls = VARIANT_CLASSES.get(config.variant, SAC)
+        return super().__new__(cls)
+
+    variant = "sac"
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: SACConfig | None = None,
                  demonstrations: dict | None = None, seed: int | None = None):
         super().__init__(observation_space, action_space, config or SACConfig())
         c = self.config
-        if c.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {c.variant!r}; choose one of {VARIANTS}")
+        if VARIANT_CLASSES.get(c.variant) is not type(self):
+            raise ValueError(f"unknown variant {c.variant!r}; choose one of {VARIANTS}" if c.variant not in VARIANTS
+                             else f"{type(self).__name__} is the variant {self.variant!r}, not {c.variant!r}: build "
+                             "SAC(observation_space, action_space, config)")
         obs_dim, act_dim = self.obs_dim, self.act_dim
         self.encoder = self.encoder_target = None  # E_ψ and E_ψ̄ of image observations (module docstring)
         if is_image(observation_space):
-            if c.variant != "sac":
+            if self.DEMONSTRATIONS:
                 raise ValueError(f"variant {c.variant!r} needs flat observations (its demonstrations and "
                                  f"discriminator are vectors); on the image observation {observation_space} use "
                                  "variant 'sac'")
             self.encoder = PaperCNN(observation_space.shape, None, c.frame_hidden)
             self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
             obs_dim = self.encoder.features_dim
-
         self.actor = Actor(obs_dim, act_dim, c.hidden)
         self.q1, self.q2 = QNet(obs_dim, act_dim, c.hidden), QNet(obs_dim, act_dim, c.hidden)
         self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
@@ -320,33 +335,20 @@ class SAC(OffPolicyAgent):
         self.log_alpha = torch.tensor(math.log(c.alpha), requires_grad=c.autotune)
         self.alpha_opt = adam([self.log_alpha], c.lr_alpha) if c.autotune else None
         self.target_entropy = -float(act_dim)
-        self.disc = self.disc_opt = None
-        if c.variant == "sac_lambda":
-            self.disc = Discriminator(obs_dim, act_dim, c.disc_hidden, c.disc_normalize, c.disc_logp)
-            self.disc_opt = adam(self.disc.parameters(), c.lr_disc)
-            if c.disc_normalize and demonstrations is not None:
-                self.disc.set_normalization(np.asarray(demonstrations["obs"], np.float32).reshape(len(demonstrations["obs"]), -1))
         self.eta = c.eta
-
-        # Paper 000 (Table II) initialises the replay buffer with the demonstrations for every method,
-        # to be overwritten as it fills: so they go into the main ring, where the critics learn from
-        # them and where SAC(λ)'s positives are the slots labelled DEMO or PROMOTED. SACBC also keeps
-        # a fixed copy for its behaviour-cloning batches.
-        n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
-        keep_copy = c.variant == "sacbc"
         if self.encoder is not None:
             self.buffer = FrameReplayBuffer(observation_space.shape, c.buffer_size, seed=seed, act_dim=act_dim)
         else:
-            self.buffer = ReplayBuffer(obs_dim, act_dim, c.buffer_size, demo_capacity=n_demo if keep_copy else 0,
-                                       seed=seed)
+            self.buffer = self.replay_buffer(obs_dim, demonstrations, seed)
         self.lap_time_threshold = c.lap_time_threshold
-        if demonstrations is not None and c.variant != "sac":
-            self.buffer.add_demonstrations(demonstrations, fixed=False, normalize_action=self.normalize_action)
-            if keep_copy:
-                self.buffer.add_demonstrations(demonstrations, fixed=True, normalize_action=self.normalize_action)
-            laps = np.asarray(demonstrations.get("episode_lap_time", []), float)
-            if self.lap_time_threshold is None and np.isfinite(laps).any():
-                self.lap_time_threshold = float(np.nanmean(laps))
+        if demonstrations is not None:
+            self.add_demonstrations(demonstrations)
+
+    def replay_buffer(self, obs_dim: int, demonstrations: dict | None, seed: int | None) -> ReplayBuffer:
+        return ReplayBuffer(obs_dim, self.act_dim, self.config.buffer_size, seed=seed)
+
+    def add_demonstrations(self, demonstrations: dict) -> None:
+        """Plain SAC learns from its own experience alone."""
 
     # --- acting -------------------------------------------------------------------------------
     def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
@@ -368,21 +370,12 @@ class SAC(OffPolicyAgent):
 
     # --- losses -------------------------------------------------------------------------------
     def augmented_q(self, q: torch.Tensor, obs, action, logp) -> torch.Tensor:
-        """Eq. (4) with this agent's discriminator and λ (`augmented_q_value`); plain Q for every
-        variant but sac_lambda."""
-        if self.disc is None:
-            return q
-        return augmented_q_value(q, self.disc(obs, action, logp), self.config.lam)
+        """The critic the actor and the targets read: Q itself (SAC(λ) augments it, eq. 4)."""
+        return q
 
-    def discriminator_loss(self, batch: dict, positives: dict) -> torch.Tensor:
-        """−L_D of eq. (5): positives from the positive set, unlabeled from the agent's buffer;
-        the log π input is computed with θ fixed."""
-        with torch.no_grad():
-            logp_pos = self.actor.log_prob(positives["obs"], positives["action"])
-            logp_unl = self.actor.log_prob(batch["obs"], batch["action"])
-        logit_pos = self.disc(positives["obs"], positives["action"], logp_pos)
-        logit_unl = self.disc(batch["obs"], batch["action"], logp_unl)
-        return -pu_objective(logit_pos, logit_unl, self.eta, self.config.pu_nonnegative)
+    def next_logit(self, next_obs, next_action, next_logp) -> torch.Tensor | None:
+        """The discriminator's logit in the critic target: none (SAC(λ) has one)."""
+        return None
 
     def critic_target(self, batch: dict) -> torch.Tensor:
         """ỹ(r, o', d) = r + γ(1 − d)·[min_i Q̃_φ̄i(o', â') − α·log π(â'|o')], â' ~ π_θ(·|o'), with the
@@ -392,7 +385,7 @@ class SAC(OffPolicyAgent):
             next_action, next_logp = self.actor(self.encode(next_obs))
             h_target = self.encode(next_obs, target=True)
             q1_next, q2_next = self.q1_target(h_target, next_action), self.q2_target(h_target, next_action)
-            logit = self.disc(next_obs, next_action, next_logp) if self.disc is not None else None
+            logit = self.next_logit(next_obs, next_action, next_logp)
             return augmented_critic_target(batch["reward"], batch["terminated"], q1_next, q2_next, logit, next_logp,
                                            self.config.gamma, self.alpha, self.config.lam)
 
@@ -410,48 +403,37 @@ class SAC(OffPolicyAgent):
 
     def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
         """L_π = E_B[α·log π(â|o) − min_i Q̃_φi(o, â)] (Sec. IV-C step 3; eq. (4) without its last
-        term, which the practical algorithm drops), plus for sacbc the behaviour-cloning term
-        bc_weight·mean_D[(tanh(μ_θ(o)) − a)²]. Returns (loss, log π(â|o), bc term or None). On images
-        actor and critics read h = E_ψ(o) with the gradient stopped: L_π does not move the encoder."""
+        term, which the practical algorithm drops). Returns (loss, log π(â|o), the behaviour-cloning
+        term: None, but SACBC's). On images actor and critics read h = E_ψ(o) with the gradient
+        stopped: L_π does not move the encoder."""
         with torch.no_grad():
             h = self.encode(obs)
         action, logp = self.actor(h)
         q = torch.min(self.q1(h, action), self.q2(h, action))
-        loss = (self.alpha * logp - self.augmented_q(q, obs, action, logp)).mean()
-        bc = None
-        if self.config.variant == "sacbc":
-            bc = F.mse_loss(self.actor(demo["obs"], deterministic=True)[0], demo["action"])
-            loss = loss + self.config.bc_weight * bc
-        return loss, logp, bc
+        return (self.alpha * logp - self.augmented_q(q, obs, action, logp)).mean(), logp, None
 
     # --- one gradient step (Algorithm 1, inner loop) ------------------------------------------
     def sample_batches(self) -> tuple[dict, dict | None]:
-        """(batch from the main ring, demonstration batch or None): the positives (demonstrations
-        and promoted transitions) for sac_lambda, the fixed demonstration copy for sacbc."""
+        """(batch from the main ring, a batch of `DEMO_BATCH` or None)."""
         batch = self.buffer.sample(self.config.batch_size, "main")
-        source = {"sacbc": "demo", "sac_lambda": "positive"}.get(self.config.variant)
-        return batch, self.buffer.sample(self.config.batch_size, source) if source else None
+        return batch, self.buffer.sample(self.config.batch_size, self.DEMO_BATCH) if self.DEMO_BATCH else None
+
+    def frozen_in_actor_step(self) -> tuple:
+        """What L_π must not move: the critics (SAC(λ): and D)."""
+        return self.q1, self.q2
 
     def update(self, batch: dict, demo: dict | None = None) -> dict[str, float]:
-        """One gradient step in Algorithm 1's order: discriminator (sac_lambda, every disc_every
-        steps), critics, actor (with the critics and D frozen: L_π moves θ only), temperature α,
-        target critics, class prior η. Returns the losses, α and the batch's mean Q_φ1."""
+        """One gradient step in Algorithm 1's order: critics, actor (with the critics frozen: L_π moves θ
+        only), temperature α, target critics. Returns the losses, α and the batch's mean Q_φ1."""
         c, info = self.config, {}
-        if demo is None and c.variant in ("sacbc", "sac_lambda"):
+        if demo is None and self.DEMO_BATCH:
             raise ValueError(f"variant {c.variant!r} needs a demonstration batch: update(batch, demo)")
-        if self.disc is not None and self.n_updates % c.disc_every == 0:
-            loss_d = self.discriminator_loss(batch, demo)
-            self.disc_opt.zero_grad()
-            loss_d.backward()
-            self.disc_opt.step()
-            info["loss_disc"] = loss_d.item()
-
         loss_q, info["q_mean"] = self.critic_loss(batch)
         self.critic_opt.zero_grad()
         loss_q.backward()
         self.critic_opt.step()
 
-        with frozen(self.q1, self.q2, self.disc):
+        with frozen(*self.frozen_in_actor_step()):
             loss_pi, logp, bc = self.actor_loss(batch["obs"], demo)
             self.actor_opt.zero_grad()
             loss_pi.backward()
@@ -468,35 +450,19 @@ class SAC(OffPolicyAgent):
         polyak_update(self.q2, self.q2_target, c.polyak)
         if self.encoder is not None:
             polyak_update(self.encoder, self.encoder_target, c.polyak)
-        self.update_prior()
         self.n_updates += 1
         info.update(loss_q=loss_q.item(), loss_pi=loss_pi.item(), alpha=self.alpha.item())
         if bc is not None:
             info["loss_bc"] = bc.item()
         return info
 
-    # --- adaptive prior (Sec. IV-B) -------------------------------------------------------------
-    def end_episode(self, episode: int, lap_time: float | None) -> int:
-        """Promote the agent's transitions of ``episode`` to positives when its lap time beat the
-        threshold (sac_lambda with adaptive_prior); returns how many were promoted."""
-        if (self.disc is None or not self.config.adaptive_prior
-                or not beats_threshold(lap_time, self.lap_time_threshold)):
-            return 0
-        return self.buffer.label_episode(episode, PROMOTED)
-
-    def update_prior(self) -> None:
-        """η ← the positives' share of the replay buffer the discriminator sees (`class_prior`)."""
-        if self.disc is not None and self.config.adaptive_prior:
-            b = self.buffer
-            self.eta = class_prior(b.n_positive, b.n_demo + b.n_main)
-
     # --- checkpoints --------------------------------------------------------------------------
     MODULES = ("actor", "q1", "q2", "q1_target", "q2_target", "actor_opt", "critic_opt")
-    NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "disc", "encoder", "encoder_target")
+    NETWORKS = ("actor", "q1", "q2", "q1_target", "q2_target", "encoder", "encoder_target")
     TARGETS = {"q1_target": "q1", "q2_target": "q2", "encoder_target": "encoder"}
 
     def _modules(self) -> tuple[str, ...]:
-        return (self.MODULES + (("alpha_opt",) if self.alpha_opt else ()) + (("disc", "disc_opt") if self.disc else ())
+        return (self.MODULES + (("alpha_opt",) if self.alpha_opt else ())
                 + (("encoder", "encoder_target") if self.encoder is not None else ()))
 
     def scalars(self) -> dict:
@@ -515,6 +481,122 @@ class SAC(OffPolicyAgent):
         self.lap_time_threshold = state["lap_time_threshold"]
 
 
+class SACfD(SAC):
+    """SACfD: the replay buffer starts out holding the demonstrations, overwritten like any other
+    transition once it is full (paper 000, Table II note); SACBC and SAC(λ) start from the same
+    buffer. The demonstrations' mean lap time is the threshold the agent's laps are measured by."""
+
+    variant = "sacfd"
+    DEMONSTRATIONS = True
+
+    def add_demonstrations(self, demonstrations: dict) -> None:
+        self.buffer.add_demonstrations(demonstrations, fixed=False, normalize_action=self.normalize_action)
+        laps = np.asarray(demonstrations.get("episode_lap_time", []), float)
+        if self.lap_time_threshold is None and np.isfinite(laps).any():
+            self.lap_time_threshold = float(np.nanmean(laps))
+
+
+class SACBC(SACfD):
+    """SACBC: SACfD with a behaviour-cloning term in the actor loss, on batches from a fixed copy of
+    the demonstrations."""
+
+    variant = "sacbc"
+    DEMO_BATCH = "demo"
+
+    def replay_buffer(self, obs_dim: int, demonstrations: dict | None, seed: int | None) -> ReplayBuffer:
+        """The main ring and a fixed part that keeps a copy of the demonstrations."""
+        n_demo = check_demonstrations(demonstrations) if demonstrations is not None else 0
+        return ReplayBuffer(obs_dim, self.act_dim, self.config.buffer_size, demo_capacity=n_demo, seed=seed)
+
+    def add_demonstrations(self, demonstrations: dict) -> None:
+        super().add_demonstrations(demonstrations)
+        self.buffer.add_demonstrations(demonstrations, fixed=True, normalize_action=self.normalize_action)
+
+    def actor_loss(self, obs: torch.Tensor, demo: dict | None = None):
+        """SAC's L_π plus bc_weight·mean_D[(tanh(μ_θ(o)) − a)²], the deterministic action against the
+        demonstration's, averaged over the batch and the action dimensions."""
+        loss, logp, _ = super().actor_loss(obs)
+        bc = F.mse_loss(self.actor(demo["obs"], deterministic=True)[0], demo["action"])
+        return loss + self.config.bc_weight * bc, logp, bc
+
+
+class SACLambda(SACfD):
+    """SAC(λ) of paper 000: a discriminator D_w(o, a, log π_θ(a|o)) augments the critics,
+    Q̃ = Q − λ·log(1 − D) (eq. 4), in the critic target and the actor loss; D learns the
+    positive-unlabeled objective of eq. (5) on the positives (the demonstrations, and the agent's laps
+    that beat their lap time) against the replay buffer, with the class prior η (Sec. IV-B)."""
+
+    variant = "sac_lambda"
+    DEMO_BATCH = "positive"
+    NETWORKS = (*SAC.NETWORKS, "disc")
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, config: SACConfig | None = None,
+                 demonstrations: dict | None = None, seed: int | None = None):
+        super().__init__(observation_space, action_space, config, demonstrations, seed)
+        c = self.config
+        self.disc = Discriminator(self.obs_dim, self.act_dim, c.disc_hidden, c.disc_normalize, c.disc_logp)
+        self.disc_opt = adam(self.disc.parameters(), c.lr_disc)
+        if c.disc_normalize and demonstrations is not None:
+            obs = np.asarray(demonstrations["obs"], np.float32)
+            self.disc.set_normalization(obs.reshape(len(obs), -1))
+
+    def augmented_q(self, q: torch.Tensor, obs, action, logp) -> torch.Tensor:
+        """Eq. (4) with this agent's discriminator and λ (`augmented_q_value`)."""
+        return augmented_q_value(q, self.disc(obs, action, logp), self.config.lam)
+
+    def next_logit(self, next_obs, next_action, next_logp) -> torch.Tensor:
+        return self.disc(next_obs, next_action, next_logp)
+
+    def discriminator_loss(self, batch: dict, positives: dict) -> torch.Tensor:
+        """−L_D of eq. (5): positives from the positive set, unlabeled from the agent's buffer;
+        the log π input is computed with θ fixed."""
+        with torch.no_grad():
+            logp_pos = self.actor.log_prob(positives["obs"], positives["action"])
+            logp_unl = self.actor.log_prob(batch["obs"], batch["action"])
+        logit_pos = self.disc(positives["obs"], positives["action"], logp_pos)
+        logit_unl = self.disc(batch["obs"], batch["action"], logp_unl)
+        return -pu_objective(logit_pos, logit_unl, self.eta, self.config.pu_nonnegative)
+
+    def frozen_in_actor_step(self) -> tuple:
+        return self.q1, self.q2, self.disc
+
+    def update(self, batch: dict, demo: dict | None = None) -> dict[str, float]:
+        """Algorithm 1's step: the discriminator first (every disc_every steps), then SAC's step on the
+        augmented critics, then the class prior η."""
+        if demo is None:
+            raise ValueError(f"variant {self.variant!r} needs a demonstration batch: update(batch, demo)")
+        info = {}
+        if self.n_updates % self.config.disc_every == 0:
+            loss_d = self.discriminator_loss(batch, demo)
+            self.disc_opt.zero_grad()
+            loss_d.backward()
+            self.disc_opt.step()
+            info["loss_disc"] = loss_d.item()
+        info.update(super().update(batch, demo))
+        self.update_prior()
+        return info
+
+    # --- adaptive prior (Sec. IV-B) -------------------------------------------------------------
+    def end_episode(self, episode: int, lap_time: float | None) -> int:
+        """Promote the agent's transitions of ``episode`` to positives when its lap time beat the
+        threshold (with adaptive_prior); returns how many were promoted."""
+        if not self.config.adaptive_prior or not beats_threshold(lap_time, self.lap_time_threshold):
+            return 0
+        return self.buffer.label_episode(episode, PROMOTED)
+
+    def update_prior(self) -> None:
+        """η ← the positives' share of the replay buffer the discriminator sees (`class_prior`)."""
+        if self.config.adaptive_prior:
+            b = self.buffer
+            self.eta = class_prior(b.n_positive, b.n_demo + b.n_main)
+
+    def _modules(self) -> tuple[str, ...]:
+        return super()._modules() + ("disc", "disc_opt")
+
+
+VARIANT_CLASSES = {cls.variant: cls for cls in (SAC, SACfD, SACBC, SACLambda)}
+
+
 # ----------------------------------------------------------------------------------------------
 # Training loop
 # ----------------------------------------------------------------------------------------------
@@ -528,7 +610,7 @@ def train(env: gym.Env, config: SACConfig | None = None, total_steps: int = 10_0
     Returns (agent, history), history being the list of logged rows.
     """
     config = config or SACConfig()
-    if config.variant != "sac" and demonstrations is None:
+    if config.variant in VARIANT_CLASSES and VARIANT_CLASSES[config.variant].DEMONSTRATIONS and demonstrations is None:
         raise ValueError(f"variant {config.variant!r} needs demonstrations")
     return off_policy.train(lambda: SAC(env.observation_space, env.action_space, config, demonstrations, seed=seed),
                             env, total_steps, seed, log_csv=log_csv, progress=progress, callback=callback,

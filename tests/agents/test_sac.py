@@ -8,13 +8,13 @@ import torch
 
 from racelab.agents.common import DEMO, PROMOTED, evaluate, save_checkpoint
 from racelab.agents.off_policy import CSV_COLUMNS
-from racelab.agents.sac import SAC, VARIANTS, SACConfig, train
+from racelab.agents.sac import SAC, VARIANT_CLASSES, VARIANTS, SACConfig, SACLambda, train
 
 RANDOM_PENDULUM_RETURN = -1247  # mean of a uniform random policy over 20 episodes (seeds 1000..1019)
 
 
 def params_finite(agent):
-    nets = [agent.actor, agent.q1, agent.q2, agent.q1_target, agent.q2_target] + ([agent.disc] if agent.disc else [])
+    nets = [agent.actor, agent.q1, agent.q2, agent.q1_target, agent.q2_target] + ([agent.disc] if isinstance(agent, SACLambda) else [])
     return all(torch.isfinite(p).all() for net in nets for p in net.parameters())
 
 
@@ -246,7 +246,7 @@ def test_the_actor_step_writes_no_gradient_into_the_critics_or_discriminator(var
     torch.manual_seed(0)
     agent.update(batch, demo)
     torch.manual_seed(0)
-    if alone.disc is not None:  # update's first step, which the critic loss then sees
+    if isinstance(alone, SACLambda):  # update's first step, which the critic loss then sees
         alone.discriminator_loss(batch, demo).backward()
         alone.disc_opt.step()
     alone.critic_loss(batch)[0].backward()
@@ -364,3 +364,22 @@ def test_a_small_checkpoint_whose_config_asks_for_large_networks_is_refused_befo
                          timeout=120).stdout.splitlines()
     assert "big.pt: actor.trunk.0.weight has shape (8, 4), but its config and spaces make it (4096, 4)" in out[0], out
     assert int(out[-1]) < 300  # MB of peak memory the load added: not the 1 GB of networks
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_each_variant_is_its_own_class_built_from_its_config_and_loaded_as_itself(variant, tmp_path):
+    """SAC(..., config) builds the variant's class, a subclass of SAC that overrides what it changes;
+    a checkpoint loads as that class again, and a class refuses another variant's config."""
+    import gymnasium as gym
+
+    obs, act = gym.spaces.Box(-1, 1, (4,), np.float32), gym.spaces.Box(-1, 1, (2,), np.float32)
+    agent = SAC(obs, act, SACConfig(variant=variant, hidden=(8, 8), disc_hidden=(8, 8)))
+    assert type(agent) is VARIANT_CLASSES[variant] and isinstance(agent, SAC) and agent.variant == variant
+    agent.save(tmp_path / "a.pt")
+    assert type(SAC.load(tmp_path / "a.pt")) is VARIANT_CLASSES[variant]
+    other = next(v for v in VARIANTS if v != variant)
+    if variant == "sac":  # SAC itself builds whichever variant its config names
+        assert type(SAC(obs, act, SACConfig(variant=other))) is VARIANT_CLASSES[other]
+    else:
+        with pytest.raises(ValueError, match=f"is the variant {variant!r}, not {other!r}"):
+            VARIANT_CLASSES[variant](obs, act, SACConfig(variant=other))

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from racelab.agents.common import AGENT, DEMO, PROMOTED
-from racelab.agents.sac import SAC, adaptive_prior, augmented_critic_target, pu_objective
+from racelab.agents.sac import SAC, SACLambda, adaptive_prior, augmented_critic_target, pu_objective
 
 OBS, ACT = gym.spaces.Box(-8, 8, (3,)), gym.spaces.Box(-2, 2, (1,))
 
@@ -41,7 +41,8 @@ def test_augmented_q_differs_from_q_and_varies_with_obs_and_action(demos, tiny_c
 def test_plain_sac_has_no_augmentation(tiny_config):
     agent = SAC(OBS, ACT, tiny_config())
     q = torch.randn(8)
-    assert agent.disc is None and torch.equal(agent.augmented_q(q, random_obs(8), torch.zeros(8, 1), torch.zeros(8)), q)
+    assert not isinstance(agent, SACLambda) and not hasattr(agent, "disc")
+    assert torch.equal(agent.augmented_q(q, random_obs(8), torch.zeros(8, 1), torch.zeros(8)), q)
 
 
 def actor_grads(agent, obs, lam):
