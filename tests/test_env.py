@@ -170,7 +170,7 @@ def _drive_straight_along_centerline(env, steps, motor):
     for _ in range(steps):
         track = unwrapped.track
         x, y, yaw = unwrapped.car.x, unwrapped.car.y, unwrapped.car.yaw
-        s, d, i = track.project(x, y, unwrapped._index)
+        s, d, i = track.project(x, y, unwrapped.track_index)
         target = track.heading[i] if motor >= 0 else track.heading[i] + np.pi
         err = (target - yaw + np.pi) % (2 * np.pi) - np.pi
         steer = np.clip(2.0 * err - 1.5 * d * np.sign(motor), -1, 1)
@@ -571,7 +571,7 @@ def test_speed_limit_caps_the_cars_top_speed_and_the_bounds_that_depend_on_it():
 
 def test_a_new_sensor_is_one_registration():
     speed = Sensor("speed_test", "the car's speed (m/s)", lambda env: gym.spaces.Box(0.0, np.inf, (1,), np.float32),
-                   lambda env: (float(np.hypot(*env._velocity[:2])),))
+                   lambda env: (float(np.hypot(*env.velocity[:2])),))
     register(speed)
     try:
         env = RaceEnv(sensors=("speed_test", "velocity"), obs_format="flat")
@@ -626,5 +626,5 @@ def test_fixed_directions_draw_nothing_so_their_episodes_are_unchanged():
     reverse = RaceEnv(track="default", direction="reverse", spawn="random", sensors=("lidar",), lidar_rays=36)
     reverse.reset(seed=5)
     rng = np.random.default_rng(5)  # Gymnasium seeds np_random with default_rng(seed)
-    assert reverse._s == pytest.approx(float(rng.uniform(0.0, reverse.track.length)), abs=0.05)
+    assert reverse.frenet_s == pytest.approx(float(rng.uniform(0.0, reverse.track.length)), abs=0.05)
     assert reverse.direction == "reverse"

@@ -119,6 +119,16 @@ class RaceEnv(gym.Env):
     contact, off_track, tires_off, out_of_bounds, speed, velocity, pose (x, y, yaw), steering, s, d,
     time, direction (the episode's: "forward" or "reverse"), reward_terms.
 
+    ## State
+
+    What the sensors (`racelab.envs.sensors`) and a wrapper may read after ``reset`` and each
+    ``step``: ``car`` (pose, velocities), ``frenet_s`` and ``frenet_d`` (arc length and signed
+    lateral offset of the nearest centerline point, m), ``track_index`` (its centerline segment),
+    ``velocity`` (body frame vx, vy, yaw rate) and ``acceleration`` (its change over the last
+    step), ``contact`` (the last step touched something), ``last_action`` (``[motor, steering]``
+    as applied), ``dynamic_segments()`` (the other cars' and the obstacles' edges the lidar sees)
+    and ``scan_buffer`` (the lidar's output array, reused every step).
+
     ## Arguments
 
     Every argument is checked at construction by `validate_env_kwargs` (an error names the
@@ -373,7 +383,7 @@ class RaceEnv(gym.Env):
             buffer[part] = read(self)
         return buffer.copy()
 
-    def _dynamic_segments(self):
+    def dynamic_segments(self):
         boxes = self.world.other_boxes(exclude=self.car)
         if boxes is None:
             return None
@@ -424,22 +434,22 @@ class RaceEnv(gym.Env):
         self._place_obstacles_and_bots(rng, s0)
         self._draw_real_car(rng)
 
-        self._s, self._d, self._index = track.project(x, y)
+        self.frenet_s, self.frenet_d, self.track_index = track.project(x, y)
         self._reference_index = -1
-        self.laps = LapCounter(track.length, self.n_checkpoints, self._s)
+        self.laps = LapCounter(track.length, self.n_checkpoints, self.frenet_s)
         self.time, self.steps, self._lap_start_step = 0.0, 0, 0
         self._still_time = 0.0
         self._backward_steps = 0  # control steps in a row whose progress fell
         self._reversed = False
-        self._contact = False
+        self.contact = False
         self._tires_off = self._count_tires_off() if self.off_road_grip < 1.0 else 0
         self._out_of_bounds = False
-        self._velocity = (self.car.vx, self.car.vy, self.car.yaw_rate)
-        self._acceleration = (0.0, 0.0, 0.0)
-        self._last_action = np.zeros(2, dtype=np.float32)
+        self.velocity = (self.car.vx, self.car.vy, self.car.yaw_rate)
+        self.acceleration = (0.0, 0.0, 0.0)
+        self.last_action = np.zeros(2, dtype=np.float32)
         self._visited = np.zeros(max(self.n_tiles, 1), dtype=bool)
-        self._visited[self._tile(self._s)] = True
-        self._scan = np.empty(self.lidar.angles.size)
+        self._visited[self._tile(self.frenet_s)] = True
+        self.scan_buffer = np.empty(self.lidar.angles.size)
         self._trail = [(x, y)]
         self._ended = None
         return self._sense(), self._info({})
@@ -492,30 +502,30 @@ class RaceEnv(gym.Env):
         self.time += self.dt
         self.steps += 1
         x, y = car.x, car.y
-        self._s, self._d, self._index = track.project(x, y, self._index)
+        self.frenet_s, self.frenet_d, self.track_index = track.project(x, y, self.track_index)
         prev_lap_fraction = self.laps.lap_fraction
-        events = self.laps.update(self._s, self.time, self.dt)
+        events = self.laps.update(self.frenet_s, self.time, self.dt)
         velocity = (car.vx, car.vy, car.yaw_rate)
-        self._acceleration = tuple((a - b) / self.dt for a, b in zip(velocity, self._velocity))
-        self._velocity = velocity
+        self.acceleration = tuple((a - b) / self.dt for a, b in zip(velocity, self.velocity))
+        self.velocity = velocity
         speed = math.hypot(velocity[0], velocity[1])
         self._still_time = self._still_time + self.dt if speed < self.standstill_mps else 0.0
         self._backward_steps = self._backward_steps + 1 if events.progress_delta < 0.0 else 0
         self._reversed = self._backward_steps >= self.reverse_steps
-        self._contact = car.contact
+        self.contact = car.contact
         self._tires_off = (self._count_tires_off() if self.boundary == "lines" or "off_track" in self.terminate_on
                            or self.off_road_grip < 1.0 else 0)
         self._out_of_bounds = self.playfield_m is not None and self._outside_playfield(x, y)
         new_tiles = 0
         if self.n_tiles:
-            tile = self._tile(self._s)
+            tile = self._tile(self.frenet_s)
             new_tiles = int(not self._visited[tile])
             self._visited[tile] = True
         lap_steps = self.steps - self._lap_start_step
         if events.lap_completed:
             self._lap_start_step = self.steps
-        i = self._index
-        reference_error = self._d
+        i = self.track_index
+        reference_error = self.frenet_d
         if self.reference is not None:
             _, reference_error, self._reference_index = self.reference.project(x, y, self._reference_index)
         facts = StepFacts(
@@ -523,12 +533,12 @@ class RaceEnv(gym.Env):
             lap_fraction=1.0 if events.lap_completed else self.laps.lap_fraction,
             previous_lap_fraction=prev_lap_fraction, checkpoints_passed=events.checkpoints_passed,
             lap_completed=events.lap_completed, lap_time=events.lap_time, lap_steps=lap_steps,
-            lateral_offset=self._d, track_width=track.w_left[i] + track.w_right[i], reference_error=reference_error,
-            tires_off=self._tires_off, contact=self._contact,
+            lateral_offset=self.frenet_d, track_width=track.w_left[i] + track.w_right[i], reference_error=reference_error,
+            tires_off=self._tires_off, contact=self.contact,
             standing_still=self._still_time > self.standstill_s, new_tiles=new_tiles,
             n_tiles=self.n_tiles, obstacle_distance=self._obstacle_distance(x, y), out_of_bounds=self._out_of_bounds)
         reward, terms = self.reward_fn(facts)
-        self._last_action = np.array((motor, steer), dtype=np.float32)
+        self.last_action = np.array((motor, steer), dtype=np.float32)
         if self.render_mode is not None:
             self._trail.append((x, y))
         happened = {"crash": facts.contact, "off_track": self._tires_off > self.max_tires_off,
@@ -545,8 +555,8 @@ class RaceEnv(gym.Env):
         set from its own tires, as CarRacing sets each wheel's friction from the tiles under it."""
         car = self.car
         if self.off_road_grip == 1.0:
-            return self.track.count_outside(car.x, car.y, car.yaw, car.wheels, self._index)
-        front, rear = (self.track.count_outside(car.x, car.y, car.yaw, wheels, self._index)
+            return self.track.count_outside(car.x, car.y, car.yaw, car.wheels, self.track_index)
+        front, rear = (self.track.count_outside(car.x, car.y, car.yaw, wheels, self.track_index)
                        for wheels in (car.wheels[:2], car.wheels[2:]))
         loss = 0.5 * (1.0 - self.off_road_grip)
         car.grip = (1.0 - loss * front, 1.0 - loss * rear)
@@ -570,17 +580,17 @@ class RaceEnv(gym.Env):
             "lap_count": laps.laps,
             "lap_times": list(laps.lap_times),
             "checkpoint": laps.checkpoint_index,
-            "contact": self._contact,
+            "contact": self.contact,
             "off_track": self._tires_off > self.max_tires_off,
             "tires_off": self._tires_off,
             "out_of_bounds": self._out_of_bounds,
             "reversed": self._reversed,
-            "speed": math.hypot(self._velocity[0], self._velocity[1]),
-            "velocity": self._velocity,
+            "speed": math.hypot(self.velocity[0], self.velocity[1]),
+            "velocity": self.velocity,
             "pose": (car.x, car.y, car.yaw),
             "steering": car.steering,
-            "s": self._s,
-            "d": self._d,
+            "s": self.frenet_s,
+            "d": self.frenet_d,
             "time": self.time,
             "direction": self.direction,
             "reward_terms": terms,

@@ -56,7 +56,7 @@ def _lidar_space(env) -> spaces.Box:
 
 def _read_lidar(env):
     car, lidar = env.car, env.lidar
-    scan = lidar.scan(car.x, car.y, car.yaw, env.lidar_index, env._dynamic_segments(), out=env._scan)
+    scan = lidar.scan(car.x, car.y, car.yaw, env.lidar_index, env.dynamic_segments(), out=env.scan_buffer)
     if env.lidar_noise_std > 0:
         scan = np.clip(scan + env.np_random.normal(0.0, env.lidar_noise_std, scan.shape),
                        lidar.min_range, lidar.max_range)
@@ -75,22 +75,22 @@ register(Sensor("lidar", "ranges of the lidar beams (m, or a share of the range 
                 "counter-clockwise from the right",
                 _lidar_space, _read_lidar))
 register(Sensor("velocity", "body-frame [vx, vy, yaw rate] (m/s, m/s, rad/s)",
-                lambda env: _box(3), lambda env: env._velocity))
+                lambda env: _box(3), lambda env: env.velocity))
 register(Sensor("acceleration", "body-frame [ax, ay, yaw acceleration] over the last step (m/s^2, m/s^2, rad/s^2)",
-                lambda env: _box(3), lambda env: env._acceleration))
+                lambda env: _box(3), lambda env: env.acceleration))
 register(Sensor("yaw_error", "heading minus the centerline tangent at the nearest point (rad), in (-pi, pi]",
                 lambda env: _box(1, -np.pi, np.pi),
-                lambda env: (wrap_angle(env.car.yaw - env.track.heading[env._index]),)))
+                lambda env: (wrap_angle(env.car.yaw - env.track.heading[env.track_index]),)))
 register(Sensor("contact", "1 if the car touched a wall, an obstacle or another car during the last step, else 0",
-                lambda env: _box(1, 0.0, 1.0), lambda env: (float(env._contact),)))
+                lambda env: _box(1, 0.0, 1.0), lambda env: (float(env.contact),)))
 register(Sensor("curvature_preview", "centerline curvature (1/m) at preview_points points ahead, "
                 "preview_spacing_m apart",
                 lambda env: _box(env.preview_offsets.size),
-                lambda env: env.track.interpolate(env.track.curvature, env._s + env.preview_offsets)))
+                lambda env: env.track.interpolate(env.track.curvature, env.frenet_s + env.preview_offsets)))
 register(Sensor("previous_action", "the last [motor, steering] action applied, in [-1, 1]^2 (zeros after reset)",
-                lambda env: _box(2, -1.0, 1.0), lambda env: env._last_action))
+                lambda env: _box(2, -1.0, 1.0), lambda env: env.last_action))
 register(Sensor("previous_steering", "the last steering command, in [-1, 1] (zero after reset)",
-                lambda env: _box(1, -1.0, 1.0), lambda env: env._last_action[1:]))
+                lambda env: _box(1, -1.0, 1.0), lambda env: env.last_action[1:]))
 register(Sensor("camera", "top-down grayscale image around the car, uint8 (height, width) = camera_size, "
                 "camera_view_m wide, the car at camera_car_row of the height",
                 lambda env: spaces.Box(0, 255, shape=tuple(env.camera_size), dtype=np.uint8), _read_camera))
