@@ -149,3 +149,19 @@ def test_the_experiments_modules_import_each_other_without_a_cycle():
 
     for module in graph:
         visit(module)
+
+
+# Imported inside a function on purpose: modules that load torch (a report stays free of it) or
+# matplotlib (a table without its figure does not need it).
+LAZY = {"racelab.experiments.imagination", "racelab.experiments.plots"}
+
+
+@pytest.mark.parametrize("path", EXPERIMENT_MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_experiments_modules_import_each_other_at_the_top(path):
+    """No import hidden in a function, but of the lazy ones: the layer order above is the whole story."""
+    tree = ast.parse(path.read_text(), str(path))
+    for function in (n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))):
+        for node in ast.walk(function):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("racelab.experiments"):
+                assert node.module in LAZY, (f"{path.relative_to(PACKAGE)}:{node.lineno} imports {node.module} "
+                                             "inside a function; import it at the top")

@@ -13,6 +13,8 @@ import numpy as np
 
 import racelab  # noqa: F401  (registers the ids)
 from racelab.experiments.chapters.chapter04 import CHAPTER04_CONFIG, CHAPTER04_ENVS
+from racelab.experiments.drive import controller_policy, make_drive_env
+from racelab.experiments.training import agent_config, train_agent
 
 CASES = {
     "f1tenth_lidar1080": ("racelab/F1Tenth-v0", {}),
@@ -304,8 +306,6 @@ def pixel_training_cost(algorithm: str, decisions: int, seed: int = 0) -> dict:
     over env + act + update, less 1 (replay sampling counts as the loop's)."""
     import torch
 
-    from racelab.experiments.training import agent_config, train_agent
-
     config = agent_config(algorithm, {**CHAPTER04_CONFIG[algorithm],
                                       **({"buffer_size": decisions + 5000} if algorithm != "ppo" else {})})
     clock = CallClock()
@@ -349,8 +349,6 @@ CONTROLLER_CASES = {"controller_ftg": ("ftg", "center"), "controller_pure_pursui
 
 def controller_cost(controller: str, line: str, steps: int) -> dict:
     """Time per controller call while it drives the F1Tenth-v0 setup on the default track (the env step excluded)."""
-    from racelab.experiments.drive import controller_policy, make_drive_env
-
     env = make_drive_env("default")
     policy, _ = controller_policy(controller, env, line)
     obs, info = env.reset(seed=0)

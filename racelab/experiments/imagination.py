@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from racelab.agents.dreamer import SequenceReplay
+from racelab.experiments.training import env_from_metadata, load_agent
 from racelab.rollout import rollout
 
 
@@ -72,8 +73,6 @@ def open_loop_errors(world_model, episode: dict[str, np.ndarray], context: int =
 
 def diagnose(checkpoint, seed: int = 10_000, context: int = 5, horizon: int = 15, max_steps: int | None = None) -> dict:
     """`open_loop_errors` of a Dreamer checkpoint on one episode of its own env (reset with `seed`)."""
-    from racelab.experiments.training import env_from_metadata, load_agent
-
     agent = load_agent(checkpoint)
     if not hasattr(agent, "world_model"):
         raise ValueError(f"checkpoint {checkpoint} is a {agent.metadata.get('algorithm')} agent: only a Dreamer "

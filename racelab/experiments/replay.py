@@ -17,6 +17,9 @@ import json
 from pathlib import Path
 
 from racelab.atomic import write_text
+from racelab.experiments.sim_to_real import NOMINAL, SETTINGS, evaluate_driver, row
+from racelab.experiments.stress import base_env
+from racelab.experiments.training import evaluate_checkpoint
 from racelab.paths import REPO_DIR
 
 RETURN_TOLERANCE = 1.5e-3  # returns are recorded to 3 decimals
@@ -51,8 +54,6 @@ def checkpoint_path(recorded: dict) -> Path:
 def replay(path: str | Path, episodes: int | None = None) -> dict:
     """Evaluate the recorded checkpoint again with the file's own settings: all its episodes, or the first
     ``episodes`` of them."""
-    from racelab.experiments.training import evaluate_checkpoint
-
     recorded = read_evaluation(path)
     return evaluate_checkpoint(checkpoint_path(recorded), episodes=len(recorded["returns"]),
                                seed=recorded.get("seed", DEFAULT_SEED), track=recorded["track"],
@@ -80,12 +81,8 @@ def differences(recorded: dict, replayed: dict) -> list[str]:
 def table_rows(recorded: dict) -> list[tuple[dict, str | None, dict, int | None]]:
     """Each row of a sim-to-real or stress file with what drives it again: (row, checkpoint or None for
     Follow the Gap, env arguments, first reset seed or None for `sim_to_real.evaluate_driver`'s)."""
-    from racelab.experiments.sim_to_real import NOMINAL, SETTINGS
-
     drivers = recorded["drivers"]
     if "points" in recorded:  # racelab stress
-        from racelab.experiments.stress import base_env
-
         checkpoints = {name: d["checkpoint"] for name, d in drivers.items()}
         return [(r, checkpoints[r["driver"]], {**base_env(checkpoints[r["driver"]]), r["setting"]: r["value"]},
                  recorded["seed"]) for r in recorded["points"]]
@@ -101,8 +98,6 @@ def is_table(recorded: dict) -> bool:
 
 def replay_row(entry: tuple[dict, str | None, dict, int | None]) -> dict:
     """One table row driven again on today's code, as the row it records."""
-    from racelab.experiments.sim_to_real import evaluate_driver, row
-
     recorded, checkpoint, kwargs, seed = entry
     path = None if checkpoint is None else checkpoint_path({"checkpoint": checkpoint})
     extra = {"value": recorded["value"]} if "value" in recorded else {}

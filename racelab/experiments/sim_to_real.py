@@ -19,6 +19,7 @@ import time
 from racelab.envs.setups import REAL_CAR
 from racelab.experiments.drive import drive, summarise
 from racelab.experiments.provenance import git_commit, provenance
+from racelab.experiments.training import evaluate_checkpoint
 from racelab.sim.track import load_track
 
 FTG = "ftg"  # the driver name of Follow the Gap, which needs no checkpoint
@@ -41,7 +42,6 @@ def evaluate_driver(driver: str, checkpoint: str | None, track: str, env_kwargs:
     if checkpoint is None:
         runs = drive(FTG, track, episodes=episodes, seed=seed or 0, spawn="random", env_kwargs=env_kwargs)
         return summarise(load_track(track).name, FTG, None, runs)
-    from racelab.experiments.training import evaluate_checkpoint
 
     return evaluate_checkpoint(checkpoint, episodes=episodes, track=track, env_kwargs=env_kwargs,
                                **({} if seed is None else {"seed": seed}))

@@ -21,6 +21,7 @@ import numpy as np
 
 from racelab.experiments.provenance import git_commit, provenance
 from racelab.experiments.sim_to_real import FTG, NOMINAL, effect_points
+from racelab.experiments.training import env_from_metadata, load_agent
 from racelab.paths import repo_relative
 
 # From none to well beyond paper 001's real car (`racelab.envs.setups.REAL_CAR`); delays in whole 25 Hz
@@ -64,8 +65,6 @@ def base_env(checkpoint: str | None) -> dict:
 
 def checkpoint_track(checkpoint: str | Path) -> str:
     """The track a checkpoint trained on (its metadata's)."""
-    from racelab.experiments.training import env_from_metadata, load_agent
-
     return env_from_metadata(f"checkpoint {checkpoint}", load_agent(checkpoint).metadata)[1]["track"]
 
 

@@ -42,11 +42,12 @@ from racelab.atomic import remove_temporaries, run_lock, write_json
 from racelab.envs import carracing, generated_tracks
 from racelab.envs.env import ARGUMENTS
 from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
-from racelab.experiments.demos import load_demonstrations
 from racelab.events import EVENTS_DIR
-from racelab.paths import DATA_DIR, repo_relative
+from racelab.experiments.demos import load_demonstrations
+from racelab.experiments.drive import controller_policy, reference_line, summarise
 from racelab.experiments.provenance import git_commit, machine, provenance
 from racelab.experiments.records import IN_PROGRESS, RUN_FILE, differences, recorded_config
+from racelab.paths import DATA_DIR, repo_relative
 from racelab.rollout import rollout
 from racelab.sim.track import load_track, track_names
 
@@ -81,7 +82,6 @@ def env_arguments(algorithm: str, track: str, extra: dict | None = None) -> dict
         if track == generated_tracks.GENERATED:
             raise ValueError("sac_d measures its reward from one track's racing line; it cannot train on "
                              f"track={track!r} (a new track every episode)")
-        from racelab.experiments.drive import reference_line
         from racelab.sim.vehicle import F1TENTH
 
         kwargs.update(reward="dense", reference_line=reference_line(load_track(track), F1TENTH, "race").xy.tolist())
@@ -194,8 +194,6 @@ def agent_config(algorithm: str, config: dict):
 def follow_the_gap_prefill(env: gym.Env):
     """Dreamer's prefill policy ``(obs, info) -> action``: Follow the Gap (racing_dreamer's) on the
     observation, which must be the lidar alone (no frame stack: the RSSM remembers the past itself)."""
-    from racelab.experiments.drive import controller_policy
-
     base = env.unwrapped
     rays = getattr(base, "lidar", None) and len(base.lidar.angles) // base.lidar_pool
     if env.observation_space.shape != (rays,):
@@ -426,8 +424,6 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 20, seed: int = 
     only the first n of the ``episodes`` (a replay of part of an evaluation, whose distinct tracks are
     drawn for its whole count)."""
     import torch
-
-    from racelab.experiments.drive import summarise
 
     agent = load_agent(checkpoint)
     meta = agent.metadata

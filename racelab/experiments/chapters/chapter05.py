@@ -30,11 +30,15 @@ from pathlib import Path
 import numpy as np
 
 from racelab.atomic import write_json
-from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
 from racelab.experiments import stats
+from racelab.experiments.curriculum import CURRICULA, CURRICULUM_FILE
+from racelab.experiments.drive import controller_policy
+from racelab.experiments.plots import plot_trajectories
+from racelab.experiments.provenance import provenance
 from racelab.experiments.records import read_json, recorded_runs, unrecorded_runs
 from racelab.experiments.reporting import budget_lines, cell, heat_map, percent, save_figure, smoothed
 from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, Run
+from racelab.experiments.training import env_from_metadata, load_agent
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter05"
@@ -547,7 +551,6 @@ def loss_gradients(checkpoint=None, reward_scale: float | None = None, steps: in
 def write_loss_gradients(path: Path = LOSS_GRADIENTS, tags=("paper", "paper_unscaled")) -> Path:
     """`loss_gradients` of every recorded final model of ``tags`` (their checkpoints must be present: each
     run's model.json records the command that re-makes it), into ``path`` with the provenance."""
-    from racelab.experiments.provenance import provenance
     from racelab.paths import repo_relative
 
     start, rows = time.perf_counter(), []
@@ -565,8 +568,6 @@ def write_loss_gradients(path: Path = LOSS_GRADIENTS, tags=("paper", "paper_unsc
 # ----------------------------------------------------------------------------------------------
 def constant_speed_policy(env, speed: float):
     """Pure pursuit on the centreline (`racelab.experiments.drive`), its speed profile capped at ``speed``."""
-    from racelab.experiments.drive import controller_policy
-
     policy, _ = controller_policy("pure_pursuit", env, line="center")
     policy.controller.speeds = np.minimum(policy.controller.speeds, speed)
     return policy
@@ -591,7 +592,6 @@ def reward_hack(speeds=HACK_SPEEDS_MPS, tracks=PAPER002_TRACKS) -> dict:
     import gymnasium as gym
 
     from racelab.envs.wrappers import TermTotals
-    from racelab.experiments.provenance import provenance
     from racelab.rollout import rollout
 
     start, rows, fits = time.perf_counter(), [], {}
@@ -765,8 +765,6 @@ def _plot_trajectories(all_runs: list[dict], path: Path) -> None:
     is present."""
     import gymnasium as gym
 
-    from racelab.experiments.plots import plot_trajectories
-    from racelab.experiments.training import env_from_metadata, load_agent
     from racelab.rollout import rollout
 
     shipped = [r for r in all_runs if (r["directory"] / "model.pt").exists()]

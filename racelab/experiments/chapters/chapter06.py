@@ -15,15 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from racelab.paths import DATA_DIR
+from racelab.envs.rewards import PRESETS as REWARD_PRESETS
 from racelab.experiments import stats, stress
+from racelab.experiments.drive import controller_policy
+from racelab.experiments.plots import plot_trajectories
+from racelab.experiments.records import read_json as _read, unrecorded_runs
 from racelab.experiments.reporting import budget_lines as _budget, cell, cross_track, cross_track_lines
 from racelab.experiments.reporting import cross_track_rows, ftg_cell as _ftg_cell, ftg_rows, plot_cross_track, plot_groups
-from racelab.experiments.records import read_json as _read, unrecorded_runs
 from racelab.experiments.reporting import lap_text as _lap, percent as _pct, read_runs
 from racelab.experiments.reporting import save_figure as _save, smoothed as _smoothed, summary as _summary, within
-from racelab.envs.rewards import PRESETS as REWARD_PRESETS
 from racelab.experiments.runner import HEADLINE_SEEDS, Run
+from racelab.experiments.training import env_from_metadata, load_agent
+from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter06"
 
@@ -462,9 +465,6 @@ def _plot_td3_vs_ftg(main: list[dict], path: Path) -> None:
     same spawn, coloured by speed."""
     import gymnasium as gym
 
-    from racelab.experiments.drive import controller_policy
-    from racelab.experiments.plots import plot_trajectories
-    from racelab.experiments.training import env_from_metadata, load_agent
     from racelab.rollout import rollout
 
     panels = []

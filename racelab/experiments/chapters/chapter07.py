@@ -26,7 +26,7 @@ from racelab.experiments.records import read_json, unrecorded_runs
 from racelab.experiments.reporting import (budget_lines, cell, cross_track_lines, cross_track_rows, plot_cross_track,
                                            percent, read_runs, save_figure, smoothed, summary)
 from racelab.experiments.runner import HEADLINE_SEEDS, Run
-from racelab.experiments.sim_to_real import PAPER001_TABLE71
+from racelab.experiments.sim_to_real import PAPER001_TABLE71, degradation_markdown, markdown, plot_degradation
 from racelab.paths import DATA_DIR
 
 EXPERIMENT = "chapter07"
@@ -176,7 +176,6 @@ def table71_lines(result: dict | None) -> list[str]:
     if result is None:
         return ["## Table 7.1 analog", "", "Not made yet: `python -m racelab sim2real` writes "
                 "data/results/sim_to_real.json.", ""]
-    from racelab.experiments.sim_to_real import degradation_markdown, markdown
 
     lines = ["## Table 7.1 analog: each driver in the nominal sim and in the real-car variant", "",
              f"`{result['provenance']['command']}` (commit {result['provenance']['commit'][:8]}); drivers: "
@@ -224,8 +223,6 @@ def figures(out: str | Path) -> dict[str, Path]:
         plot_cross_track(paths["cross_track"], SLOW_LIMIT_MPS, *cross_rows(dreamer, td3), PAPER001_TRACKS)
     result = sim_to_real_result()
     if result is not None:
-        from racelab.experiments.sim_to_real import plot_degradation
-
         plot_sim_to_real(result, paths["sim_to_real"])
         if "degradation" in result:
             paths["degradation"].parent.mkdir(parents=True, exist_ok=True)

@@ -16,10 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from racelab.experiments import stats
-from racelab.experiments.demos import ENV_ID
+from racelab.experiments.demos import ENV_ID, lap_time_stats, load_demonstrations
+from racelab.experiments.drive import controller_policy
+from racelab.experiments.plots import plot_trajectories
 from racelab.experiments.records import eval_laps, recorded_runs, seeds_text, unrecorded_runs
 from racelab.experiments.reporting import save_figure as _save
 from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, Run, config_options
+from racelab.experiments.training import default_demos, env_from_metadata
 from racelab.rollout import rollout
 
 EXPERIMENT = "chapter08"
@@ -141,9 +144,6 @@ def _paper_ratio(track: str, algorithm: str) -> str:
 
 def demonstrations(tracks) -> dict[str, dict]:
     """Each track's shipped MPC demonstrations: completed episodes and lap-time mean and std."""
-    from racelab.experiments.demos import lap_time_stats, load_demonstrations
-    from racelab.experiments.training import default_demos
-
     return {t: lap_time_stats(load_demonstrations(default_demos(t))) for t in tracks}
 
 
@@ -428,10 +428,6 @@ def _plot_best_laps(runs: list[dict], tracks: list[str], out: Path, speed_out: P
     import matplotlib.pyplot as plt
 
     from racelab.agents.sac import SAC
-    from racelab.experiments.drive import controller_policy
-    from racelab.experiments.plots import plot_trajectories
-    from racelab.experiments.training import env_from_metadata
-
     panels = []
     fig, axes = plt.subplots(len(tracks), 1, figsize=(12, 3.5 * len(tracks)), squeeze=False)
     for ax, track in zip(axes[:, 0], tracks):
