@@ -299,3 +299,13 @@ def test_each_chapters_grid_renders_its_typed_values_into_options_the_cli_reads_
 def test_config_options_renders_tuples_bools_and_numbers():
     assert config_options({"hidden": (64, 64), "disc_normalize": True, "pu_nonnegative": False, "gamma": 0.999}) == [
         "--hidden", "64", "64", "--disc-normalize", "--no-pu-nonnegative", "--gamma", "0.999"]
+
+
+def test_the_demonstrations_lap_near_their_lines_plan_and_the_race_line_plans_faster():
+    """Chapter 08's headroom: the MPC demonstrations lap within 5 % of the centerline's planned lap, and
+    the race line plans a faster one (so beating the demonstrations takes another line)."""
+    from racelab.experiments.chapters.chapter08 import demonstrations, planned_laps
+
+    for track in ("silverstone1967", "monza"):
+        plan, demos = planned_laps(track), demonstrations([track])[track]["mean_lap_time_s"]
+        assert plan["race"] < 0.9 * plan["center"] and plan["center"] <= demos < 1.05 * plan["center"]

@@ -17,13 +17,15 @@ import numpy as np
 
 from racelab.experiments import stats
 from racelab.experiments.demos import ENV_ID, lap_time_stats, load_demonstrations
-from racelab.experiments.drive import controller_policy
+from racelab.experiments.drive import controller_policy, reference_line
 from racelab.experiments.plots import plot_trajectories
 from racelab.experiments.records import eval_laps, recorded_runs, seeds_text, unrecorded_runs
 from racelab.experiments.reporting import save_figure as _save
 from racelab.experiments.runner import ABLATION_SEEDS, HEADLINE_SEEDS, Run, config_options
 from racelab.experiments.training import default_demos, env_from_metadata
 from racelab.rollout import rollout
+from racelab.sim.track import load_track
+from racelab.sim.vehicle import F1TENTH
 
 EXPERIMENT = "chapter08"
 # Paper 000 Table I: best lap time (s) of each algorithm's best model, 20 evaluation laps.
@@ -163,7 +165,7 @@ def report(experiment: str = EXPERIMENT, runs_grid: list[Run] | None = None) -> 
         out += ["Not recorded yet (no eval.json), so in no table: "
                 + ", ".join(f"{m['name']} ({m['state']})" for m in missing) + ".", ""]
     out += (_table1(all_runs, missing, tracks, demos) + _claims(all_runs, tracks, demos, budget)
-            + _ablations(all_runs, budget))
+            + _headroom(all_runs, tracks, demos, budget) + _ablations(all_runs, budget))
     out += ["## Every run: cost on this machine and outcome", "",
             "| run | env steps | wall (min) | env steps/s | first lap at step | training laps | fastest training lap (s) "
             "| best model: eval laps, lap s | final model: eval laps, lap s | commit |",
@@ -251,6 +253,34 @@ def _claims(all_runs, tracks, demos, budget: int) -> list[str]:
             out.append(f"- {track}, first training lap (env step; never = {budget}): SACfD later than SAC(λ)? "
                        f"{comparison.text()}.")
     return out + [""]
+
+
+def planned_laps(track: str) -> dict[str, float]:
+    """The lap times the car's speed profile plans (`racelab.experiments.drive.reference_line`) on the
+    centerline, the line the MPC demonstrations follow, and on the minimum-curvature race line."""
+    line = load_track(track)
+    return {name: reference_line(line, F1TENTH, name).lap_time for name in ("center", "race")}
+
+
+def _headroom(all_runs, tracks, demos, budget: int) -> list[str]:
+    """How much faster than the demonstrations the car can go: paper 000's demonstrations were slower
+    than its SAC(λ) by a quarter (ratio 0.77-0.78); ours lap near the plan of their own line."""
+    lines = ["## Headroom: the demonstrations against the planned laps", "",
+             "The MPC demonstrations follow the centerline. The planned laps are the speed profile's on that "
+             "line and on the race line (`planned_laps`); the fastest best model is over every SAC(λ) run at this "
+             "budget, ablations included.", "",
+             "| track | demos (s) | centerline planned (s) | demos / planned | race line planned (s) | race line / demos "
+             "| fastest SAC(λ) best model (s), run | paper 000: SAC(λ) / demos |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for track in tracks:
+        demo, plan = demos[track]["mean_lap_time_s"], planned_laps(track)
+        lambdas = [r for r in all_runs if (r["track"], r["algorithm"], r["steps"]) == (track, "sac_lambda", budget)
+                   and mean_lap(r["eval_best"]) is not None]
+        fastest = min(lambdas, key=lambda r: mean_lap(r["eval_best"]), default=None)
+        fastest_text = f"{mean_lap(fastest['eval_best']):.2f}, {fastest['name']}" if fastest else "-"
+        lines.append(f"| {track} | {demo:.2f} | {plan['center']:.2f} | {demo / plan['center']:.3f} | {plan['race']:.2f} "
+                     f"| {plan['race'] / demo:.3f} | {fastest_text} | {_paper_ratio(track, 'sac_lambda')} |")
+    return lines + [""]
 
 
 def _ablations(all_runs, budget: int) -> list[str]:
