@@ -263,7 +263,7 @@ def test_deepracer_obstacles_and_bots_are_bodies_the_lidar_sees():
     before = [(b.x, b.y) for b in bots.world.bots]
     bots.step(np.zeros(2, dtype=np.float32))
     assert [(b.x, b.y) for b in bots.world.bots] != before  # the bots drive
-    with pytest.raises(ValueError, match="known modes"):
+    with pytest.raises(ValueError, match="DeepRacer argument mode=.rally. is not allowed: mode must be one of .time_trial."):
         gym.make("racelab/DeepRacer-v0", mode="rally")
 
 

@@ -169,7 +169,7 @@ def test_the_action_table_gives_full_gas_or_refuses_an_unknown_name():
     full = table(gym.make(V1, discrete_actions=True, action_table="full_gas"))
     assert full[3].tolist() == [1.0, 0.0]
     np.testing.assert_allclose(full, ACTION_TABLES["full_gas"])
-    with pytest.raises(ValueError, match="action_table='gas' is not allowed: choose one of 'carracing_v3', 'full_gas'"):
+    with pytest.raises(ValueError, match="TileRace-v1 argument action_table='gas' is not allowed: action_table must be one of 'carracing_v3', 'full_gas'"):
         gym.make(V1, discrete_actions=True, action_table="gas")
 
 

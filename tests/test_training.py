@@ -239,7 +239,7 @@ def test_ppo_trains_on_deepracer_with_discrete_actions_and_evaluates_in_another_
     assert not (out / "in_progress").exists()
     result = evaluate_checkpoint(out / "model.pt", episodes=1, track="new_york", env_kwargs={"mode": "head_to_bot"})
     assert result["track"] == "new_york" and result["action_saturation"] is None and len(result["returns"]) == 1
-    with pytest.raises(ValueError, match="unknown DeepRacer mode 'race'"):
+    with pytest.raises(ValueError, match="argument mode='race' is not allowed: mode must be one of 'time_trial', 'obstacles', 'head_to_bot'"):
         evaluate_checkpoint(out / "model.pt", episodes=1, env_kwargs={"mode": "race"})
 
 

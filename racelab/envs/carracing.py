@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import GrayscaleObservation
 
-from racelab.envs.setups import check_count, check_flag, stacked
+from racelab.envs.setups import check_setup, stacked
 from racelab.envs.wrappers import FrameSkip, NegativeRewardStop
 
 ENV_ID = "racelab/CarRacingFrames-v0"
@@ -73,12 +73,10 @@ def make_carracing(track: str = TRACK, frame_stack: int = 3, frame_skip: int = 3
     if track != TRACK:
         raise ValueError(f"{ENV_ID} argument track={track!r} is not allowed: CarRacing draws a new track every reset "
                          f"(give track={TRACK!r}, or use racelab/TileRace-v0 for a named track)")
-    check_flag("discrete_actions", discrete_actions)
+    check_setup(ENV_ID, discrete_actions=discrete_actions, frame_skip=frame_skip, max_negative_steps=max_negative_steps)
     if not discrete_actions:
         raise ValueError(f"{ENV_ID} argument discrete_actions=False is not allowed: it plays CarRacing's five discrete "
                          "actions (paper 003's)")
-    check_count("frame_skip", frame_skip, 1)
-    check_count("max_negative_steps", max_negative_steps, 0)
     if not box2d_available():
         raise ValueError(f"{ENV_ID} needs Gymnasium's CarRacing-v3, which needs Box2D and pygame: {INSTALL}")
     env = gym.make(GYMNASIUM_ID, continuous=False, render_mode=render_mode)

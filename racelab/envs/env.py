@@ -8,7 +8,7 @@ import math
 import numbers
 import os
 from dataclasses import fields, replace
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +16,8 @@ from gymnasium import spaces
 
 from racelab.envs.real_car import ActionDelay, delay_steps, episode_value
 from racelab.envs.rewards import Reward, StepFacts
+from racelab.envs.rules import (Rule, choice, convert_arguments, flag, integer, mapping, names, optional, pair, real,
+                                value_or_range)
 from racelab.envs.sensors import SENSORS
 from racelab.sim.camera import EgoCamera, TrackRaster, render_frame
 from racelab.sim.laps import LapCounter
@@ -668,97 +670,6 @@ def _worst_case(params: VehicleParams, domain_randomization: dict | None) -> Veh
     return params.scaled(**{k: high for k, (_, high) in (domain_randomization or {}).items()})
 
 
-class _Rule(NamedTuple):
-    allowed: str  # the allowed values, in words, for the error message
-    convert: Callable  # value -> its normal form; raises TypeError or ValueError when not allowed
-
-
-def _real(low=-math.inf, high=math.inf, low_open=False, high_open=False) -> _Rule:
-    def convert(value):
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError
-        value = float(value)
-        above = value > low if low_open else value >= low
-        below = value < high if high_open else value <= high
-        if not (math.isfinite(value) and above and below):
-            raise ValueError
-        return value
-    span = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open or high == math.inf else ']'}"
-    return _Rule(f"a finite real number in {span}", convert)
-
-
-def _integer(low: int, high: int | None = None) -> _Rule:
-    def convert(value):
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            raise TypeError
-        if not (low <= value and (high is None or value <= high)):
-            raise ValueError
-        return int(value)
-    return _Rule(f"an integer in [{low}, {'inf)' if high is None else f'{high}]'}", convert)
-
-
-def _choice(*options) -> _Rule:
-    def convert(value):
-        if not isinstance(value, str) or value not in options:
-            raise ValueError
-        return str(value)
-    return _Rule(f"one of {', '.join(map(repr, options))}", convert)
-
-
-def _flag() -> _Rule:
-    def convert(value):
-        if not isinstance(value, (bool, np.bool_)):
-            raise TypeError
-        return bool(value)
-    return _Rule("True or False", convert)
-
-
-def _pair(rule: _Rule, what: str, ordered: bool = False) -> _Rule:
-    def convert(value):
-        if isinstance(value, (str, bytes)) or len(value) != 2:
-            raise ValueError
-        pair = tuple(rule.convert(v) for v in value)
-        if ordered and not pair[0] <= pair[1]:
-            raise ValueError
-        return pair
-    return _Rule(f"a pair {what}, each {rule.allowed}", convert)
-
-
-def _names(known, what: str, allow_empty: bool) -> _Rule:
-    def convert(value):
-        if isinstance(value, (str, bytes)):
-            raise TypeError
-        names = tuple(value)
-        if any(n not in known for n in names) or len(set(names)) != len(names) or not (names or allow_empty):
-            raise ValueError
-        return names
-    empty = "" if allow_empty else "non-empty "
-    return _Rule(f"a {empty}tuple of distinct {what}; known {what}: {', '.join(known)}", convert)
-
-
-def _value_or_range(rule: _Rule) -> _Rule:
-    """A value, or a (low, high) range of such values drawn at every reset (`real_car.episode_value`)."""
-    ranged = _pair(rule, "(low, high) with low <= high", ordered=True)
-
-    def convert(value):
-        return rule.convert(value) if isinstance(value, numbers.Real) else ranged.convert(value)
-    return _Rule(f"{rule.allowed}, or {ranged.allowed}", convert)
-
-
-def _optional(rule: _Rule) -> _Rule:
-    return _Rule(f"None or {rule.allowed}", lambda v: None if v is None else rule.convert(v))
-
-
-def _mapping() -> _Rule:
-    def convert(value):
-        if value is None:
-            return {}
-        if not isinstance(value, dict):
-            raise TypeError
-        return dict(value)
-    return _Rule("None or a dict", convert)
-
-
 def _track(value):
     if not isinstance(value, (str, os.PathLike, Track)):
         raise TypeError
@@ -789,55 +700,55 @@ _CAR_FACTORS = tuple(f.name for f in fields(VehicleParams) if f.type in ("float"
 
 # Every RaceEnv argument's allowed values. Cross-argument bounds (physics_dt, speeds against the
 # car's top speed; walls need a run-off; the flat camera) are in `validate_env_kwargs`.
-ARGUMENTS: dict[str, _Rule] = {
-    "track": _Rule("a track name, a path to a CSV file or a Track", _track),
-    "car": _Rule("a car preset name or a VehicleParams", _car),
-    "speed_limit_mps": _optional(_real(0.0, low_open=True)),
-    "friction_scale": _real(0.0, 10.0, low_open=True),
-    "reverse": _flag(),
-    "direction": _choice(*DIRECTIONS),
-    "sensors": _names(SENSORS, "sensors", allow_empty=False),
-    "obs_format": _choice("dict", "flat"),
-    "lidar_rays": _integer(1, 100_000),
-    "lidar_fov_deg": _real(0.0, 360.0, low_open=True),
-    "lidar_range": _pair(_real(0.0), "(min, max) with min < max"),
-    "lidar_normalize": _flag(),
-    "lidar_pool": _integer(1, 100_000),
-    "lidar_noise_std": _value_or_range(_real(0.0)),
-    "lidar_sees": _choice("walls", "lines"),
-    "camera_size": _pair(_integer(1, 4096), "(height, width)"),
-    "camera_view_m": _real(0.0, low_open=True),
-    "camera_car_row": _real(0.0, 1.0),
-    "preview_points": _integer(1, 10_000),
-    "preview_spacing_m": _real(0.0, low_open=True),
-    "reward": _Rule("a reward preset name or a dict {term: weight}", _reward),
-    "reward_params": _mapping(),
-    "physics_dt": _real(0.0, low_open=True),
-    "action_repeat": _integer(1, 10_000),
-    "action_delay_s": _value_or_range(_real(0.0, 1.0)),
-    "boundary": _choice("walls", "lines"),
-    "runoff_m": _optional(_real(0.0)),
-    "off_road_grip": _real(0.0, 1.0, low_open=True),
-    "playfield_m": _optional(_real(0.0, 1e6, low_open=True)),
-    "spawn": _choice(*SPAWNS),
-    "spawn_lateral": _real(0.0, 1.0),
-    "rolling_start_mps": _pair(_real(0.0), "(low, high) with low <= high", ordered=True),
-    "terminate_on": _names(TERMINATIONS, "terminations", allow_empty=True),
-    "n_laps": _integer(1),
-    "reverse_steps": _integer(1),
-    "max_time_s": _real(0.0, low_open=True),
-    "standstill_s": _real(0.0),
-    "standstill_mps": _real(0.0),
-    "max_tires_off": _integer(0, 3),
-    "n_checkpoints": _integer(1, 100_000),
-    "n_tiles": _integer(0, 1_000_000),
-    "obstacles": _integer(0, 1000),
-    "obstacle_size_m": _pair(_real(0.0, low_open=True), "(length, width)"),
-    "bots": _integer(0, 100),
-    "bot_speed_mps": _real(0.0),
-    "domain_randomization": _mapping(),
-    "reference_line": _optional(_Rule("an (n >= 3, 2) array of finite points", _line)),
-    "render_mode": _optional(_choice(*RENDER_MODES)),
+ARGUMENTS: dict[str, Rule] = {
+    "track": Rule("a track name, a path to a CSV file or a Track", _track),
+    "car": Rule("a car preset name or a VehicleParams", _car),
+    "speed_limit_mps": optional(real(0.0, low_open=True)),
+    "friction_scale": real(0.0, 10.0, low_open=True),
+    "reverse": flag(),
+    "direction": choice(*DIRECTIONS),
+    "sensors": names(SENSORS, "sensors", allow_empty=False),
+    "obs_format": choice("dict", "flat"),
+    "lidar_rays": integer(1, 100_000),
+    "lidar_fov_deg": real(0.0, 360.0, low_open=True),
+    "lidar_range": pair(real(0.0), "(min, max) with min < max"),
+    "lidar_normalize": flag(),
+    "lidar_pool": integer(1, 100_000),
+    "lidar_noise_std": value_or_range(real(0.0)),
+    "lidar_sees": choice("walls", "lines"),
+    "camera_size": pair(integer(1, 4096), "(height, width)"),
+    "camera_view_m": real(0.0, low_open=True),
+    "camera_car_row": real(0.0, 1.0),
+    "preview_points": integer(1, 10_000),
+    "preview_spacing_m": real(0.0, low_open=True),
+    "reward": Rule("a reward preset name or a dict {term: weight}", _reward),
+    "reward_params": mapping(),
+    "physics_dt": real(0.0, low_open=True),
+    "action_repeat": integer(1, 10_000),
+    "action_delay_s": value_or_range(real(0.0, 1.0)),
+    "boundary": choice("walls", "lines"),
+    "runoff_m": optional(real(0.0)),
+    "off_road_grip": real(0.0, 1.0, low_open=True),
+    "playfield_m": optional(real(0.0, 1e6, low_open=True)),
+    "spawn": choice(*SPAWNS),
+    "spawn_lateral": real(0.0, 1.0),
+    "rolling_start_mps": pair(real(0.0), "(low, high) with low <= high", ordered=True),
+    "terminate_on": names(TERMINATIONS, "terminations", allow_empty=True),
+    "n_laps": integer(1),
+    "reverse_steps": integer(1),
+    "max_time_s": real(0.0, low_open=True),
+    "standstill_s": real(0.0),
+    "standstill_mps": real(0.0),
+    "max_tires_off": integer(0, 3),
+    "n_checkpoints": integer(1, 100_000),
+    "n_tiles": integer(0, 1_000_000),
+    "obstacles": integer(0, 1000),
+    "obstacle_size_m": pair(real(0.0, low_open=True), "(length, width)"),
+    "bots": integer(0, 100),
+    "bot_speed_mps": real(0.0),
+    "domain_randomization": mapping(),
+    "reference_line": optional(Rule("an (n >= 3, 2) array of finite points", _line)),
+    "render_mode": optional(choice(*RENDER_MODES)),
 }
 
 
@@ -848,25 +759,6 @@ def validate_env_kwargs(kwargs: dict) -> dict:
     defaults = {k: p.default for k, p in inspect.signature(RaceEnv.__init__).parameters.items() if k != "self"}
     config = convert_arguments("RaceEnv", ARGUMENTS, defaults, kwargs)
     _check_together(config)
-    return config
-
-
-def convert_arguments(owner: str, rules: dict[str, _Rule], defaults: dict, kwargs: dict) -> dict:
-    """Every argument of `rules` (from `kwargs`, else `defaults`) in its normal form, or ValueError
-    naming the unknown ones, or the argument, its value and what is allowed; `owner` names whose
-    arguments they are. `validate_env_kwargs` and `racelab.envs.generated_tracks` use it."""
-    unknown = sorted(set(kwargs) - set(rules))
-    if unknown:
-        raise ValueError(f"unknown {owner} argument(s) {unknown}; known: {', '.join(rules)}")
-    config = {}
-    for name, rule in rules.items():
-        value = kwargs.get(name, defaults[name])
-        try:
-            config[name] = rule.convert(value)
-        except (TypeError, ValueError) as exc:
-            detail = f" ({exc})" if str(exc) else ""
-            raise ValueError(f"{owner} argument {name}={value!r} is not allowed{detail}: {name} must be "
-                             f"{rule.allowed}") from None
     return config
 
 
@@ -897,7 +789,7 @@ def _check_together(c: dict) -> None:
         fail("sensors", "obs_format='flat' cannot join the camera image with other sensors; use obs_format='dict'")
     for key, factors in c["domain_randomization"].items():
         try:
-            low, high = (_real(0.0, MAX_RANDOMIZATION_FACTOR, low_open=True).convert(f) for f in factors)
+            low, high = (real(0.0, MAX_RANDOMIZATION_FACTOR, low_open=True).convert(f) for f in factors)
         except (TypeError, ValueError):
             low = high = math.nan
         if key not in _CAR_FACTORS or not low <= high:

@@ -16,7 +16,8 @@ import functools
 import gymnasium as gym
 import numpy as np
 
-from racelab.envs.env import RaceEnv, _integer, _pair, _real, _Rule, convert_arguments
+from racelab.envs.env import RaceEnv
+from racelab.envs.rules import Rule, convert_arguments, integer, pair, real
 from racelab.envs.setups import F1TENTH, make_f1tenth, stacked
 from racelab.sim.track import Track
 from racelab.sim.track_generator import checkpoint_track, random_track
@@ -41,10 +42,10 @@ SIZE_STREAM = 1  # seeds the length and width draws apart from the generator's o
 CACHED_TRACKS = 256
 MAX_SEED = 10**12
 
-ARGUMENTS: dict[str, _Rule] = {
-    "track_seeds": _pair(_integer(0, MAX_SEED), "(low, high) with low < high (half-open)"),
-    "track_length_m": _pair(_real(20.0, 1000.0), "(low, high) m with low <= high", ordered=True),
-    "track_width_m": _pair(_real(0.5, 10.0), "(low, high) m with low <= high", ordered=True),
+ARGUMENTS: dict[str, Rule] = {
+    "track_seeds": pair(integer(0, MAX_SEED), "(low, high) with low < high (half-open)"),
+    "track_length_m": pair(real(20.0, 1000.0), "(low, high) m with low <= high", ordered=True),
+    "track_width_m": pair(real(0.5, 10.0), "(low, high) m with low <= high", ordered=True),
 }
 DEFAULTS = {"track_seeds": TRAINING_SEEDS, "track_length_m": TRACK_LENGTH_M, "track_width_m": TRACK_WIDTH_M}
 
@@ -148,7 +149,7 @@ class GeneratedTrackEnv(RaceEnv):
 
 def _track_seed_option(value) -> int:
     try:
-        return _integer(0, MAX_SEED).convert(value)
+        return integer(0, MAX_SEED).convert(value)
     except (TypeError, ValueError):
         raise ValueError(f"reset option track_seed={value!r} is not allowed: it must be an integer in [0, "
                          f"{MAX_SEED})") from None

@@ -7,13 +7,12 @@ the version history); its docstring says what it sets. ``racelab/F1TenthGenerate
 """
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 
 from gymnasium.wrappers import FrameStackObservation
 
 from racelab.envs.env import RaceEnv
+from racelab.envs.rules import choice, convert, flag, integer
 from racelab.sim.track import load_track
 from racelab.envs.wrappers import (ACTION_TABLES, CARRACING_ACTIONS, DEEPRACER_ACTIONS, DiscreteActions, FrameSkip,
                                    NegativeRewardStop)
@@ -159,8 +158,7 @@ def make_deepracer(mode: str = "time_trial", discrete_actions: bool = False, **k
     at 0.4 m/s). `discrete_actions`: wrap in `DiscreteActions` with paper 002 Table 1's three
     actions. Other keywords override `DEEPRACER` (any `RaceEnv` argument).
     """
-    check_flag("discrete_actions", discrete_actions)
-    check_deepracer_mode(mode)
+    check_setup("DeepRacer", discrete_actions=discrete_actions, mode=mode)
     env = RaceEnv(**{**DEEPRACER, **DEEPRACER_MODES[mode], **kwargs})
     return DiscreteActions(env, DEEPRACER_ACTIONS) if discrete_actions else env
 
@@ -217,7 +215,7 @@ def make_tiles_v1(frame_stack: int = 3, discrete_actions: bool = False, frame_sk
     0.375 m. Each value's source is beside `TILES_V1`; ``racelab calibrate`` measures them on both."""
     from racelab.envs.generated_tracks import CheckpointTrackEnv
 
-    check_action_table(action_table)
+    check_setup("TileRace-v1", action_table=action_table)
     return _tile_race("racelab/TileRace-v1", TILES_V1, TILES_V1_TILE_LENGTH_M, ACTION_TABLES[action_table], frame_stack,
                       discrete_actions, frame_skip, max_negative_steps, dict(track_seeds=track_seeds), kwargs,
                       track_env=CheckpointTrackEnv, n_tiles=TILES_V1_TILES)
@@ -231,9 +229,8 @@ def _tile_race(env_id: str, preset: dict, tile_length_m: float, actions, frame_s
     arguments say (see `make_tiles`)."""
     from racelab.envs.generated_tracks import GENERATED, TRAINING_SEEDS, GeneratedTrackEnv, validate_generator_kwargs
 
-    check_flag("discrete_actions", discrete_actions)
-    check_count("frame_skip", frame_skip, 1)
-    check_count("max_negative_steps", max_negative_steps, 0)
+    check_setup(env_id.split("/")[1], discrete_actions=discrete_actions, frame_skip=frame_skip,
+                max_negative_steps=max_negative_steps)
     if generator["track_seeds"] is None:
         generator = {**generator, "track_seeds": TRAINING_SEEDS}
     config = {**preset, **kwargs}
@@ -258,36 +255,20 @@ def _tile_race(env_id: str, preset: dict, tile_length_m: float, actions, frame_s
     return stacked(env, frame_stack, env_id.split("/")[1].split("-")[0])
 
 
-def check_action_table(value) -> None:
-    """TileRace-v1's ``action_table``: a name of `ACTION_TABLES`."""
-    if not isinstance(value, str) or value not in ACTION_TABLES:
-        raise ValueError(f"setup argument action_table={value!r} is not allowed: choose one of "
-                         f"{', '.join(repr(name) for name in ACTION_TABLES)}")
+# The setups' own arguments (beyond RaceEnv's), each with its rule (`racelab.envs.rules`).
+SETUP_ARGUMENTS = {"frame_stack": integer(1, 100), "discrete_actions": flag(), "mode": choice(*DEEPRACER_MODES),
+                   "frame_skip": integer(1, 10_000), "max_negative_steps": integer(0, 10_000),
+                   "action_table": choice(*ACTION_TABLES)}
 
 
-def check_count(name: str, value, low: int, high: int = 10_000) -> None:
-    """A setup argument that must be an integer in [low, high]."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
-        raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be an integer in [{low}, {high}]")
-
-
-def check_frame_stack(frame_stack, setup: str) -> None:
-    if isinstance(frame_stack, bool) or not isinstance(frame_stack, numbers.Integral) or not 1 <= frame_stack <= 100:
-        raise ValueError(f"{setup} argument frame_stack={frame_stack!r} is not allowed: frame_stack must be an "
-                         f"integer in [1, 100] (1 = no stacking)")
+def check_setup(owner: str, **values) -> None:
+    """Check setup arguments against `SETUP_ARGUMENTS`: ValueError naming ``owner`` (the setup), the
+    argument, its value and what is allowed."""
+    for name, value in values.items():
+        convert(owner, name, SETUP_ARGUMENTS[name], value)
 
 
 def stacked(env, frame_stack, setup: str):
     """``env`` with its last ``frame_stack`` observations stacked (1: ``env`` itself)."""
-    check_frame_stack(frame_stack, setup)
+    check_setup(setup, frame_stack=frame_stack)
     return FrameStackObservation(env, frame_stack) if frame_stack > 1 else env
-
-
-def check_deepracer_mode(mode) -> None:
-    if not isinstance(mode, str) or mode not in DEEPRACER_MODES:
-        raise ValueError(f"unknown DeepRacer mode {mode!r}; known modes: {', '.join(DEEPRACER_MODES)}")
-
-
-def check_flag(name: str, value) -> None:
-    if not isinstance(value, bool):
-        raise ValueError(f"setup argument {name}={value!r} is not allowed: {name} must be True or False")

@@ -40,8 +40,8 @@ import racelab  # noqa: F401  (registers the ids)
 from racelab.agents import registry
 from racelab.atomic import remove_temporaries, run_lock, write_json
 from racelab.envs import carracing, generated_tracks
-from racelab.envs.env import ARGUMENTS
-from racelab.envs.setups import check_action_table, check_count, check_deepracer_mode, check_flag, check_frame_stack
+from racelab.envs.env import ARGUMENTS, validate_env_kwargs
+from racelab.envs.setups import SETUP_ARGUMENTS, check_setup
 from racelab.events import EVENTS_DIR
 from racelab.experiments.demos import load_demonstrations
 from racelab.experiments.drive import controller_policy, reference_line, summarise
@@ -57,14 +57,8 @@ RESUME_FILE = "resume.pt"
 RUN_FILES = ("log.csv", "losses.csv", "best.pt", "best.json", "model.pt", "model.json")
 RESUME_EVERY = 5000  # env steps between resume checkpoints
 # The env keyword arguments a checkpoint may record: RaceEnv's (each checked by validate_env_kwargs before
-# anything is built), but the render mode, the setups' own (each with its check) and F1TenthGenerated-v0's
+# anything is built), but the render mode, the setups' own (`setups.SETUP_ARGUMENTS`' rules) and F1TenthGenerated-v0's
 # track generator's.
-SETUP_ARGUMENTS = {"frame_stack": lambda value: check_frame_stack(value, "setup"),
-                   "discrete_actions": lambda value: check_flag("discrete_actions", value),
-                   "mode": check_deepracer_mode,
-                   "frame_skip": lambda value: check_count("frame_skip", value, 1),
-                   "max_negative_steps": lambda value: check_count("max_negative_steps", value, 0),
-                   "action_table": check_action_table}
 ENV_KWARGS = (tuple(name for name in ARGUMENTS if name != "render_mode") + tuple(SETUP_ARGUMENTS)
               + tuple(generated_tracks.ARGUMENTS))
 MAX_LINE_POINTS = 100_000
@@ -323,8 +317,6 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
     (``env_id``), the track generator's (`generated_tracks.validate_generator_kwargs`); a reference line of at
     most `MAX_LINE_POINTS` points, before it is turned into an array (a stranger's file could
     hold millions)."""
-    from racelab.envs.env import validate_env_kwargs
-
     line = kwargs.get("reference_line")
     if line is not None and not (isinstance(line, list) and len(line) <= MAX_LINE_POINTS):
         raise ValueError(f"{source}: {field}.reference_line must be a list of at most {MAX_LINE_POINTS} [x, y] "
@@ -335,9 +327,7 @@ def check_recorded_env_kwargs(source, kwargs: dict, field: str = "env_kwargs", e
                          f"{', '.join(generated_tracks.GENERATOR_IDS[:-1])} and {generated_tracks.GENERATOR_IDS[-1]} only"
                          + (f", not of {env_id}" if env_id else ""))
     try:
-        for name, check in SETUP_ARGUMENTS.items():
-            if name in kwargs:
-                check(kwargs[name])
+        check_setup("setup", **{name: kwargs[name] for name in SETUP_ARGUMENTS if name in kwargs})
         generated_tracks.validate_generator_kwargs({k: kwargs[k] for k in generator})
         validate_env_kwargs({k: v for k, v in kwargs.items() if k not in generator and k not in SETUP_ARGUMENTS})
     except ValueError as exc:
