@@ -1,6 +1,6 @@
 """The package's folders are its layers; a module may import only from its own layer and the ones below.
 
-    base (racelab/__init__, paths, rollout, atomic, events)
+    base (racelab/__init__, paths, rollout, atomic, events, named)
     sim  <-  envs  <-  control          agents (Gymnasium, numpy, torch only)
                  experiments (all of the above)  <-  course  <-  cli
 
@@ -20,7 +20,7 @@ import pytest
 import racelab
 
 PACKAGE = Path(racelab.__file__).resolve().parent
-BASE = {"racelab", "racelab.paths", "racelab.rollout", "racelab.atomic", "racelab.events"}
+BASE = {"racelab", "racelab.paths", "racelab.rollout", "racelab.atomic", "racelab.events", "racelab.named"}
 ALLOWED = {  # layer -> the racelab layers its modules may import
     "base": {"base"},
     "sim": {"base", "sim"},

@@ -14,6 +14,8 @@ import importlib
 from dataclasses import dataclass
 from types import ModuleType
 
+from racelab.named import Registry
+
 
 @dataclass(frozen=True)
 class Algorithm:
@@ -47,21 +49,9 @@ class Algorithm:
         return self.config_class(**values, **({"variant": self.variant} if self.variant else {}))
 
 
-ALGORITHMS: dict[str, Algorithm] = {}
-
-
-def register(algorithm: Algorithm) -> Algorithm:
-    if algorithm.name in ALGORITHMS:
-        raise ValueError(f"an algorithm named {algorithm.name!r} is already registered")
-    ALGORITHMS[algorithm.name] = algorithm
-    return algorithm
-
-
-def algorithm(name: str) -> Algorithm:
-    """The entry of ``name``; a ValueError naming the known ones otherwise."""
-    if name not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {name!r}; valid: {', '.join(ALGORITHMS)}")
-    return ALGORITHMS[name]
+ALGORITHMS: Registry = Registry("algorithm")
+register = ALGORITHMS.register
+algorithm = ALGORITHMS.lookup  # the entry of a name; a ValueError naming the known ones otherwise
 
 
 def agent_classes() -> dict[str, type]:

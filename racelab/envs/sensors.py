@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 from gymnasium import spaces
 
+from racelab.named import Registry
 from racelab.sim.lidar import pool_beams
 from racelab.sim.path import wrap_angle
 
@@ -27,14 +28,8 @@ class Sensor:
     read: Callable  # read(env) -> array-like of that space's shape, after reset or step
 
 
-SENSORS: dict[str, Sensor] = {}
-
-
-def register(sensor: Sensor) -> Sensor:
-    if sensor.name in SENSORS:
-        raise ValueError(f"a sensor named {sensor.name!r} is already registered")
-    SENSORS[sensor.name] = sensor
-    return sensor
+SENSORS: Registry = Registry("sensor")
+register = SENSORS.register
 
 
 def describe() -> str:
