@@ -1,4 +1,4 @@
-"""Command line: ``racelab {quickstart,tracks,drive,baseline,demos,train,evaluate,slim,sim2real,stress,sweep,report,
+"""Command line: ``racelab {quickstart,tracks,env-args,drive,baseline,demos,train,evaluate,slim,sim2real,stress,sweep,report,
 replay,trace,grade,site,bench}`` (``--help`` on each); ``python -m racelab ...`` is the same."""
 from __future__ import annotations
 
@@ -119,6 +119,21 @@ def experiment_name(text: str) -> str:
     if text not in NAMES:
         raise argparse.ArgumentTypeError(f"unknown experiment {text!r}; known: {', '.join(NAMES)}")
     return text
+
+
+def cmd_env_args(args) -> int:
+    from racelab.envs import generated_tracks
+    from racelab.envs.env import ARGUMENTS, documented_arguments
+    from racelab.envs.setups import SETUP_ARGUMENTS
+
+    for name, doc in documented_arguments().items():
+        unit = "" if doc["unit"] == "-" else f", {doc['unit']}"
+        print(f"{name} ({doc['type']}{unit}; default {doc['default']}): {doc['meaning']}. Allowed: {ARGUMENTS[name].allowed}")
+    for where, rules in (("the setups (racelab/envs/setups.py)", SETUP_ARGUMENTS),
+                         ("the track generator (racelab/envs/generated_tracks.py)", generated_tracks.ARGUMENTS)):
+        for name, rule in rules.items():
+            print(f"{name} ({where}). Allowed: {rule.allowed}")
+    return 0
 
 
 def cmd_tracks(args) -> int:
@@ -526,6 +541,10 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=figure_file, default="quickstart.png", help="figure to write (default: %(default)s)")
     p.set_defaults(func=cmd_quickstart)
 
+    p = sub.add_parser("env-args", help="every env argument --env-kwargs takes: its type, unit, default, meaning and "
+                       "what is allowed (RaceEnv's docstring and rule table, the setups', the track generator's)")
+    p.set_defaults(func=cmd_env_args)
+
     p = sub.add_parser("tracks", help="list the shipped tracks, or check track files")
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.add_argument("--check", nargs="+", metavar="PATH", help="check track CSV files; exit 1 if any is broken")
@@ -610,7 +629,8 @@ def build_parser() -> Parser:
     p.add_argument("--replace", action="store_true",
                    help="replace a run of another configuration recorded in --out (kept until the new run ends)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
-                   help='env arguments beyond the track, e.g. \'{"lidar_pool": 10, "action_repeat": 4}\'')
+                   help='env arguments beyond the track, e.g. \'{"lidar_pool": 10, "action_repeat": 4}\' (each one and '
+                   'what it allows: racelab env-args)')
     p.add_argument("--curriculum", metavar="NAME", help="train ppo on racelab/DeepRacer-v1 (or v0) through a curriculum's "
                    "stages (paper, none or hazards; racelab/experiments/curriculum.py), --steps in all")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, metavar="N",
@@ -625,7 +645,8 @@ def build_parser() -> Parser:
                    "seed draws fresh episodes)")
     p.add_argument("--track", help="evaluate on this track name or CSV file (default: the checkpoint's, if shipped)")
     p.add_argument("--env-kwargs", type=json_object, default=None, metavar="JSON",
-                   help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\'')
+                   help='env arguments over the checkpoint\'s own, e.g. \'{"lidar_noise_std": 0.05}\' (each one and '
+                   'what it allows: racelab env-args)')
     p.add_argument("--sampled", action="store_true", help="draw each action from the policy's distribution (PPO, "
                    "SAC) instead of taking its mode; seeded per episode")
     p.add_argument("--distinct-tracks", action="store_true", help="on generated tracks: one track per episode, "

@@ -398,3 +398,18 @@ def test_a_recorded_command_runs_as_printed_in_a_shell(monkeypatch):
     recorded = command_line()
     assert recorded.startswith("python -m racelab train td3 --env-kwargs '{")
     assert shlex.split(recorded)[3:] == argv[1:]
+
+
+def test_env_args_prints_every_env_argument_with_what_it_allows(capsys):
+    """`racelab env-args`: RaceEnv's arguments from its docstring table and rule table, then the setups'
+    and the track generator's, one line each."""
+    from racelab.envs import generated_tracks
+    from racelab.envs.env import ARGUMENTS, documented_arguments
+    from racelab.envs.setups import SETUP_ARGUMENTS
+
+    assert cli.main(["env-args"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    names = [line.split(" (")[0] for line in lines]
+    assert names == [*documented_arguments(), *SETUP_ARGUMENTS, *generated_tracks.ARGUMENTS] and set(ARGUMENTS) <= set(names)
+    lidar_pool = next(line for line in lines if line.startswith("lidar_pool ("))
+    assert "default 1" in lidar_pool and lidar_pool.endswith(f"Allowed: {ARGUMENTS['lidar_pool'].allowed}")

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import racelab
-from racelab.envs.env import (ARGUMENTS, MAX_PHYSICS_DT_S, RaceEnv, max_physics_dt, top_speed,
+from racelab.envs.env import (ARGUMENTS, MAX_PHYSICS_DT_S, RaceEnv, documented_arguments, max_physics_dt, top_speed,
                               validate_env_kwargs)
 from racelab.envs.sensors import SENSORS, Sensor, register
 from racelab.experiments.determinism import digest, episode_bytes
@@ -510,21 +510,13 @@ def test_sb3_learns_with_short_episodes_in_a_dummy_vec_env():
 
 # ---------------------------------------------------------------------- docs and sensors
 
-def _arguments_table() -> dict:
-    doc = RaceEnv.__doc__
-    table = doc[doc.index("## Arguments"):doc.index("**No tunnelling.**")]
-    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in table.splitlines()
-            if line.strip().startswith("|")]
-    return {row[0]: row for row in rows[2:]}
-
-
 def test_docstring_arguments_table_lists_every_keyword_with_its_default():
-    table = _arguments_table()
+    table = documented_arguments()
     parameters = {k: p.default for k, p in inspect.signature(RaceEnv.__init__).parameters.items() if k != "self"}
-    assert list(table) == list(parameters)
+    assert list(table) == list(parameters) and set(table) == set(ARGUMENTS)
     for name, default in parameters.items():
-        assert ast.literal_eval(table[name][3]) == default, name
-        assert all(table[name][1:]), name  # a type, a unit, a default and a meaning
+        assert ast.literal_eval(table[name]["default"]) == default, name
+        assert all(table[name].values()), name  # a type, a unit, a default and a meaning
 
 
 def test_sensor_registry_gives_each_sensor_its_name_description_space_and_reading():

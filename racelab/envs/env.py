@@ -752,6 +752,16 @@ ARGUMENTS: dict[str, Rule] = {
 }
 
 
+def documented_arguments() -> dict[str, dict]:
+    """`RaceEnv`'s docstring Arguments table, {name: {type, unit, default, meaning}}: with `ARGUMENTS`
+    (what each allows) what `racelab env-args` prints."""
+    doc = RaceEnv.__doc__
+    table = doc[doc.index("## Arguments"):doc.index("**No tunnelling.**")]
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in table.splitlines()
+            if line.strip().startswith("|")]
+    return {row[0]: dict(zip(("type", "unit", "default", "meaning"), row[1:])) for row in rows[2:]}
+
+
 def validate_env_kwargs(kwargs: dict) -> dict:
     """Check `RaceEnv` keyword arguments against their bounds; return all of them (defaults
     filled in) in their normal form, or raise ValueError naming the argument, the value and
